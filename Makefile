@@ -1,0 +1,79 @@
+# Everything a fresh machine needs, idempotently: `make run` (the chapter check) and `make test`.
+# Native libraries go into the git-ignored .native/ folder; the binary finds them by rpath.
+
+PYTHON     ?= python3.11
+NATIVE     := $(CURDIR)/.native
+MUJOCO_LIB := $(NATIVE)/mujoco/lib
+TORCH_VENV := $(NATIVE)/torch-venv
+LEROBOT_VENV := $(NATIVE)/lerobot-venv
+MIRROR     ?= $(if $(COURSE_CHECK_MIRROR),$(COURSE_CHECK_MIRROR),$(abspath ../shared/menagerie))
+BIN        := target/release/course-check
+CARGO      ?= cargo
+
+export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB)
+export LIBTORCH := $(TORCH_VENV)/lib/python3.11/site-packages/torch
+
+.PHONY: all native build run test lerobot chromium bench clean-native fmt lint
+
+all: build
+
+## Native pieces --------------------------------------------------------------------------
+
+# MuJoCo 3.17.0: only the shared library out of the PyPI wheel, plus the unversioned link name.
+$(MUJOCO_LIB)/libmujoco.so:
+	@mkdir -p $(NATIVE)/wheels $(MUJOCO_LIB)
+	$(PYTHON) -m pip download --quiet --no-deps mujoco==3.17.0 -d $(NATIVE)/wheels
+	cd $(MUJOCO_LIB) && $(PYTHON) -c "import zipfile,glob,sys; w=sorted(glob.glob('$(NATIVE)/wheels/mujoco-3.17.0-*.whl'))[0]; z=zipfile.ZipFile(w); open('libmujoco.so.3.17.0','wb').write(z.read('mujoco/libmujoco.so.3.17.0'))"
+	ln -sf libmujoco.so.3.17.0 $(MUJOCO_LIB)/libmujoco.so
+
+# libtorch 2.13.0 for tch 0.26: the torch wheel without its CUDA stack, plus the two CUDA
+# runtime libraries libtorch_cuda.so links against.
+$(TORCH_VENV)/.done:
+	rm -rf $(TORCH_VENV)
+	$(PYTHON) -m venv $(TORCH_VENV)
+	$(TORCH_VENV)/bin/pip install --quiet --no-deps torch==2.13.0
+	$(TORCH_VENV)/bin/pip install --quiet filelock typing-extensions sympy networkx jinja2 fsspec 'setuptools>=77.0.3'
+	$(TORCH_VENV)/bin/pip install --quiet --no-deps nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
+	touch $@
+
+native: $(MUJOCO_LIB)/libmujoco.so $(TORCH_VENV)/.done
+
+# The real lerobot, for interop tests only.
+$(LEROBOT_VENV)/.done:
+	rm -rf $(LEROBOT_VENV)
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install --quiet lerobot==0.4.4
+	touch $@
+
+lerobot: $(LEROBOT_VENV)/.done
+
+# Debian's Chromium and its driver, for the page's browser test.
+chromium:
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; }
+
+## Build, run, test -----------------------------------------------------------------------
+
+build: native
+	$(CARGO) build --release
+
+run: build
+	$(BIN) ch5.8 --mirror "$(MIRROR)"
+
+test: build lerobot chromium
+	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
+	  $(CARGO) test --release -- --test-threads=2
+	$(BIN) regions
+
+bench: build
+	$(BIN) bench --mirror "$(MIRROR)"
+
+fmt:
+	$(CARGO) fmt --all
+
+lint: native
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --all-targets -- -D warnings
+
+clean-native:
+	rm -rf $(NATIVE)

@@ -1,0 +1,97 @@
+//! Every number of the chapter, as one run configuration with the brief's defaults.
+
+use serde::{Deserialize, Serialize};
+
+/// How the loop is broken on purpose (`--break`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Break {
+    /// The deployed clone sees box_x and box_y in swapped order. Training is untouched.
+    ObsSwap,
+}
+
+/// In which space the behaviour-cloning MSE is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossSpace {
+    Normalised,
+    Raw,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub seed: u64,
+    pub demos: usize,
+    pub steps: usize,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub hidden_dim: usize,
+    pub eval_episodes: usize,
+    pub success_tol: f64,
+    pub loss: LossSpace,
+    #[serde(rename = "break")]
+    pub break_: Option<Break>,
+    /// libtorch intra-op threads; results are bitwise repeatable for a fixed count.
+    pub torch_threads: usize,
+}
+
+/// Held-out placements use env seeds from here on; demos use seed + i, far below.
+pub const EVAL_SEED_BASE: u64 = 10_000;
+pub const TASK: &str = "Reach the box with the SO-101 gripper.";
+pub const REPO_ID: &str = "zero2robot/so101_reach";
+pub const ROBOT_TYPE: &str = "so101_follower";
+pub const FPS: u32 = 10;
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            seed: 0,
+            demos: 64,
+            steps: 60,
+            epochs: 300,
+            batch_size: 256,
+            lr: 1e-3,
+            hidden_dim: 256,
+            eval_episodes: 30,
+            success_tol: 0.08,
+            loss: LossSpace::Normalised,
+            break_: None,
+            torch_threads: 1,
+        }
+    }
+}
+
+impl RunConfig {
+    /// Bad numbers are the user's mistake: say which flag, before any work starts.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let positive = [
+            ("--demos", self.demos),
+            ("--steps", self.steps),
+            ("--epochs", self.epochs),
+            ("--batch-size", self.batch_size),
+            ("--hidden-dim", self.hidden_dim),
+            ("--eval-episodes", self.eval_episodes),
+            ("--torch-threads", self.torch_threads),
+        ];
+        for (flag, v) in positive {
+            if v == 0 {
+                anyhow::bail!("{flag} must be at least 1");
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            anyhow::bail!("--lr must be a positive number, got {}", self.lr);
+        }
+        if !(self.success_tol.is_finite() && self.success_tol > 0.0) {
+            anyhow::bail!("--success-tol must be a positive distance in metres, got {}", self.success_tol);
+        }
+        if self.seed >= EVAL_SEED_BASE || self.seed + self.demos as u64 > EVAL_SEED_BASE {
+            anyhow::bail!(
+                "--seed {} with --demos {} would reuse held-out env seeds (from {EVAL_SEED_BASE}); use a smaller seed",
+                self.seed,
+                self.demos
+            );
+        }
+        Ok(())
+    }
+}

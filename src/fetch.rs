@@ -1,0 +1,402 @@
+//! Fetching Menagerie's SO-101 into a git-ignored cache: pinned, verified, atomic, resumable.
+
+use std::fmt::Write as _;
+use std::fs;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// The Menagerie commit whose `robotstudio_so101` the pins below describe.
+pub const DEFAULT_REF: &str = "191a7ba5e6d5ca0af05303bf725a644bcceffb0c";
+/// The CDN mirror of GitHub that real users fetch from.
+pub const CDN_TEMPLATE: &str =
+    "https://cdn.jsdelivr.net/gh/google-deepmind/mujoco_menagerie@{ref}/robotstudio_so101/{path}";
+pub const MODEL_DIR: &str = "robotstudio_so101";
+pub const SCENE: &str = "scene_box.xml";
+
+/// A file of the model with its pinned size and sha256.
+#[derive(Clone, Copy, Debug)]
+pub struct Pin {
+    pub path: &'static str,
+    pub size: u64,
+    pub sha256: &'static str,
+}
+
+impl Pin {
+    fn is_xml(&self) -> bool {
+        self.path.ends_with(".xml")
+    }
+}
+
+// ANCHOR: fetch
+/// Every file the box scene needs. The XMLs define the robot, so a changed hash stops the
+/// run; meshes are checked by size first (a rate limiter's HTML page is a few hundred bytes).
+pub const FILES: [Pin; 20] = [
+    Pin {
+        path: "scene_box.xml",
+        size: 1592,
+        sha256: "4bfb2a286874e513a810bb4e018ad34fa5a3d197f5749fc1511894dcc0bf2912",
+    },
+    Pin {
+        path: "so101.xml",
+        size: 15985,
+        sha256: "d26b6186598fb08282a4d14056f524cd19ee6ded0902e6b15307786bccd4bea6",
+    },
+    Pin {
+        path: "assets/base_motor_holder_so101_v1.stl",
+        size: 1877084,
+        sha256: "8cd2f241037ea377af1191fffe0dd9d9006beea6dcc48543660ed41647072424",
+    },
+    Pin {
+        path: "assets/base_so101_v2.stl",
+        size: 471584,
+        sha256: "bb12b7026575e1f70ccc7240051f9d943553bf34e5128537de6cd86fae33924d",
+    },
+    Pin {
+        path: "assets/motor_holder_so101_base_v1.stl",
+        size: 1129384,
+        sha256: "31242ae6fb59d8b15c66617b88ad8e9bded62d57c35d11c0c43a70d2f4caa95b",
+    },
+    Pin {
+        path: "assets/motor_holder_so101_wrist_v1.stl",
+        size: 1052184,
+        sha256: "887f92e6013cb64ea3a1ab8675e92da1e0beacfd5e001f972523540545e08011",
+    },
+    Pin {
+        path: "assets/moving_jaw_so101_gripper_part0_v1.stl",
+        size: 50684,
+        sha256: "3a92e115d1934d4c45cff808c4eff2ea10361a137a7f89940033a1f8a821b88c",
+    },
+    Pin {
+        path: "assets/moving_jaw_so101_gripper_part1_v1.stl",
+        size: 342684,
+        sha256: "d10f6c671d26f62988ec95efee9370a0657b5833b3c5f8aad59fd69a87ef2aee",
+    },
+    Pin {
+        path: "assets/moving_jaw_so101_gripper_v1.stl",
+        size: 690384,
+        sha256: "e8a5dc040b98e27453a5b74f9087d1dbca14589cf9a17c4de7868d5ab98413cd",
+    },
+    Pin {
+        path: "assets/moving_jaw_so101_v1.stl",
+        size: 1413584,
+        sha256: "785a9dded2f474bc1d869e0d3dae398a3dcd9c0c345640040472210d2861fa9d",
+    },
+    Pin {
+        path: "assets/rotation_pitch_so101_v1.stl",
+        size: 883684,
+        sha256: "9be900cc2a2bf718102841ef82ef8d2873842427648092c8ed2ca1e2ef4ffa34",
+    },
+    Pin {
+        path: "assets/sts3215_03a_no_horn_v1.stl",
+        size: 865884,
+        sha256: "75ef3781b752e4065891aea855e34dc161a38a549549cd0970cedd07eae6f887",
+    },
+    Pin {
+        path: "assets/sts3215_03a_v1.stl",
+        size: 954084,
+        sha256: "a37c871fb502483ab96c256baf457d36f2e97afc9205313d9c5ab275ef941cd0",
+    },
+    Pin {
+        path: "assets/under_arm_so101_v1.stl",
+        size: 1975884,
+        sha256: "d01d1f2de365651dcad9d6669e94ff87ff7652b5bb2d10752a66a456a86dbc71",
+    },
+    Pin {
+        path: "assets/upper_arm_so101_v1.stl",
+        size: 1303484,
+        sha256: "475056e03a17e71919b82fd88ab9a0b898ab50164f2a7943652a6b2941bb2d4f",
+    },
+    Pin {
+        path: "assets/waveshare_mounting_plate_so101_v2.stl",
+        size: 62784,
+        sha256: "e197e24005a07d01bbc06a8c42311664eaeda415bf859f68fa247884d0f1a6e9",
+    },
+    Pin {
+        path: "assets/wrist_roll_follower_so101_camera_mount.stl",
+        size: 122884,
+        sha256: "58c457b33a26d9c9bb337aa351173e7123f84719a93f486541adef6eba57ae21",
+    },
+    Pin {
+        path: "assets/wrist_roll_follower_so101_gripper_part0_v1.stl",
+        size: 73784,
+        sha256: "370eb470a6ab48b08febcaeb5274d2bcc91246692532ce12c795fb82977def72",
+    },
+    Pin {
+        path: "assets/wrist_roll_follower_so101_v1.stl",
+        size: 1439884,
+        sha256: "4b17b410a12d64ec39554abc3e8054d8a97384b2dc4a8d95a5ecb2a93670f5f4",
+    },
+    Pin {
+        path: "assets/wrist_roll_pitch_so101_v2.stl",
+        size: 2699784,
+        sha256: "6c7ec5525b4d8b9e397a30ab4bb0037156a5d5f38a4adf2c7d943d6c56eda5ae",
+    },
+];
+
+/// Where the files come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    /// An URL template with `{ref}` and `{path}` (the CDN by default).
+    Template(String),
+    /// An HTTP(S) mirror laid out like the Menagerie: `BASE/robotstudio_so101/PATH`.
+    HttpMirror(String),
+    /// A local copy of the Menagerie (or of its `robotstudio_so101` folder).
+    Dir(PathBuf),
+}
+
+impl Source {
+    /// `--mirror` / `COURSE_CHECK_MIRROR`: an http(s) URL or a directory; none means the CDN.
+    pub fn from_mirror(mirror: Option<&str>) -> Result<Source> {
+        match mirror.map(str::trim).filter(|m| !m.is_empty()) {
+            None => Ok(Source::Template(CDN_TEMPLATE.to_string())),
+            Some(m) if m.starts_with("http://") || m.starts_with("https://") => {
+                Ok(Source::HttpMirror(m.trim_end_matches('/').to_string()))
+            }
+            Some(m) => {
+                let dir = PathBuf::from(m);
+                let model = if dir.join(MODEL_DIR).join(SCENE).is_file() {
+                    dir.join(MODEL_DIR)
+                } else if dir.join(SCENE).is_file() {
+                    dir
+                } else {
+                    bail!(
+                        "mirror {m} has neither {MODEL_DIR}/{SCENE} nor {SCENE}; point --mirror at a copy of the Menagerie"
+                    );
+                };
+                Ok(Source::Dir(model))
+            }
+        }
+    }
+
+    pub fn describe(&self, menagerie_ref: &str) -> String {
+        match self {
+            Source::Template(t) => t.replace("{ref}", menagerie_ref).replace("/{path}", ""),
+            Source::HttpMirror(base) => format!("{base}/{MODEL_DIR}"),
+            Source::Dir(dir) => dir.display().to_string(),
+        }
+    }
+
+    fn location(&self, menagerie_ref: &str, path: &str) -> String {
+        match self {
+            Source::Template(t) => t.replace("{ref}", menagerie_ref).replace("{path}", path),
+            Source::HttpMirror(base) => format!("{base}/{MODEL_DIR}/{path}"),
+            Source::Dir(dir) => dir.join(path).display().to_string(),
+        }
+    }
+
+    fn get(&self, menagerie_ref: &str, path: &str, retry: &Retry) -> Result<Vec<u8>> {
+        let loc = self.location(menagerie_ref, path);
+        match self {
+            Source::Dir(_) => fs::read(&loc).with_context(|| format!("cannot read {loc}")),
+            _ => http_get(&loc, retry),
+        }
+    }
+}
+
+/// What one fetch did, file by file.
+#[derive(Debug, Default, Serialize)]
+pub struct FetchReport {
+    pub model_dir: PathBuf,
+    pub scene: PathBuf,
+    /// Already in the cache with the right size and hash.
+    pub verified: Vec<String>,
+    /// Missing, now fetched.
+    pub fetched: Vec<String>,
+    /// In the cache but wrong (size or hash), now fetched again.
+    pub repaired: Vec<String>,
+}
+
+/// Makes `<cache>/<ref>/robotstudio_so101/` hold exactly the pinned files, fetching only
+/// what is missing or wrong, then writes `manifest.json` beside it.
+pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) -> Result<FetchReport> {
+    let root = cache.join(menagerie_ref);
+    let model_dir = root.join(MODEL_DIR);
+    fs::create_dir_all(model_dir.join("assets"))
+        .with_context(|| format!("cannot create the cache folder {}", model_dir.display()))?;
+    let mut report =
+        FetchReport { scene: model_dir.join(SCENE), model_dir: model_dir.clone(), ..Default::default() };
+    for pin in &FILES {
+        let dest = model_dir.join(pin.path);
+        let cached = match fs::read(&dest) {
+            Ok(bytes) => Some(check(pin, &bytes).is_ok()),
+            Err(_) => None,
+        };
+        match cached {
+            Some(true) => {
+                report.verified.push(pin.path.to_string());
+                continue;
+            }
+            Some(false) => report.repaired.push(pin.path.to_string()),
+            None => report.fetched.push(pin.path.to_string()),
+        }
+        let bytes = source.get(menagerie_ref, pin.path, retry)?;
+        if let Err(why) = check(pin, &bytes) {
+            bail!(
+                "{} from {} {why} (menagerie ref {menagerie_ref}){}",
+                pin.path,
+                source.location(menagerie_ref, pin.path),
+                if pin.is_xml() { "; the robot definition changed: stopping" } else { "" }
+            );
+        }
+        write_atomic(&dest, &bytes)?;
+    }
+    write_manifest(&root, source, menagerie_ref)?;
+    Ok(report)
+}
+// ANCHOR_END: fetch
+
+fn check(pin: &Pin, bytes: &[u8]) -> std::result::Result<(), String> {
+    if bytes.len() as u64 != pin.size {
+        return Err(format!("has {} bytes, expected {}", bytes.len(), pin.size));
+    }
+    let actual = sha256_hex(bytes);
+    if actual != pin.sha256 {
+        return Err(format!("has sha256 {actual}, expected {}", pin.sha256));
+    }
+    Ok(())
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    let mut out = String::with_capacity(64);
+    for b in digest {
+        let _ = write!(out, "{b:02x}");
+    }
+    out
+}
+
+/// Temp file in the same folder, then rename: a killed process never leaves a file at
+/// `dest` that a later run would trust.
+pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = dest.parent().context("destination has no parent folder")?;
+    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let name = dest.file_name().context("destination has no file name")?.to_string_lossy();
+    let tmp = dir.join(format!(".{name}.part-{}", std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, dest)
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", dest.display()));
+    }
+    Ok(())
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct Manifest {
+    pub menagerie_ref: String,
+    pub source: String,
+    pub files: Vec<ManifestEntry>,
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct ManifestEntry {
+    pub path: String,
+    pub size: u64,
+    pub sha256: String,
+}
+
+fn write_manifest(root: &Path, source: &Source, menagerie_ref: &str) -> Result<()> {
+    let manifest = Manifest {
+        menagerie_ref: menagerie_ref.to_string(),
+        source: source.describe(menagerie_ref),
+        files: FILES
+            .iter()
+            .map(|p| ManifestEntry {
+                path: format!("{MODEL_DIR}/{}", p.path),
+                size: p.size,
+                sha256: p.sha256.to_string(),
+            })
+            .collect(),
+    };
+    let mut json = serde_json::to_string_pretty(&manifest)?;
+    json.push('\n');
+    write_atomic(&root.join("manifest.json"), json.as_bytes())
+}
+
+/// Retry policy for transient HTTP failures (connection errors, 429, 5xx).
+#[derive(Clone, Debug)]
+pub struct Retry {
+    pub attempts: u32,
+    pub first_backoff: Duration,
+    pub timeout: Duration,
+}
+
+impl Default for Retry {
+    fn default() -> Self {
+        Retry { attempts: 4, first_backoff: Duration::from_millis(500), timeout: Duration::from_secs(60) }
+    }
+}
+
+fn http_get(url: &str, retry: &Retry) -> Result<Vec<u8>> {
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .timeout_global(Some(retry.timeout))
+        .http_status_as_error(false)
+        .build()
+        .into();
+    let mut backoff = retry.first_backoff;
+    let mut last = String::new();
+    for attempt in 1..=retry.attempts.max(1) {
+        match agent.get(url).call() {
+            Ok(mut resp) => {
+                let status = resp.status().as_u16();
+                if status == 200 {
+                    let mut body = Vec::new();
+                    match resp.body_mut().as_reader().read_to_end(&mut body) {
+                        Ok(_) => return Ok(body),
+                        Err(e) => last = format!("body cut off: {e}"),
+                    }
+                } else if status == 429 || status >= 500 {
+                    last = format!("HTTP {status}");
+                } else {
+                    bail!("GET {url} answered HTTP {status} (is --menagerie-ref right?)");
+                }
+            }
+            Err(e) => last = e.to_string(),
+        }
+        if attempt < retry.attempts {
+            std::thread::sleep(backoff);
+            backoff *= 2;
+        }
+    }
+    bail!(
+        "GET {url} failed {} times, last: {last}; offline? point --mirror at a local copy of the Menagerie",
+        retry.attempts
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pins_cover_the_18_meshes_and_two_xmls() {
+        assert_eq!(FILES.iter().filter(|p| p.path.ends_with(".stl")).count(), 18);
+        assert_eq!(FILES.iter().filter(|p| p.is_xml()).count(), 2);
+        assert!(FILES.iter().all(|p| p.sha256.len() == 64 && p.size > 1000));
+    }
+
+    #[test]
+    fn cdn_url_is_keyed_by_ref() {
+        let s = Source::from_mirror(None).unwrap();
+        assert_eq!(
+            s.location("abc", "assets/x.stl"),
+            "https://cdn.jsdelivr.net/gh/google-deepmind/mujoco_menagerie@abc/robotstudio_so101/assets/x.stl"
+        );
+    }
+
+    #[test]
+    fn check_names_sizes_then_hashes() {
+        let pin = Pin { path: "a.xml", size: 3, sha256: "00" };
+        assert!(check(&pin, b"ab").unwrap_err().contains("2 bytes, expected 3"));
+        assert!(check(&pin, b"abc").unwrap_err().contains("sha256 ba7816bf"));
+    }
+}

@@ -1,0 +1,27 @@
+//! course-check: proves a robotics course chapter is true. See ARCHITECTURE.md for the map.
+//!
+//! Data flows one way: fetch -> sim (env) -> record -> dataset on disk -> train -> eval
+//! (deploy) -> report, with `pipeline` running that loop once.
+
+pub mod config;
+pub mod dataset;
+pub mod eval;
+pub mod expert;
+pub mod fetch;
+pub mod pipeline;
+pub mod policy;
+pub mod record;
+pub mod report;
+pub mod rng;
+pub mod sim;
+pub mod train;
+
+use std::path::PathBuf;
+
+/// The project checkout: where `chapters/`, `checks/` and the default cache live.
+/// `COURSE_CHECK_ROOT` overrides the folder the binary was built from.
+pub fn project_root() -> PathBuf {
+    std::env::var_os("COURSE_CHECK_ROOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+}

@@ -1,0 +1,185 @@
+//! The `course-check` command: a thin layer of flags over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use course_check::config::{Break, LossSpace, RunConfig};
+use course_check::{fetch, pipeline, project_root, sim};
+
+#[derive(Parser)]
+#[command(name = "course-check", version, about = "Proves a robotics course chapter is true.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Fetch and verify the SO-101 model into the cache.
+    Fetch(ModelArgs),
+    /// Run the chapter's loop once: record, train, deploy, evaluate, report.
+    Run {
+        #[command(flatten)]
+        model: ModelArgs,
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Output folder for the dataset, the policy, metrics.json and rollouts.json.
+        #[arg(long, default_value = "out/run")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Args, Clone)]
+struct ModelArgs {
+    /// Cache folder for the model files (git-ignored).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+    /// A local copy of the Menagerie, or an http(s) mirror of it, instead of the CDN.
+    #[arg(long, env = "COURSE_CHECK_MIRROR")]
+    mirror: Option<String>,
+    /// Git ref of google-deepmind/mujoco_menagerie to fetch.
+    #[arg(long, default_value = fetch::DEFAULT_REF)]
+    menagerie_ref: String,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BreakArg {
+    ObsSwap,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LossArg {
+    Normalised,
+    Raw,
+}
+
+#[derive(Args, Clone)]
+struct ConfigArgs {
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Demonstrations to record.
+    #[arg(long, default_value_t = 64)]
+    demos: usize,
+    /// Control steps per episode (recorded and evaluated).
+    #[arg(long, default_value_t = 60)]
+    steps: usize,
+    #[arg(long, default_value_t = 300)]
+    epochs: usize,
+    #[arg(long, default_value_t = 256)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 256)]
+    hidden_dim: usize,
+    /// Held-out placements to evaluate on.
+    #[arg(long, default_value_t = 30)]
+    eval_episodes: usize,
+    /// Success: final tip-to-box distance below this, in metres.
+    #[arg(long, default_value_t = 0.08)]
+    success_tol: f64,
+    /// Space of the behaviour-cloning MSE.
+    #[arg(long, value_enum, default_value = "normalised")]
+    loss: LossArg,
+    /// Break the loop the way hardware does.
+    #[arg(long = "break", value_enum)]
+    break_: Option<BreakArg>,
+    /// libtorch threads for training (results repeat bit for bit at a fixed count).
+    #[arg(long, default_value_t = 1)]
+    torch_threads: usize,
+}
+
+impl ConfigArgs {
+    fn to_config(&self) -> RunConfig {
+        RunConfig {
+            seed: self.seed,
+            demos: self.demos,
+            steps: self.steps,
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            hidden_dim: self.hidden_dim,
+            eval_episodes: self.eval_episodes,
+            success_tol: self.success_tol,
+            loss: match self.loss {
+                LossArg::Normalised => LossSpace::Normalised,
+                LossArg::Raw => LossSpace::Raw,
+            },
+            break_: self.break_.map(|BreakArg::ObsSwap| Break::ObsSwap),
+            torch_threads: self.torch_threads,
+        }
+    }
+}
+
+impl ModelArgs {
+    fn fetch(&self) -> Result<fetch::FetchReport> {
+        let cache = self.cache.clone().unwrap_or_else(|| project_root().join("cache").join("menagerie"));
+        let source = fetch::Source::from_mirror(self.mirror.as_deref())?;
+        fetch::fetch(&cache, &source, &self.menagerie_ref, &fetch::Retry::default())
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli.command) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn dispatch(command: Command) -> Result<ExitCode> {
+    match command {
+        Command::Fetch(model) => {
+            let report = model.fetch()?;
+            let _ = sim::load_scene(&report.scene)?;
+            println!(
+                "{}: {} verified, {} fetched, {} repaired; MuJoCo compiles it (nu = 6, nq = 13)",
+                report.model_dir.display(),
+                report.verified.len(),
+                report.fetched.len(),
+                report.repaired.len()
+            );
+            for f in &report.repaired {
+                println!("  repaired {f} (was corrupt in the cache)");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Run { model, config, out } => {
+            let cfg = config.to_config();
+            cfg.validate()?;
+            let t = std::time::Instant::now();
+            let report = model.fetch()?;
+            let scene = sim::load_scene(&report.scene)?;
+            let fetch_s = t.elapsed().as_secs_f64();
+            let output = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |stage| {
+                eprintln!("[course-check] {stage:?}");
+            })?;
+            let m = &output.metrics;
+            println!(
+                "seed {}: clone {:.3}  no-op {:.3}  random {:.3}  (obs_swap clone {:.3}, expert {:.3})  final loss {:.3e}",
+                cfg.seed,
+                m.rates.clone,
+                m.rates.noop,
+                m.rates.random,
+                m.rates.obs_swap_clone,
+                m.rates.expert,
+                m.final_loss
+            );
+            let s = &m.seconds;
+            println!(
+                "seconds: fetch {fetch_s:.2}  record {:.2}  train {:.2}  eval {:.2}  total {:.2}; wrote {}",
+                s["record"],
+                s["train"],
+                s["eval"],
+                s["total"],
+                out.join("metrics.json").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

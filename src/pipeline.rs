@@ -1,0 +1,201 @@
+//! The whole loop in one call: record -> dataset on disk -> train -> deploy -> eval -> report.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use mujoco_rs::prelude::MjModel;
+
+use crate::config::{Break, FPS, REPO_ID, ROBOT_TYPE, RunConfig};
+use crate::dataset::{self, DatasetMeta, LoadedDataset};
+use crate::eval::{Controller, Evaluation, evaluate};
+use crate::expert;
+use crate::policy::Policy;
+use crate::record::{Expert, record};
+use crate::report::{Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
+use crate::sim::{JOINTS, OBS_NAMES};
+use crate::train::{TrainConfig, Trained, train};
+
+/// Where a run writes, under its `--out` folder.
+pub struct RunPaths {
+    pub out: PathBuf,
+    pub dataset: PathBuf,
+    pub policy: PathBuf,
+    pub metrics: PathBuf,
+    pub rollouts: PathBuf,
+}
+
+impl RunPaths {
+    pub fn new(out: &Path) -> RunPaths {
+        RunPaths {
+            out: out.to_path_buf(),
+            dataset: out.join("dataset"),
+            policy: out.join("bc_policy.safetensors"),
+            metrics: out.join("metrics.json"),
+            rollouts: out.join("rollouts.json"),
+        }
+    }
+}
+
+/// The stages a progress display can show.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    Record,
+    Train,
+    Eval,
+    Report,
+    Done,
+}
+
+pub struct RunOutput {
+    pub metrics: Metrics,
+    pub policy: Policy,
+    pub clone: Evaluation,
+    pub noop: Evaluation,
+    pub random: Evaluation,
+    pub expert: Evaluation,
+    pub obs_swap: Evaluation,
+}
+
+pub fn dataset_meta() -> DatasetMeta {
+    DatasetMeta {
+        repo_id: REPO_ID.to_string(),
+        robot_type: ROBOT_TYPE.to_string(),
+        fps: FPS,
+        state_names: OBS_NAMES.iter().map(|s| s.to_string()).collect(),
+        action_names: JOINTS.iter().map(|s| s.to_string()).collect(),
+        chunks_size: 1000,
+        data_files_size_in_mb: 100.0,
+    }
+}
+
+pub fn versions(menagerie_ref: &str) -> Versions {
+    // SAFETY: mj_versionString returns a pointer to a static NUL-terminated string.
+    let mujoco = unsafe { std::ffi::CStr::from_ptr(mujoco_rs::mujoco_c::mj_versionString()) }
+        .to_string_lossy()
+        .into_owned();
+    Versions {
+        course_check: env!("CARGO_PKG_VERSION").to_string(),
+        mujoco,
+        libtorch: env!("COURSE_CHECK_LIBTORCH_VERSION").to_string(),
+        menagerie_ref: menagerie_ref.to_string(),
+    }
+}
+
+/// Records with `expert` into a fresh dataset folder and reads it back from disk.
+pub fn record_dataset(
+    model: &Arc<MjModel>,
+    cfg: &RunConfig,
+    dir: &Path,
+    expert: &mut Expert,
+) -> Result<LoadedDataset> {
+    let episodes = record(model, cfg.seed, cfg.demos, cfg.steps, expert)?;
+    dataset::write_dataset(dir, &dataset_meta(), &episodes)?;
+    dataset::read_dataset(dir)
+}
+
+pub fn train_config(cfg: &RunConfig) -> TrainConfig {
+    TrainConfig {
+        seed: cfg.seed,
+        epochs: cfg.epochs,
+        batch_size: cfg.batch_size,
+        lr: cfg.lr,
+        hidden_dim: cfg.hidden_dim,
+        loss: cfg.loss,
+    }
+}
+
+/// One full run of the chapter's loop with the scripted expert.
+pub fn run(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &Path,
+    progress: &mut dyn FnMut(Stage),
+) -> Result<RunOutput> {
+    run_with_expert(cfg, model, menagerie_ref, out, &mut |x, y| Ok(expert::target(x, y)), progress)
+}
+
+/// The loop with any expert (ex3 passes the learner's).
+pub fn run_with_expert(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &Path,
+    expert: &mut Expert,
+    progress: &mut dyn FnMut(Stage),
+) -> Result<RunOutput> {
+    cfg.validate()?;
+    tch::set_num_threads(cfg.torch_threads as i32);
+    let paths = RunPaths::new(out);
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    let mut seconds = BTreeMap::new();
+    let total = Instant::now();
+
+    progress(Stage::Record);
+    let t = Instant::now();
+    let ds = record_dataset(model, cfg, &paths.dataset, expert)?;
+    seconds.insert("record".to_string(), t.elapsed().as_secs_f64());
+
+    progress(Stage::Train);
+    let t = Instant::now();
+    let Trained { policy, final_loss, frames, .. } = train(&ds, &train_config(cfg))?;
+    policy.save(&paths.policy)?;
+    seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
+
+    progress(Stage::Eval);
+    let t = Instant::now();
+    let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
+    let deployed_swapped = cfg.break_ == Some(Break::ObsSwap);
+    let clone =
+        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: deployed_swapped }, n, steps, tol)?;
+    let clean = if deployed_swapped {
+        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: false }, n, steps, tol)?
+    } else {
+        clone.clone()
+    };
+    let obs_swap = if deployed_swapped {
+        clone.clone()
+    } else {
+        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: true }, n, steps, tol)?
+    };
+    let noop = evaluate(model, &Controller::NoOp, n, steps, tol)?;
+    let random = evaluate(model, &Controller::Random { seed: cfg.seed }, n, steps, tol)?;
+    let expert_eval = evaluate(model, &Controller::Expert, n, steps, tol)?;
+    seconds.insert("eval".to_string(), t.elapsed().as_secs_f64());
+
+    progress(Stage::Report);
+    let t = Instant::now();
+    let finals = |e: &Evaluation| e.episodes.iter().map(|o| o.final_distance).collect::<Vec<_>>();
+    let mut final_distances = BTreeMap::new();
+    final_distances.insert("clone".to_string(), finals(&clone));
+    final_distances.insert("noop".to_string(), finals(&noop));
+    final_distances.insert("random".to_string(), finals(&random));
+    final_distances.insert("expert".to_string(), finals(&expert_eval));
+    final_distances.insert("obs_swap_clone".to_string(), finals(&obs_swap));
+    write_rollouts(&paths.rollouts, tol, &clean, &obs_swap)?;
+    seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
+    seconds.insert("total".to_string(), total.elapsed().as_secs_f64());
+    let metrics = Metrics {
+        config: cfg.clone(),
+        rates: Rates {
+            clone: clone.rate,
+            noop: noop.rate,
+            random: random.rate,
+            expert: expert_eval.rate,
+            obs_swap_clone: obs_swap.rate,
+        },
+        final_distances,
+        final_loss,
+        final_loss_bits: loss_bits(final_loss),
+        frames,
+        seconds,
+        versions: versions(menagerie_ref),
+    };
+    write_json(&paths.metrics, &metrics)?;
+    progress(Stage::Done);
+    Ok(RunOutput { metrics, policy, clone, noop, random, expert: expert_eval, obs_swap })
+}
