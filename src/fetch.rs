@@ -250,6 +250,24 @@ pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) 
 }
 // ANCHOR_END: fetch
 
+/// Where the model is cached by default: `<project>/cache/menagerie`, git-ignored.
+pub fn default_cache() -> PathBuf {
+    crate::project_root().join("cache").join("menagerie")
+}
+
+/// Fetch (or verify) the model, then prove it compiles: what every command starts with.
+pub fn fetch_and_load(
+    cache: Option<&Path>,
+    mirror: Option<&str>,
+    menagerie_ref: &str,
+) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
+    let cache = cache.map(Path::to_path_buf).unwrap_or_else(default_cache);
+    let source = Source::from_mirror(mirror)?;
+    let report = fetch(&cache, &source, menagerie_ref, &Retry::default())?;
+    let model = crate::sim::load_scene(&report.scene)?;
+    Ok((model, report))
+}
+
 fn check(pin: &Pin, bytes: &[u8]) -> std::result::Result<(), String> {
     if bytes.len() as u64 != pin.size {
         return Err(format!("has {} bytes, expected {}", bytes.len(), pin.size));

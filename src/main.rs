@@ -7,7 +7,10 @@ use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use course_check::config::{Break, LossSpace, RunConfig};
-use course_check::{fetch, pipeline, project_root, sim};
+use std::sync::Arc;
+
+use course_check::{fetch, pipeline};
+use mujoco_rs::prelude::MjModel;
 
 #[derive(Parser)]
 #[command(name = "course-check", version, about = "Proves a robotics course chapter is true.")]
@@ -114,10 +117,8 @@ impl ConfigArgs {
 }
 
 impl ModelArgs {
-    fn fetch(&self) -> Result<fetch::FetchReport> {
-        let cache = self.cache.clone().unwrap_or_else(|| project_root().join("cache").join("menagerie"));
-        let source = fetch::Source::from_mirror(self.mirror.as_deref())?;
-        fetch::fetch(&cache, &source, &self.menagerie_ref, &fetch::Retry::default())
+    fn load(&self) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
+        fetch::fetch_and_load(self.cache.as_deref(), self.mirror.as_deref(), &self.menagerie_ref)
     }
 }
 
@@ -135,8 +136,7 @@ fn main() -> ExitCode {
 fn dispatch(command: Command) -> Result<ExitCode> {
     match command {
         Command::Fetch(model) => {
-            let report = model.fetch()?;
-            let _ = sim::load_scene(&report.scene)?;
+            let (_, report) = model.load()?;
             println!(
                 "{}: {} verified, {} fetched, {} repaired; MuJoCo compiles it (nu = 6, nq = 13)",
                 report.model_dir.display(),
@@ -153,8 +153,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             let cfg = config.to_config();
             cfg.validate()?;
             let t = std::time::Instant::now();
-            let report = model.fetch()?;
-            let scene = sim::load_scene(&report.scene)?;
+            let (scene, _) = model.load()?;
             let fetch_s = t.elapsed().as_secs_f64();
             let output = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |stage| {
                 eprintln!("[course-check] {stage:?}");
