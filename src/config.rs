@@ -32,7 +32,8 @@ pub struct RunConfig {
     pub loss: LossSpace,
     #[serde(rename = "break")]
     pub break_: Option<Break>,
-    /// libtorch intra-op threads; results are bitwise repeatable for a fixed count.
+    /// libtorch intra-op threads. Training's float sums depend on the count, so it is part of
+    /// the config; 1 by default, because OpenMP's spinning threads crawl on a busy machine.
     pub torch_threads: usize,
 }
 

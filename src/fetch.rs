@@ -32,7 +32,6 @@ impl Pin {
     }
 }
 
-// ANCHOR: fetch
 /// Every file the box scene needs. The XMLs define the robot, so a changed hash stops the
 /// run; meshes are checked by size first (a rate limiter's HTML page is a few hundred bytes).
 pub const FILES: [Pin; 20] = [
@@ -211,6 +210,7 @@ pub struct FetchReport {
     pub repaired: Vec<String>,
 }
 
+// ANCHOR: fetch
 /// Makes `<cache>/<ref>/robotstudio_so101/` hold exactly the pinned files, fetching only
 /// what is missing or wrong, then writes `manifest.json` beside it.
 pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) -> Result<FetchReport> {

@@ -3,18 +3,25 @@
 //! Data flows one way: fetch -> sim (env) -> record -> dataset on disk -> train -> eval
 //! (deploy) -> report, with `pipeline` running that loop once.
 
+pub mod bench;
+pub mod chapter;
+pub mod claims;
 pub mod config;
 pub mod dataset;
 pub mod eval;
 pub mod expert;
 pub mod fetch;
+pub mod page;
 pub mod pipeline;
 pub mod policy;
 pub mod record;
+pub mod regions;
 pub mod report;
 pub mod rng;
 pub mod sim;
 pub mod train;
+pub mod verify;
+pub mod wallclock;
 
 use std::path::PathBuf;
 

@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
-use course_check::{fetch, pipeline};
+use course_check::{chapter, fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
 
 #[derive(Parser)]
@@ -33,6 +33,58 @@ enum Command {
         #[arg(long, default_value = "out/run")]
         out: PathBuf,
     },
+    /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
+    #[command(name = "ch5.8")]
+    Ch58(Ch58Args),
+    /// Check the code regions the chapter shows against their fingerprints.
+    Regions {
+        /// Regenerate the lock file from the sources.
+        #[arg(long)]
+        write: bool,
+    },
+    /// Measure one default run per stage next to the hardware's floors.
+    Bench {
+        #[command(flatten)]
+        model: ModelArgs,
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+    },
+    /// Render the chapter page to one self-contained HTML file.
+    Page {
+        /// The chapter (only ch5.8 exists).
+        chapter: String,
+        /// Folder to write the page into.
+        #[arg(long, default_value = "site")]
+        out: PathBuf,
+        /// The folder `course-check ch5.8 --out` wrote (report.json, seed-N/rollouts.json).
+        #[arg(long, default_value = "out/ch5.8")]
+        report: PathBuf,
+    },
+}
+
+#[derive(Args)]
+struct Ch58Args {
+    #[command(flatten)]
+    model: ModelArgs,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Seeds to verify the claims on, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    seeds: Vec<u64>,
+    /// Hardware tier for wallclock.csv (default: detected).
+    #[arg(long)]
+    tier: Option<String>,
+    #[arg(long, default_value = "out/ch5.8")]
+    out: PathBuf,
+    /// Runs in parallel (default: one per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// After the check, write this tier's row of chapters/ch5.8_real_loop/wallclock.csv.
+    #[arg(long)]
+    record_wallclock: bool,
+    /// Another claims registry (for testing the checker itself).
+    #[arg(long, hide = true)]
+    registry: Option<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -89,7 +141,7 @@ struct ConfigArgs {
     /// Break the loop the way hardware does.
     #[arg(long = "break", value_enum)]
     break_: Option<BreakArg>,
-    /// libtorch threads for training (results repeat bit for bit at a fixed count).
+    /// libtorch threads for training. Results repeat bit for bit at a fixed count.
     #[arg(long, default_value_t = 1)]
     torch_threads: usize,
 }
@@ -149,6 +201,14 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Ch58(args) => ch58(args),
+        Command::Bench { model, out } => {
+            let (scene, _) = model.load()?;
+            print!("{}", course_check::bench::bench(&scene, &model.menagerie_ref, &out)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Regions { write } => regions(write),
+        Command::Page { chapter, out, report } => page(&chapter, &out, &report),
         Command::Run { model, config, out } => {
             let cfg = config.to_config();
             cfg.validate()?;
@@ -181,4 +241,69 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn ch58(args: Ch58Args) -> Result<ExitCode> {
+    let jobs = args.jobs.unwrap_or_else(wallclock::cores).max(1);
+    let base = RunConfig { seed: 0, ..args.config.to_config() };
+    base.validate()?;
+    let (detected, tier) = match &args.tier {
+        Some(t) => (false, t.clone()),
+        None => (true, wallclock::detect_tier()),
+    };
+    eprintln!(
+        "chapter 5.8: seeds {:?}, {jobs} jobs, tier {tier}{}",
+        args.seeds,
+        if detected { " (detected; set with --tier)" } else { "" }
+    );
+    let (model, _) = args.model.load()?;
+    let opts = verify::VerifyOptions {
+        seeds: args.seeds.clone(),
+        jobs,
+        base: base.clone(),
+        out: args.out.clone(),
+        registry: args.registry.clone().unwrap_or_else(chapter::registry_path),
+        tier: tier.clone(),
+        menagerie_ref: args.model.menagerie_ref.clone(),
+        progress: true,
+    };
+    let report = verify::verify(&model, &opts)?;
+    print!("{}", chapter::table(&report));
+    println!("wrote {}", args.out.join("report.json").display());
+    if args.record_wallclock {
+        let row = chapter::wallclock_row(&report)?;
+        let path = chapter::wallclock_path();
+        let secs = row.wall_seconds;
+        wallclock::record(&path, row)?;
+        println!("recorded {tier}: {secs:.2} s for one default run in {}", path.display());
+    }
+    if report.passed {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        for line in chapter::failures(&report) {
+            eprintln!("{line}");
+        }
+        Ok(ExitCode::from(1))
+    }
+}
+
+fn regions(write: bool) -> Result<ExitCode> {
+    let outcome = chapter::check_regions(write)?;
+    for line in &outcome.lines {
+        println!("{line}");
+    }
+    if outcome.ok {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        for p in &outcome.problems {
+            eprintln!("error: {p}");
+        }
+        Ok(ExitCode::from(1))
+    }
+}
+
+fn page(chapter_name: &str, out: &std::path::Path, report: &std::path::Path) -> Result<ExitCode> {
+    let path = chapter::render_page(chapter_name, out, report)?;
+    println!("wrote {}", path.display());
+    Ok(ExitCode::SUCCESS)
 }

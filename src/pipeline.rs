@@ -13,7 +13,7 @@ use crate::dataset::{self, DatasetMeta, LoadedDataset};
 use crate::eval::{Controller, Evaluation, evaluate};
 use crate::expert;
 use crate::policy::Policy;
-use crate::record::{Expert, record};
+use crate::record::{Expert, record_parallel};
 use crate::report::{Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
 use crate::sim::{JOINTS, OBS_NAMES};
 use crate::train::{TrainConfig, Trained, train};
@@ -91,7 +91,7 @@ pub fn record_dataset(
     dir: &Path,
     expert: &mut Expert,
 ) -> Result<LoadedDataset> {
-    let episodes = record(model, cfg.seed, cfg.demos, cfg.steps, expert)?;
+    let episodes = record_parallel(model, cfg.seed, cfg.demos, cfg.steps, expert, crate::wallclock::cores())?;
     dataset::write_dataset(dir, &dataset_meta(), &episodes)?;
     dataset::read_dataset(dir)
 }

@@ -13,6 +13,58 @@ use crate::sim::{ACT_DIM, Action, ReachEnv};
 /// Fallible, because a learner's expert (ex3) runs in another process.
 pub type Expert<'a> = dyn FnMut(f64, f64) -> Result<Action> + 'a;
 
+/// Where each demo's box starts: the expert is asked once per demo, before any physics.
+pub fn demo_boxes(model: &Arc<MjModel>, seed: u64, demos: usize) -> Result<Vec<(f64, f64)>> {
+    let mut env = ReachEnv::new(model.clone())?;
+    Ok((0..demos as u64)
+        .map(|i| {
+            let obs = env.reset(seed + i);
+            (obs[6] as f64, obs[7] as f64)
+        })
+        .collect())
+}
+
+/// [`record`] with the demos split over `threads` threads. Each demo is its own env, so
+/// the episodes (and so the dataset bytes) do not depend on the thread count.
+pub fn record_parallel(
+    model: &Arc<MjModel>,
+    seed: u64,
+    demos: usize,
+    steps: usize,
+    expert: &mut Expert,
+    threads: usize,
+) -> Result<Vec<Episode>> {
+    let targets = demo_boxes(model, seed, demos)?
+        .into_iter()
+        .map(|(x, y)| expert(x, y))
+        .collect::<Result<Vec<Action>>>()?;
+    let chunk = demos.div_ceil(threads.max(1)).max(1);
+    let parts: Vec<Result<Vec<Episode>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = targets
+            .chunks(chunk)
+            .enumerate()
+            .map(|(k, part)| {
+                let first = seed + (k * chunk) as u64;
+                scope.spawn(move || {
+                    let mut it = part.iter();
+                    record(model, first, part.len(), steps, &mut |_, _| {
+                        it.next().copied().ok_or_else(|| anyhow::anyhow!("more demos than targets"))
+                    })
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a recording thread panicked"))))
+            .collect()
+    });
+    let mut episodes = Vec::with_capacity(demos);
+    for p in parts {
+        episodes.extend(p?);
+    }
+    Ok(episodes)
+}
+
 // ANCHOR: record
 /// Demo i resets with env seed `seed + i` and runs `steps` control steps. Each frame stores
 /// the observation the action was chosen from (before the step), then the action.

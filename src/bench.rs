@@ -1,0 +1,120 @@
+//! `course-check bench`: measured seconds per stage next to their floors (what the hardware
+//! could do at best), so a slow stage says whether it is compute or overhead.
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use mujoco_rs::prelude::*;
+
+use crate::config::RunConfig;
+use crate::pipeline;
+use crate::sim::{HOME, PHYSICS_STEPS_PER_ACTION, ReachEnv};
+
+/// Seconds per `mj_step` on the box scene, measured over `steps` steps of a held pose.
+pub fn seconds_per_mj_step(model: &Arc<MjModel>, steps: usize) -> Result<f64> {
+    let mut env = ReachEnv::new(model.clone())?;
+    env.reset(0);
+    let per_call = steps / PHYSICS_STEPS_PER_ACTION;
+    let t = Instant::now();
+    for _ in 0..per_call {
+        env.step(&HOME);
+    }
+    Ok(t.elapsed().as_secs_f64() / (per_call * PHYSICS_STEPS_PER_ACTION) as f64)
+}
+
+/// f32 GEMM throughput of libtorch here, in FLOP/s, with `threads` threads.
+pub fn gemm_flops(threads: usize, n: i64, reps: usize) -> f64 {
+    tch::set_num_threads(threads as i32);
+    let a = tch::Tensor::ones([n, n], (tch::Kind::Float, tch::Device::Cpu));
+    let b = tch::Tensor::ones([n, n], (tch::Kind::Float, tch::Device::Cpu));
+    let _ = a.matmul(&b); // warm up
+    let t = Instant::now();
+    for _ in 0..reps {
+        let _ = a.matmul(&b);
+    }
+    (2 * n * n * n) as f64 * reps as f64 / t.elapsed().as_secs_f64()
+}
+
+/// FLOPs of training: forward + backward (about twice the forward) per sample and epoch.
+pub fn training_flops(cfg: &RunConfig, frames: usize) -> f64 {
+    let h = cfg.hidden_dim as f64;
+    let forward = 2.0 * (9.0 * h + h * h + h * 6.0);
+    3.0 * forward * frames as f64 * cfg.epochs as f64
+}
+
+/// Physics steps one run does: recording, plus five evaluations (clone, obs_swap, no-op,
+/// random, expert).
+pub fn physics_steps(cfg: &RunConfig) -> usize {
+    (cfg.demos + 5 * cfg.eval_episodes) * cfg.steps * PHYSICS_STEPS_PER_ACTION
+}
+
+pub fn bench(model: &Arc<MjModel>, menagerie_ref: &str, out: &std::path::Path) -> Result<String> {
+    let cfg = RunConfig::default();
+    let mj = seconds_per_mj_step(model, 20_000)?;
+    let peak_all = gemm_flops(crate::wallclock::cores(), 1024, 20);
+    let peak_one = gemm_flops(1, 1024, 10);
+    let t = Instant::now();
+    let run = pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?;
+    let wall = t.elapsed().as_secs_f64();
+    let s = &run.metrics.seconds;
+    let steps = physics_steps(&cfg);
+    let flops = training_flops(&cfg, run.metrics.frames);
+    let mut o = String::new();
+    let _ =
+        writeln!(o, "measured on {} ({} cores)", crate::wallclock::cpu_model(), crate::wallclock::cores());
+    let _ = writeln!(
+        o,
+        "  mj_step: {:.2} us; f32 GEMM peak: {:.0} GFLOP/s on all cores, {:.0} on one",
+        mj * 1e6,
+        peak_all / 1e9,
+        peak_one / 1e9
+    );
+    let _ = writeln!(o, "run --seed 0 (default settings, torch threads {}):", cfg.torch_threads);
+    let _ = writeln!(o, "  {:<8} {:>8} {:>10}  floor", "stage", "seconds", "floor");
+    let rec_floor = (cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
+    let eval_floor = (5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
+    let train_floor = flops / peak_one;
+    let _ = writeln!(
+        o,
+        "  {:<8} {:>8.2} {:>10.2}  {} physics steps x {:.2} us",
+        "record",
+        s["record"],
+        rec_floor,
+        cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION,
+        mj * 1e6
+    );
+    let _ = writeln!(
+        o,
+        "  {:<8} {:>8.2} {:>10.2}  {:.2e} FLOPs / one-core GEMM peak ({:.2} s on all cores)",
+        "train",
+        s["train"],
+        train_floor,
+        flops,
+        flops / peak_all
+    );
+    let _ = writeln!(
+        o,
+        "  {:<8} {:>8.2} {:>10.2}  {} physics steps x {:.2} us",
+        "eval",
+        s["eval"],
+        eval_floor,
+        5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION,
+        mj * 1e6
+    );
+    let _ = writeln!(o, "  {:<8} {:>8.2}", "report", s["report"]);
+    let _ = writeln!(
+        o,
+        "  {:<8} {:>8.2} {:>10.2}  (wall {wall:.2} s; {steps} physics steps in all)",
+        "total",
+        s["total"],
+        rec_floor + train_floor + eval_floor
+    );
+    let _ = writeln!(
+        o,
+        "  rates: clone {:.3}, no-op {:.3}, random {:.3}; final loss {:.3e}",
+        run.metrics.rates.clone, run.metrics.rates.noop, run.metrics.rates.random, run.metrics.final_loss
+    );
+    Ok(o)
+}

@@ -1,0 +1,69 @@
+//! Shared by the integration tests: where the offline model copy is, and a loopback server.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::thread;
+
+/// The local copy of the Menagerie that tests fetch from (the machine is offline).
+pub fn mirror() -> PathBuf {
+    std::env::var_os("COURSE_CHECK_MIRROR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/menagerie"))
+}
+
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_course-check"))
+}
+
+/// A tiny HTTP/1.1 file server on 127.0.0.1 serving `root`. The first `fail_first` requests
+/// get a 503, to exercise retries. It stops after `max_requests` requests.
+pub struct Server {
+    pub url: String,
+    pub requests: Arc<AtomicUsize>,
+}
+
+pub fn serve(root: PathBuf, fail_first: usize, max_requests: usize) -> Server {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("bind loopback");
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    let requests = Arc::new(AtomicUsize::new(0));
+    let counter = requests.clone();
+    thread::spawn(move || {
+        for stream in listener.incoming().take(max_requests) {
+            let Ok(mut stream) = stream else { continue };
+            let n = counter.fetch_add(1, Ordering::SeqCst);
+            let mut line = String::new();
+            let mut reader = BufReader::new(stream.try_clone().unwrap());
+            if reader.read_line(&mut line).is_err() {
+                continue;
+            }
+            // Drain the headers.
+            loop {
+                let mut h = String::new();
+                if reader.read_line(&mut h).unwrap_or(0) == 0 || h == "\r\n" {
+                    break;
+                }
+            }
+            let path = line.split_whitespace().nth(1).unwrap_or("/").trim_start_matches('/').to_string();
+            let file = root.join(&path);
+            let (status, body) = if n < fail_first {
+                ("503 Service Unavailable", b"busy".to_vec())
+            } else if path.contains("..") {
+                ("403 Forbidden", Vec::new())
+            } else {
+                match std::fs::read(&file) {
+                    Ok(b) => ("200 OK", b),
+                    Err(_) => ("404 Not Found", b"<html>not found</html>".to_vec()),
+                }
+            };
+            let head =
+                format!("HTTP/1.1 {status}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n", body.len());
+            let _ = stream.write_all(head.as_bytes());
+            let _ = stream.write_all(&body);
+        }
+    });
+    Server { url, requests }
+}

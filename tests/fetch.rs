@@ -1,0 +1,140 @@
+//! Fetching the model: from a directory, over loopback HTTP, repairing a corrupt cache, and
+//! stopping on a changed robot definition.
+
+mod common;
+
+use std::fs;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use course_check::fetch::{self, FILES, Retry, Source};
+
+fn quick_retry() -> Retry {
+    Retry { attempts: 3, first_backoff: Duration::from_millis(10), timeout: Duration::from_secs(20) }
+}
+
+#[test]
+fn fetches_from_a_directory_then_verifies_without_refetching() {
+    let cache = tempfile::tempdir().unwrap();
+    let source = Source::from_mirror(Some(common::mirror().to_str().unwrap())).unwrap();
+    let first = fetch::fetch(cache.path(), &source, "testref", &quick_retry()).unwrap();
+    assert_eq!(first.fetched.len(), 20);
+    assert!(first.verified.is_empty());
+    let second = fetch::fetch(cache.path(), &source, "testref", &quick_retry()).unwrap();
+    assert_eq!(second.verified.len(), 20);
+    assert!(second.fetched.is_empty() && second.repaired.is_empty());
+
+    // MuJoCo compiles what was fetched: the final proof.
+    let model = course_check::sim::load_scene(&second.scene).unwrap();
+    assert_eq!((model.ffi().nu, model.ffi().nq), (6, 13));
+
+    let manifest: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(cache.path().join("testref/manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["menagerie_ref"], "testref");
+    assert_eq!(manifest["files"].as_array().unwrap().len(), 20);
+    assert_eq!(manifest["files"][1]["sha256"], FILES[1].sha256);
+}
+
+#[test]
+fn fetches_over_loopback_http_with_retries() {
+    // The first two requests get a 503; the retry with backoff must ride over them.
+    let server = common::serve(common::mirror(), 2, 100);
+    let cache = tempfile::tempdir().unwrap();
+    let source = Source::from_mirror(Some(&server.url)).unwrap();
+    assert!(matches!(source, Source::HttpMirror(_)));
+    let report = fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap();
+    assert_eq!(report.fetched.len(), 20);
+    assert_eq!(server.requests.load(Ordering::SeqCst), 22);
+    let bytes = fs::read(report.model_dir.join("so101.xml")).unwrap();
+    assert_eq!(fetch::sha256_hex(&bytes), FILES[1].sha256);
+}
+
+#[test]
+fn a_template_url_keyed_by_ref_is_what_the_cdn_path_uses() {
+    // The CDN path: the same code with a {ref}/{path} template, pointed at loopback.
+    let root = tempfile::tempdir().unwrap();
+    let served = root.path().join("gh/mujoco_menagerie@myref/robotstudio_so101");
+    copy_dir(&common::mirror().join("robotstudio_so101"), &served);
+    let server = common::serve(root.path().to_path_buf(), 0, 100);
+    let template = format!("{}/gh/mujoco_menagerie@{{ref}}/robotstudio_so101/{{path}}", server.url);
+    let cache = tempfile::tempdir().unwrap();
+    let report = fetch::fetch(cache.path(), &Source::Template(template), "myref", &quick_retry()).unwrap();
+    assert_eq!(report.fetched.len(), 20);
+}
+
+#[test]
+fn a_corrupt_cached_mesh_is_detected_and_fetched_again() {
+    let cache = tempfile::tempdir().unwrap();
+    let source = Source::from_mirror(Some(common::mirror().to_str().unwrap())).unwrap();
+    let report = fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap();
+    let mesh = report.model_dir.join("assets/base_so101_v2.stl");
+    // Same size, one flipped byte: only the hash can tell.
+    let mut bytes = fs::read(&mesh).unwrap();
+    bytes[100] ^= 0xff;
+    fs::write(&mesh, &bytes).unwrap();
+    // And one replaced by an HTML error page, as a rate limiter would leave it.
+    fs::write(report.model_dir.join("assets/sts3215_03a_v1.stl"), "<html>429</html>").unwrap();
+    let again = fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap();
+    assert_eq!(again.repaired, vec!["assets/base_so101_v2.stl", "assets/sts3215_03a_v1.stl"]);
+    assert_eq!(fetch::sha256_hex(&fs::read(&mesh).unwrap()), FILES[3].sha256);
+}
+
+#[test]
+fn a_changed_xml_stops_the_run_naming_file_hashes_and_ref() {
+    let mirror = tempfile::tempdir().unwrap();
+    copy_dir(&common::mirror().join("robotstudio_so101"), &mirror.path().join("robotstudio_so101"));
+    let xml = mirror.path().join("robotstudio_so101/so101.xml");
+    let text = fs::read_to_string(&xml).unwrap().replace("998.22", "998.23");
+    fs::write(&xml, text).unwrap();
+
+    let cache = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(common::bin())
+        .args(["fetch", "--menagerie-ref", "someref", "--cache"])
+        .arg(cache.path())
+        .arg("--mirror")
+        .arg(mirror.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    assert!(err.contains("so101.xml"), "{err}");
+    assert!(err.contains(FILES[1].sha256), "{err}");
+    assert!(err.contains("someref"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // Nothing untrusted was left in the cache.
+    assert!(!cache.path().join("someref/robotstudio_so101/so101.xml").exists());
+}
+
+#[test]
+fn an_unreachable_source_is_a_one_line_error_not_a_hang() {
+    let cache = tempfile::tempdir().unwrap();
+    // A port nobody listens on: connection refused, retried, then a clear message.
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", dead.local_addr().unwrap());
+    drop(dead);
+    let err = fetch::fetch(cache.path(), &Source::HttpMirror(url), "r", &quick_retry()).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("failed 3 times") && msg.contains("--mirror"), "{msg}");
+}
+
+#[test]
+fn a_mirror_without_the_model_is_named() {
+    let empty = tempfile::tempdir().unwrap();
+    let err = Source::from_mirror(Some(empty.path().to_str().unwrap())).unwrap_err();
+    assert!(err.to_string().contains("scene_box.xml"), "{err}");
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    fs::create_dir_all(to).unwrap();
+    for entry in fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let dest = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &dest);
+        } else {
+            fs::copy(entry.path(), &dest).unwrap();
+        }
+    }
+}

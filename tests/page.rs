@@ -1,0 +1,519 @@
+//! The rendered page: structure (snapshot), errors, honesty of verdicts, self-containment.
+
+mod pagekit;
+
+use std::collections::BTreeSet;
+
+use pagekit::*;
+use serde_json::{Value, json};
+
+/// Digits out, so the snapshot holds structure, not run-dependent numbers.
+fn redact_numbers(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_digit() { '#' } else { c }).collect()
+}
+
+/// The text of each th/td of a table row.
+fn cells(html: &str, row: &El) -> Vec<String> {
+    let inner = inner_html(html, row);
+    elements(inner)
+        .iter()
+        .filter(|e| e.name == "th" || e.name == "td")
+        .map(|e| squash(&text_of(inner_html(inner, e))))
+        .collect()
+}
+
+/// What a learner would see as the page's skeleton, read back from the HTML.
+fn structure(html: &str) -> Value {
+    let els = elements(html);
+    let title = els.iter().find(|e| e.name == "title").map(|e| text_of(inner_html(html, e)));
+    let headings: Vec<String> = els
+        .iter()
+        .filter(|e| matches!(e.name.as_str(), "h1" | "h2" | "h3"))
+        .map(|e| {
+            format!("{} #{} {}", e.name, e.attr("id").unwrap_or(""), squash(&text_of(inner_html(html, e))))
+        })
+        .collect();
+    let toc: Vec<String> = by_id(&els, "toc")
+        .map(|nav| {
+            elements(inner_html(html, nav))
+                .iter()
+                .filter_map(|e| e.attr("href").map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default();
+    let code_panels: Vec<Value> = els
+        .iter()
+        .filter(|e| e.has_class("code-panel"))
+        .map(|e| json!({"region": e.attr("data-region"), "lines": e.attr("data-lines"), "sha256": e.attr("data-sha256")}))
+        .collect();
+    let claims: Vec<Value> = els
+        .iter()
+        .filter(|e| e.has_class("claim"))
+        .map(|e| {
+            let inner = inner_html(html, e);
+            let badge = elements(inner)
+                .into_iter()
+                .find(|b| b.has_class("badge"))
+                .map(|b| text_of(inner_html(inner, &b)));
+            json!({"id": e.attr("data-claim"), "verdict": e.attr("data-verdict"), "badge": badge})
+        })
+        .collect();
+    let figures: Vec<&str> = els
+        .iter()
+        .filter(|e| e.name == "figure" && e.has_class("figure"))
+        .filter_map(|e| e.attr("id"))
+        .collect();
+    let wallclock: Vec<Value> = els
+        .iter()
+        .filter(|e| e.name == "tr" && e.attr("data-tier").is_some())
+        .map(|e| {
+            json!({"tier": e.attr("data-tier"), "measured": e.attr("data-measured"),
+                   // The tier's name stays; the measurement is run-dependent.
+                   "cells": cells(html, e).iter().enumerate()
+                       .map(|(i, c)| if i == 0 { c.clone() } else { redact_numbers(c) })
+                       .collect::<Vec<_>>()})
+        })
+        .collect();
+    let colophon_regions: Vec<Value> = els
+        .iter()
+        .filter(|e| e.attr("data-colophon-region").is_some())
+        .map(|e| json!({"region": e.attr("data-colophon-region"), "cells": cells(html, e)}))
+        .collect();
+    let colophon_claims: Vec<Value> = els
+        .iter()
+        .filter(|e| e.attr("data-colophon-claim").is_some())
+        .map(|e| {
+            json!({"id": e.attr("data-colophon-claim"), "verdict": e.attr("data-verdict"),
+                        "cells": cells(html, e)})
+        })
+        .collect();
+    let ids: Vec<&str> = [
+        "poster",
+        "rates",
+        "replay",
+        "replay-interactive",
+        "replay-toggle-clone",
+        "replay-toggle-broken",
+        "replay-scrubber",
+        "replay-readout",
+        "replay-tip",
+        "replay-path",
+        "replay-data",
+        "run-status",
+    ]
+    .into_iter()
+    .filter(|id| by_id(&els, id).is_some())
+    .collect();
+    json!({
+        "title": title,
+        "headings": headings,
+        "toc": toc,
+        "code_panels": code_panels,
+        "claims": claims,
+        "figures": figures,
+        "wallclock": wallclock,
+        "colophon_regions": colophon_regions,
+        "colophon_claims": colophon_claims,
+        "ids_present": ids,
+    })
+}
+
+#[test]
+fn page_structure() {
+    let html = render_fixture();
+    // Kept for eyeballing: target/tmp/page/ch5.8.html.
+    let out = write_page(&std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("page"), &html);
+    println!("rendered page: {}", out.display());
+    insta::with_settings!({ snapshot_path => "../golden", prepend_module_to_snapshot => true }, {
+        insta::assert_json_snapshot!("page_structure", structure(&html));
+    });
+}
+
+#[test]
+fn rendering_is_deterministic() {
+    assert_eq!(render_fixture(), render_fixture());
+}
+
+#[test]
+fn code_panels_hold_the_exact_region_bytes() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let regions = fixture_regions();
+    let mut shown = 0;
+    for panel in els.iter().filter(|e| e.has_class("code-panel")) {
+        let name = panel.attr("data-region").unwrap();
+        let region = regions.iter().find(|r| r.name == name).unwrap();
+        let inner = inner_html(&html, panel);
+        let code = elements(inner).into_iter().find(|e| e.name == "code").unwrap();
+        assert_eq!(text_of(inner_html(inner, &code)), region.text, "panel {name}");
+        assert_eq!(panel.attr("data-sha256"), Some(region.sha256.as_str()));
+        assert_eq!(panel.attr("data-lines"), Some(region.location().as_str()));
+        shown += 1;
+    }
+    assert_eq!(shown, 8);
+    // The unused fixture region is in the sources but not on the page.
+    assert!(!html.contains("data-region=\"unused\""));
+}
+
+#[test]
+fn ids_are_unique_and_the_page_is_self_contained() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let mut seen = BTreeSet::new();
+    for id in els.iter().filter_map(|e| e.attr("id")) {
+        assert!(seen.insert(id.to_string()), "duplicate id {id}");
+    }
+    for e in &els {
+        assert_ne!(e.name, "link", "no external stylesheets");
+        assert!(e.attr("src").is_none(), "no external resources: <{} src=..>", e.name);
+        if let Some(href) = e.attr("href") {
+            assert!(href.starts_with('#'), "only in-page links: {href}");
+        }
+    }
+    assert!(!html.contains("http://") && !html.contains("https://"), "no network references");
+    assert!(!html.contains("@import") && !html.contains("url("), "no fetched CSS");
+}
+
+#[test]
+fn interactive_controls_are_hidden_until_script_runs() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let interactive = by_id(&els, "replay-interactive").unwrap();
+    assert!(interactive.has_class("js-only"));
+    for id in [
+        "replay-toggle-clone",
+        "replay-toggle-broken",
+        "replay-scrubber",
+        "replay-readout",
+        "replay-tip",
+        "replay-path",
+    ] {
+        assert!(
+            inner_html(&html, interactive).contains(&format!("id=\"{id}\"")),
+            "{id} sits inside the js-only block"
+        );
+    }
+    let scrub = by_id(&els, "replay-scrubber").unwrap();
+    assert_eq!(
+        (scrub.attr("type"), scrub.attr("min"), scrub.attr("max")),
+        (Some("range"), Some("0"), Some("60"))
+    );
+    assert!(html.contains(".js-only { display: none; }"));
+    assert!(html.contains("html.js .js-only { display: block; }"));
+    assert!(html.contains("document.documentElement.classList.add('js')"));
+    // The poster is plain markup: both paths, both endings, distances and rates in text.
+    let poster = inner_html(&html, by_id(&els, "poster").unwrap());
+    assert_eq!(poster.matches("class=\"replay-path").count(), 2);
+    assert_eq!(poster.matches("<g class=\"end ").count(), 2);
+    let text = squash(&text_of(poster));
+    assert!(text.contains("ends 0.025 m from the box, inside the 0.08 m tolerance: a success"), "{text}");
+    assert!(text.contains("it ends 0.191 m from the box, outside the 0.08 m tolerance: a miss"), "{text}");
+    assert!(text.contains("clone 1.00, clone with obs_swap 0.33, no-op 0.03, random 0.00"), "{text}");
+    // Figures carry text alternatives.
+    assert!(poster.contains("role=\"img\"") && poster.contains("<title") && poster.contains("<desc"));
+    let rates = inner_html(&html, by_id(&els, "rates").unwrap());
+    assert!(rates.contains("role=\"img\"") && rates.contains("<table"));
+}
+
+#[test]
+fn wallclock_lists_every_tier_and_marks_unmeasured_ones() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let rows: Vec<(String, String)> = els
+        .iter()
+        .filter(|e| e.name == "tr" && e.attr("data-tier").is_some())
+        .map(|e| (e.attr("data-tier").unwrap().to_string(), squash(&text_of(inner_html(&html, e)))))
+        .collect();
+    let tiers: Vec<&str> = rows.iter().map(|(t, _)| t.as_str()).collect();
+    assert_eq!(tiers, ["cpu-laptop", "mps", "t4", "4090"]);
+    assert!(rows[0].1.contains("6.8 s") && rows[0].1.contains("AMD EPYC 7B13"), "{:?}", rows[0]);
+    for (tier, text) in &rows[1..] {
+        assert!(text.ends_with("not yet measured"), "{tier}: {text}");
+    }
+    // A second measurement of a tier replaces the first; an unknown tier is appended.
+    let csv = "tier,wall_seconds,date,commit,cpu,cores\ncpu-laptop,9.0,2026-01-01,old,X,2\n\
+cpu-laptop,125.4,2026-02-01,new,\"CPU, with comma\",8\nrpi5,300,2026-03-01,c0ffee,Cortex-A76,4\n";
+    let html = render_with(&chapter(), &fixture_regions(), &report(), &rollouts(), csv).unwrap();
+    assert!(html.contains("2 min 05 s") && !html.contains(">9.0 s<"));
+    assert!(html.contains("CPU, with comma") && html.contains("data-tier=\"rpi5\""));
+}
+
+fn verdict_set(report: &mut Value, id: &str, verdict: &str) {
+    let claims = report["claims"].as_array_mut().unwrap();
+    let c = claims.iter_mut().find(|c| c["id"] == id).unwrap();
+    c["verdict"] = json!(verdict);
+}
+
+fn claim_html(html: &str, id: &str) -> String {
+    let els = elements(html);
+    let el = by_id(&els, &format!("claim-{id}")).unwrap_or_else(|| panic!("claim {id} rendered"));
+    format!("{}|{}", el.attr("class").unwrap(), inner_html(html, el))
+}
+
+fn claim_text(html: &str, id: &str) -> String {
+    let card = claim_html(html, id);
+    squash(&text_of(card.split_once('|').unwrap().1))
+}
+
+#[test]
+fn a_claim_that_did_not_hold_is_never_shown_as_held() {
+    for verdict in ["failed", "not-reproduced"] {
+        let mut rep = report();
+        for c in rep["claims"].clone().as_array().unwrap() {
+            verdict_set(&mut rep, c["id"].as_str().unwrap(), verdict);
+        }
+        let html = render_with(&chapter(), &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+        for c in rep["claims"].as_array().unwrap() {
+            let id = c["id"].as_str().unwrap();
+            let card = claim_html(&html, id);
+            assert!(!card.contains("verdict-held"), "{id} as {verdict}: {card}");
+            assert!(!card.contains("badge-held"), "{id} as {verdict}");
+            // "held-out episodes" is about data, not a verdict.
+            let text = claim_text(&html, id).to_lowercase().replace("held-out", "");
+            assert!(!text.contains("held"), "{id} as {verdict} reads as held: {text}");
+            assert!(card.starts_with(&format!("claim verdict-{verdict}|")), "{card}");
+        }
+        let els = elements(&html);
+        for row in els.iter().filter(|e| e.attr("data-colophon-claim").is_some()) {
+            assert_eq!(row.attr("data-verdict"), Some(verdict));
+        }
+        let status = text_of(inner_html(&html, by_id(&els, "run-status").unwrap()));
+        assert!(status.contains("0 held"), "{status}");
+    }
+}
+
+#[test]
+fn the_normalised_loss_claim_reports_what_was_measured() {
+    let html = render_fixture();
+    let card = claim_html(&html, "normalised-loss-matters");
+    let text = claim_text(&html, "normalised-loss-matters");
+    assert!(card.starts_with("claim verdict-not-reproduced"));
+    assert!(text.contains("Not reproduced"));
+    assert!(text.contains("The measurement did not show what this statement predicts"), "{text}");
+    assert!(text.contains("raw-space loss: clone 1.00 (300 epochs)"), "figures are shown: {text}");
+    // The chapter itself never asserts the old conclusion.
+    let md = chapter().to_lowercase();
+    for phrase in [
+        "normalised loss is needed",
+        "normalized loss is needed",
+        "you need the normalised",
+        "must normalise the loss",
+    ] {
+        assert!(!md.contains(phrase), "chapter asserts '{phrase}'");
+    }
+}
+
+#[test]
+fn a_held_claim_shows_its_statement_figures_and_check() {
+    let text = claim_text(&render_fixture(), "direction");
+    assert!(text.starts_with("Held claim direction Under test: On every seed"), "{text}");
+    assert!(text.contains("Checked as clone >= 0.9 and clone - max(noop, random) >= 0.5"));
+    assert!(text.contains("seed 4 clone 0.93, no-op 0.03, random 0.00"));
+}
+
+fn render_err(md: &str) -> String {
+    render_with(md, &fixture_regions(), &report(), &rollouts(), &wallclock()).unwrap_err().to_string()
+}
+
+#[test]
+fn unknown_directive_is_an_error_naming_file_and_line() {
+    assert_eq!(
+        render_err("# T\n\nIntro.\n\n{{#picture replay}}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:5: unknown directive '{{#picture replay}}' (known: {{#region NAME}}, \
+{{#claim ID}}, {{#figure replay|rates|loop}}, {{#wallclock}}, {{#colophon}})"
+    );
+    assert_eq!(
+        render_err("{{#figure bars}}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:1: unknown figure in '{{#figure bars}}' (known: replay, rates, loop)"
+    );
+}
+
+#[test]
+fn unknown_region_is_an_error() {
+    let e = render_err("# T\n\n{{#region nope}}\n");
+    assert!(e.starts_with("chapters/ch5.8_real_loop/chapter.md:3: unknown region 'nope': no source file defines it (regions found: deploy, env,"), "{e}");
+}
+
+#[test]
+fn unknown_claim_is_an_error() {
+    assert_eq!(
+        render_err("# T\n\n\n{{#claim sky-is-green}}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:4: unknown claim 'sky-is-green': report.json has no such claim \
+(claims: direction, obs-swap-loss-unchanged, obs-swap-collapses, expert-reaches, deterministic, normalised-loss-matters)"
+    );
+}
+
+#[test]
+fn misplaced_and_repeated_directives_are_errors() {
+    assert_eq!(
+        render_err("Some prose\n{{#region fetch}}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:2: a directive must stand alone in its own paragraph (blank line before and after)"
+    );
+    assert_eq!(
+        render_err("{{#figure rates}}\n\ntext\n\n{{#figure rates}}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:5: {{#figure rates}} is already used at line 1; each directive may appear once"
+    );
+    // All problems at once, in line order.
+    let e = render_err("{{#region a b}}\n\n{{#claim nope}}\n\n{{#region Bad}}\n");
+    assert_eq!(e.lines().count(), 3, "{e}");
+    // Directives inside code are text, not directives.
+    render_with(
+        "```text\n{{#region nope}}\n```\n\nUse `{{#claim nope}}`.\n",
+        &fixture_regions(),
+        &report(),
+        &rollouts(),
+        &wallclock(),
+    )
+    .unwrap();
+}
+
+fn json_err(report: Value, rollouts: Value) -> String {
+    render_with("# T\n", &fixture_regions(), &report, &rollouts, &wallclock()).unwrap_err().to_string()
+}
+
+#[test]
+fn missing_input_fields_name_their_json_path() {
+    let mut rep = report();
+    rep["per_seed"][2]["clean"].as_object_mut().unwrap().remove("noop");
+    assert_eq!(json_err(rep, rollouts()), "report.json: per_seed[2].clean.noop: missing");
+
+    let mut rep = report();
+    rep["claims"][1]["verdict"] = json!("probably");
+    assert_eq!(
+        json_err(rep, rollouts()),
+        "report.json: claims[1].verdict: unknown verdict 'probably' (expected held, failed or not-reproduced)"
+    );
+
+    let mut rep = report();
+    rep["per_seed"][0]["clean"]["clone"] = json!("1.0");
+    assert_eq!(
+        json_err(rep, rollouts()),
+        "report.json: per_seed[0].clean.clone: expected a number, found the string \"1.0\""
+    );
+
+    let mut ro = rollouts();
+    ro["obs_swap"].as_object_mut().unwrap().remove("tip");
+    assert_eq!(json_err(report(), ro), "rollouts.json: obs_swap.tip: missing");
+
+    let mut ro = rollouts();
+    ro["clone"]["distance"].as_array_mut().unwrap().pop();
+    assert_eq!(json_err(report(), ro), "rollouts.json: clone.distance: has 60 entries but tip has 61");
+
+    let mut ro = rollouts();
+    ro["clone"]["tip"][5] = json!([0.1, 0.2]);
+    assert_eq!(json_err(report(), ro), "rollouts.json: clone.tip[5]: expected [x, y, z], found 2 numbers");
+
+    let e =
+        render_with("# T\n", &fixture_regions(), &report(), &rollouts(), "tier,wall_seconds\n").unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "wallclock.csv:1: no 'date' column (expected tier,wall_seconds,date,commit,cpu,cores)"
+    );
+    let e = render_with(
+        "# T\n",
+        &fixture_regions(),
+        &report(),
+        &rollouts(),
+        "tier,wall_seconds,date,commit,cpu,cores\nt4,fast,d,c,x,1\n",
+    )
+    .unwrap_err();
+    assert_eq!(e.to_string(), "wallclock.csv:2: wall_seconds 'fast' is not a number of seconds");
+}
+
+#[test]
+fn optional_fields_may_be_null_or_absent() {
+    let mut rep = report();
+    for row in rep["per_seed"].as_array_mut().unwrap() {
+        let row = row.as_object_mut().unwrap();
+        row.remove("obs_swap");
+        row.remove("seconds");
+        row.insert("final_loss".into(), Value::Null);
+        row["clean"].as_object_mut().unwrap().remove("expert");
+    }
+    rep.as_object_mut().unwrap().remove("seeds");
+    for c in rep["claims"].as_array_mut().unwrap() {
+        let c = c.as_object_mut().unwrap();
+        c.remove("figures");
+        c.remove("threshold");
+        c.remove("detail");
+    }
+    let html = render_with(&chapter(), &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+    let els = elements(&html);
+    let rates = squash(&text_of(inner_html(&html, by_id(&els, "rates").unwrap())));
+    assert!(!rates.contains("obs_swap") && !rates.contains("Expert"), "{rates}");
+    assert!(html.contains("No measured figures were recorded for this claim."));
+}
+
+#[test]
+fn text_from_inputs_and_raw_html_in_the_chapter_are_escaped() {
+    let mut rep = report();
+    rep["claims"][0]["statement"] = json!("<script>alert(1)</script> & \"quoted\"");
+    let md = "# T <b>bold</b>\n\n<div onclick=\"x()\">raw</div>\n\n{{#claim direction}}\n";
+    let html = render_with(md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+    assert!(html.contains("&lt;script&gt;alert(1)&lt;/script&gt; &amp; &quot;quoted&quot;"));
+    assert!(!html.contains("<script>alert(1)"));
+    assert!(html.contains(r#"&lt;div onclick="x()"&gt;raw&lt;/div&gt;"#), "raw HTML shown as text");
+    assert!(html.contains("<title>T &lt;b&gt;bold&lt;/b&gt;</title>"));
+    // The embedded replay data cannot close its <script> element early.
+    let mut ro = rollouts();
+    ro["clone"]["tip"][3] = json!([0.1, 0.0, 0.0]);
+    let html = render_with("{{#figure replay}}\n", &fixture_regions(), &rep, &ro, &wallclock()).unwrap();
+    let start = html.find("id=\"replay-data\">").unwrap() + "id=\"replay-data\">".len();
+    let data = &html[start..start + html[start..].find("</script>").unwrap()];
+    assert!(!data.contains('<') && data.starts_with('{') && data.ends_with('}'), "{data}");
+}
+
+#[test]
+fn the_chapter_pastes_no_code_and_prints_no_exercise_answers() {
+    let md = chapter();
+    let mut in_fence = false;
+    for (n, line) in md.lines().enumerate() {
+        let t = line.trim_start();
+        if t.starts_with("```") {
+            if !in_fence {
+                assert!(
+                    t == "```sh" || t == "```console",
+                    "line {}: only shell commands may be fenced: {t}",
+                    n + 1
+                );
+            }
+            in_fence = !in_fence;
+            continue;
+        }
+        if in_fence {
+            assert!(t.starts_with("course-check "), "line {}: fenced lines are commands: {t}", n + 1);
+        }
+        assert!(
+            !line.starts_with("    ")
+                || line.trim().is_empty()
+                || !md.lines().nth(n.wrapping_sub(1)).unwrap_or("x").trim().is_empty(),
+            "line {}: indented code block",
+            n + 1
+        );
+    }
+    let lower = md.to_lowercase();
+    for leak in ["answer: b", "answer: c", "answer is b", "answer is c", "correct answer"] {
+        assert!(!lower.contains(leak), "the page gives away an answer: {leak}");
+    }
+    for cmd in [
+        "course-check ex1",
+        "course-check ex1 --predict",
+        "course-check ex2",
+        "course-check ex3",
+        "course-check ex3 --hint",
+        "--break obs_swap",
+        "course-check ch5.8",
+    ] {
+        assert!(md.contains(cmd), "chapter mentions {cmd}");
+    }
+    for gap in [
+        "backlash",
+        "friction",
+        "latency",
+        "calibration drift",
+        "camera noise",
+        "servo gains are an approximation",
+    ] {
+        assert!(lower.contains(gap), "reality-gap section names {gap}");
+    }
+}

@@ -1,0 +1,331 @@
+//! Region scanning, the lock, and drift detection.
+
+mod pagekit;
+
+use std::path::{Path, PathBuf};
+
+use course_check::regions::{
+    self, Lock, Problem, check, check_page, fingerprint, page_refs, read_lock, scan, scan_source, write_lock,
+};
+
+/// A throwaway project: `src/` with the given files, and the lock path next to the chapter.
+struct Project {
+    dir: tempfile::TempDir,
+}
+
+impl Project {
+    fn new(files: &[(&str, &str)]) -> Project {
+        let dir = tempfile::tempdir().unwrap();
+        let p = Project { dir };
+        for (path, text) in files {
+            p.write(path, text);
+        }
+        p
+    }
+
+    fn root(&self) -> &Path {
+        self.dir.path()
+    }
+
+    fn write(&self, path: &str, text: &str) {
+        let full = self.root().join(path);
+        std::fs::create_dir_all(full.parent().unwrap()).unwrap();
+        std::fs::write(full, text).unwrap();
+    }
+
+    fn edit(&self, path: &str, from: &str, to: &str) {
+        let full = self.root().join(path);
+        let text = std::fs::read_to_string(&full).unwrap();
+        assert!(text.contains(from), "{path} has no {from:?}");
+        std::fs::write(full, text.replacen(from, to, 1)).unwrap();
+    }
+
+    fn scan(&self) -> anyhow::Result<Vec<regions::Region>> {
+        scan(&self.root().join("src"), self.root())
+    }
+
+    fn lock_path(&self) -> PathBuf {
+        self.root().join(regions::LOCK_PATH)
+    }
+
+    fn check(&self, refs: &[&str]) -> Result<(), Vec<Problem>> {
+        let regions = self.scan().unwrap();
+        let lock = read_lock(&self.lock_path()).unwrap();
+        let refs: Vec<String> = refs.iter().map(|s| s.to_string()).collect();
+        check(&regions, &lock, &refs)
+    }
+
+    fn write_lock(&self) {
+        write_lock(&self.lock_path(), &self.scan().unwrap()).unwrap();
+    }
+}
+
+const TRAIN: &str = "\
+use std::fmt;
+
+// ANCHOR: train
+fn train() {
+    let lr = 1e-3;
+}
+// ANCHOR_END: train
+
+fn helper() {}
+";
+
+const EVAL: &str = "\
+    // ANCHOR: deploy
+    fn deploy() {}
+    // ANCHOR_END: deploy
+";
+
+fn messages(problems: &[Problem]) -> Vec<String> {
+    problems.iter().map(ToString::to_string).collect()
+}
+
+#[test]
+fn scan_finds_exact_bytes_lines_and_fingerprint() {
+    let p = Project::new(&[("src/train.rs", TRAIN), ("src/nested/eval.rs", EVAL)]);
+    let found = p.scan().unwrap();
+    assert_eq!(found.len(), 2);
+    // Sorted file order: src/nested/eval.rs before src/train.rs.
+    let (deploy, train) = (&found[0], &found[1]);
+    assert_eq!(deploy.name, "deploy");
+    assert_eq!(deploy.file, PathBuf::from("src/nested/eval.rs"));
+    assert_eq!((deploy.start_line, deploy.end_line), (2, 2));
+    assert_eq!(deploy.text, "    fn deploy() {}\n");
+    assert_eq!(train.file, PathBuf::from("src/train.rs"));
+    assert_eq!((train.start_line, train.end_line), (4, 6));
+    assert_eq!(train.text, "fn train() {\n    let lr = 1e-3;\n}\n");
+    assert_eq!(train.location(), "src/train.rs:4-6");
+    assert_eq!(train.sha256, fingerprint(&train.text));
+    // A known vector, so the fingerprint is plain sha256 of the bytes and nothing else.
+    assert_eq!(fingerprint("hello\n"), "5891b5b522d5df086d0ff0b110fbd9d21bb4fc7163af34d08286a2e846f6be03");
+}
+
+#[test]
+fn crlf_bytes_are_kept_and_doc_comments_are_not_markers() {
+    let src =
+        "/// ANCHOR: not-a-marker\n//! ANCHOR_END: nope\r\n// ANCHOR: a\r\nx();\r\n// ANCHOR_END: a\r\n";
+    let found = scan_source(Path::new("src/x.rs"), src).unwrap();
+    assert_eq!(found.len(), 1);
+    assert_eq!(found[0].text, "x();\r\n");
+}
+
+#[test]
+fn editing_inside_a_region_is_drift_until_the_lock_is_rewritten() {
+    let p = Project::new(&[("src/train.rs", TRAIN)]);
+    p.write_lock();
+    p.check(&["train"]).unwrap();
+    let before = p.scan().unwrap()[0].sha256.clone();
+
+    p.edit("src/train.rs", "let lr = 1e-3;", "let lr = 3e-4;");
+    let after = p.scan().unwrap()[0].sha256.clone();
+    let problems = p.check(&["train"]).unwrap_err();
+    assert_eq!(
+        messages(&problems),
+        [format!(
+            "region 'train' drifted: src/train.rs:4-6 fingerprint was {}..., now {}...; \
+re-render with: course-check regions --write && course-check page ch5.8",
+            &before[..12],
+            &after[..12]
+        )]
+    );
+    assert!(matches!(&problems[0], Problem::Drifted { name, .. } if name == "train"));
+
+    p.write_lock();
+    p.check(&["train"]).unwrap();
+}
+
+#[test]
+fn code_outside_regions_and_moved_regions_are_not_drift() {
+    let p = Project::new(&[("src/train.rs", TRAIN)]);
+    p.write_lock();
+    p.edit("src/train.rs", "fn helper() {}", "fn helper() { println!(\"changed\"); }");
+    p.check(&["train"]).unwrap();
+    // Same bytes, new line numbers: the region moved, it did not change.
+    p.edit("src/train.rs", "use std::fmt;\n", "use std::fmt;\n\n\n// more code above\n");
+    assert_eq!(p.scan().unwrap()[0].start_line, 7);
+    p.check(&["train"]).unwrap();
+}
+
+#[test]
+fn page_reference_to_an_unknown_region_is_reported() {
+    let p = Project::new(&[("src/train.rs", TRAIN)]);
+    p.write_lock();
+    let problems = p.check(&["train", "foo"]).unwrap_err();
+    assert_eq!(
+        messages(&problems),
+        ["region 'foo' is referenced by chapters/ch5.8_real_loop/chapter.md but no source file defines it"]
+    );
+    let custom = check_page(&p.scan().unwrap(), &Lock::default(), &["zzz".into()], "other.md").unwrap_err();
+    assert!(messages(&custom).iter().any(|m| m.contains("referenced by other.md")));
+}
+
+#[test]
+fn removed_and_new_regions_are_reported() {
+    let p = Project::new(&[("src/train.rs", TRAIN)]);
+    p.write_lock();
+    p.write("src/eval.rs", EVAL);
+    let problems = p.check(&[]).unwrap_err();
+    assert_eq!(
+        messages(&problems),
+        ["region 'deploy' (src/eval.rs:2-2) is in the sources but not in the lock; \
+re-render with: course-check regions --write && course-check page ch5.8"]
+    );
+    p.write_lock();
+    std::fs::remove_file(p.root().join("src/train.rs")).unwrap();
+    let problems = p.check(&[]).unwrap_err();
+    assert_eq!(
+        messages(&problems),
+        ["region 'train' is in the lock but no longer in the sources (it was at src/train.rs:4-6); \
+re-render with: course-check regions --write && course-check page ch5.8"]
+    );
+}
+
+fn scan_error(files: &[(&str, &str)]) -> String {
+    Project::new(files).scan().unwrap_err().to_string()
+}
+
+#[test]
+fn unclosed_region() {
+    let e = scan_error(&[("src/a.rs", "x\n// ANCHOR: fetch\nfn f() {}\n")]);
+    assert_eq!(e, "src/a.rs:2: region 'fetch' is never closed (no ANCHOR_END: fetch after this line)");
+}
+
+#[test]
+fn end_without_start() {
+    let e = scan_error(&[("src/a.rs", "fn f() {}\n// ANCHOR_END: fetch\n")]);
+    assert_eq!(e, "src/a.rs:2: ANCHOR_END: fetch has no matching ANCHOR: fetch above it");
+}
+
+#[test]
+fn duplicated_name_names_both_places() {
+    let body = "// ANCHOR: env\nx\n// ANCHOR_END: env\n";
+    let e = scan_error(&[("src/a.rs", body), ("src/b.rs", &format!("\n{body}"))]);
+    assert_eq!(e, "src/b.rs:2: region 'env' is defined twice: here and at src/a.rs:1");
+    let same_file = scan_error(&[("src/a.rs", &format!("{body}{body}"))]);
+    assert_eq!(same_file, "src/a.rs:4: region 'env' is defined twice: here and at src/a.rs:1");
+}
+
+#[test]
+fn nested_same_name() {
+    let e = scan_error(&[(
+        "src/a.rs",
+        "// ANCHOR: env\n// ANCHOR: env\nx\n// ANCHOR_END: env\n// ANCHOR_END: env\n",
+    )]);
+    assert!(
+        e.starts_with("src/a.rs:2: region 'env' is opened again inside itself (first opened at src/a.rs:1)"),
+        "{e}"
+    );
+}
+
+#[test]
+fn nested_different_names_are_fine() {
+    let src = "// ANCHOR: outer\na\n// ANCHOR: inner\nb\n// ANCHOR_END: inner\n// ANCHOR_END: outer\n";
+    let found = scan_source(Path::new("src/a.rs"), src).unwrap();
+    let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
+    assert_eq!(names, ["outer", "inner"]);
+    assert_eq!(found[1].text, "b\n");
+}
+
+#[test]
+fn invalid_name() {
+    let e = scan_error(&[("src/a.rs", "// ANCHOR: Fetch Model\nx\n// ANCHOR_END: Fetch Model\n")]);
+    assert_eq!(
+        e,
+        "src/a.rs:1: invalid region name 'Fetch Model' (use a-z, 0-9, '_' and '-')\n\
+src/a.rs:3: invalid region name 'Fetch Model' (use a-z, 0-9, '_' and '-')"
+    );
+}
+
+#[test]
+fn malformed_and_empty_markers() {
+    let e = scan_error(&[("src/a.rs", "// ANCHOR fetch\n")]);
+    assert_eq!(e, "src/a.rs:1: malformed region marker; write `// ANCHOR: name` or `// ANCHOR_END: name`");
+    let e = scan_error(&[("src/a.rs", "// ANCHOR: e\n// ANCHOR_END: e\n")]);
+    assert_eq!(e, "src/a.rs:2: region 'e' is empty (nothing between src/a.rs:1 and here)");
+    // Prose that merely starts with the word is not a marker.
+    Project::new(&[("src/a.rs", "// ANCHORS are explained in the chapter\n")]).scan().unwrap();
+}
+
+#[test]
+fn all_errors_of_all_files_are_reported_one_per_line() {
+    let e = scan_error(&[("src/a.rs", "// ANCHOR: a\n"), ("src/b.rs", "// ANCHOR_END: b\n")]);
+    assert_eq!(e.lines().count(), 2, "{e}");
+    assert!(e.lines().next().unwrap().starts_with("src/a.rs:1:"));
+    assert!(e.lines().nth(1).unwrap().starts_with("src/b.rs:1:"));
+}
+
+#[test]
+fn lock_is_sorted_diff_friendly_text_and_round_trips() {
+    let p = Project::new(&[("src/train.rs", TRAIN), ("src/eval.rs", EVAL)]);
+    p.write_lock();
+    let text = std::fs::read_to_string(p.lock_path()).unwrap();
+    let entries: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(entries.len(), 2);
+    assert!(entries[0].starts_with("deploy ") && entries[0].ends_with(" src/eval.rs:2-2"), "{text}");
+    assert!(entries[1].starts_with("train ") && entries[1].ends_with(" src/train.rs:4-6"), "{text}");
+    assert!(text.contains("course-check regions --write"));
+    let lock = read_lock(&p.lock_path()).unwrap();
+    assert_eq!(lock, Lock::from_regions(&p.scan().unwrap()));
+    assert_eq!(lock.render(), text);
+}
+
+#[test]
+fn malformed_lock_names_file_and_line() {
+    let sha = "a".repeat(64);
+    let bad = |body: &str| Lock::parse(body, "regions.lock").unwrap_err().to_string();
+    assert_eq!(
+        bad("# header\ntrain abc\n"),
+        "regions.lock:2: expected `name sha256 file:start-end`, found 2 field(s): train abc"
+    );
+    assert_eq!(
+        bad("train xyz src/a.rs:1-2\n"),
+        "regions.lock:1: 'xyz' is not a lowercase hex sha256 (64 characters)"
+    );
+    assert_eq!(
+        bad(&format!("train {sha} src/a.rs\n")),
+        "regions.lock:1: 'src/a.rs' is not a location like src/x.rs:10-20"
+    );
+    assert_eq!(
+        bad(&format!("train {sha} src/a.rs:5-2\n")),
+        "regions.lock:1: 'src/a.rs:5-2' is not a location like src/x.rs:10-20"
+    );
+    assert_eq!(
+        bad(&format!("Train {sha} src/a.rs:1-2\n")),
+        "regions.lock:1: invalid region name 'Train' (use a-z, 0-9, '_' and '-')"
+    );
+    assert_eq!(
+        bad(&format!("a {sha} src/a.rs:1-2\n\na {sha} src/b.rs:1-2\n")),
+        "regions.lock:3: region 'a' is listed twice (also at line 1)"
+    );
+    let missing = read_lock(Path::new("/nonexistent/regions.lock")).unwrap_err();
+    assert!(format!("{missing:#}").contains("course-check regions --write"));
+}
+
+#[test]
+fn page_refs_follow_the_renderer() {
+    let md = "# T\n\n{{#region fetch}}\n\nText `{{#region in-code-span}}`.\n\n```sh\n{{#region in-fence}}\n```\n\n\
+{{#claim direction}}\n\n  {{#region env}}  \n\n{{#region fetch}}\n";
+    assert_eq!(page_refs(md), ["fetch", "env"]);
+}
+
+#[test]
+fn the_chapter_uses_the_eight_real_regions() {
+    assert_eq!(
+        page_refs(&pagekit::chapter()),
+        ["fetch", "env", "expert", "record", "model", "train", "deploy", "report"]
+    );
+}
+
+#[test]
+fn fixture_sources_match_their_lock() {
+    // The fixtures carry a lock like a real project would; it must agree with them.
+    let fx = pagekit::fixtures();
+    let found = scan(&fx.join("src"), &fx).unwrap();
+    if std::env::var_os("UPDATE_FIXTURE_LOCK").is_some() {
+        write_lock(&fx.join("regions.lock"), &found).unwrap();
+    }
+    let lock = read_lock(&fx.join("regions.lock")).unwrap();
+    check(&found, &lock, &page_refs(&pagekit::chapter())).unwrap();
+}

@@ -1,0 +1,89 @@
+//! The chapter's loop end to end, on the real arm, with the chapter's default settings.
+
+mod common;
+
+use std::path::Path;
+
+use course_check::config::{Break, RunConfig};
+use course_check::fetch;
+use course_check::pipeline::{self, RunOutput};
+
+fn run(cfg: &RunConfig, out: &Path) -> RunOutput {
+    let cache = out.join("cache");
+    let (model, _) =
+        fetch::fetch_and_load(Some(&cache), Some(common::mirror().to_str().unwrap()), fetch::DEFAULT_REF)
+            .unwrap();
+    pipeline::run(cfg, &model, fetch::DEFAULT_REF, &out.join("run"), &mut |_| {}).unwrap()
+}
+
+fn data_files(dataset: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![dataset.join("data")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let p = entry.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                files.push((
+                    p.strip_prefix(dataset).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = RunConfig::default();
+    let first = run(&cfg, a.path());
+    let r = &first.metrics.rates;
+    assert!(r.clone >= 0.9, "clone {}", r.clone);
+    assert!(r.noop <= 0.2, "no-op {}", r.noop);
+    assert!(r.random <= 0.2, "random {}", r.random);
+    assert_eq!(first.metrics.frames, 64 * 60);
+
+    // The files a user reads say the same.
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.path().join("run/metrics.json")).unwrap()).unwrap();
+    assert_eq!(on_disk["rates"]["clone"].as_f64(), Some(r.clone));
+    assert_eq!(on_disk["versions"]["mujoco"], "3.17.0");
+    let rollouts: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.path().join("run/rollouts.json")).unwrap()).unwrap();
+    assert_eq!(rollouts["clone"]["tip"].as_array().unwrap().len(), 61);
+    assert_eq!(rollouts["obs_swap"]["tip"].as_array().unwrap().len(), 61);
+    assert!(a.path().join("run/bc_policy.safetensors").is_file());
+
+    let second = run(&cfg, b.path());
+    assert_eq!(first.metrics.without_timings(), second.metrics.without_timings());
+    let (da, db) = (data_files(&a.path().join("run/dataset")), data_files(&b.path().join("run/dataset")));
+    assert!(!da.is_empty());
+    assert_eq!(da, db, "the dataset's data files differ between two runs of one seed");
+}
+
+#[test]
+fn obs_swap_keeps_the_loss_to_the_bit_and_collapses_success() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let clean = run(&RunConfig::default(), a.path());
+    let broken = run(&RunConfig { break_: Some(Break::ObsSwap), ..RunConfig::default() }, b.path());
+    assert_eq!(clean.metrics.final_loss.to_bits(), broken.metrics.final_loss.to_bits());
+    assert_eq!(clean.metrics.final_loss_bits, broken.metrics.final_loss_bits);
+    let drop = clean.metrics.rates.clone - broken.metrics.rates.clone;
+    assert!(drop >= 0.4, "clean {} broken {}", clean.metrics.rates.clone, broken.metrics.rates.clone);
+    // The broken run's deployed clone is the obs_swap one, and it reports both.
+    assert_eq!(broken.metrics.rates.clone, broken.metrics.rates.obs_swap_clone);
+}
+
+#[test]
+fn the_loaded_policy_acts_like_the_trained_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = RunConfig { demos: 4, epochs: 3, eval_episodes: 2, ..RunConfig::default() };
+    let out = run(&cfg, dir.path());
+    let loaded = course_check::policy::Policy::load(&dir.path().join("run/bc_policy.safetensors")).unwrap();
+    let obs = [[0.0f32, -1.57, 1.57, 1.0, 0.0, 0.0, 0.28, 0.05, 0.03]];
+    assert_eq!(out.policy.act_batch(&obs), loaded.act_batch(&obs));
+}
