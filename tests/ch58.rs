@@ -1,0 +1,116 @@
+//! `course-check ch5.8`: claims judged from real runs; failures exit non-zero with the claim,
+//! the seed, the figure and the threshold; report.json's shape is pinned.
+
+mod common;
+
+use std::process::Command;
+
+fn ch58(out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    Command::new(common::bin())
+        .arg("ch5.8")
+        .arg("--mirror")
+        .arg(common::mirror())
+        .arg("--cache")
+        .arg(out.join("cache"))
+        .arg("--out")
+        .arg(out.join("report"))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+/// Every number replaced by its kind, so the snapshot pins structure, not measurements.
+fn shape(v: &serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match v {
+        Value::Number(_) => Value::String("<number>".into()),
+        Value::String(_) => Value::String("<string>".into()),
+        Value::Array(items) => Value::Array(items.iter().take(1).map(shape).collect()),
+        Value::Object(map) => Value::Object(map.iter().map(|(k, v)| (k.clone(), shape(v))).collect()),
+        other => other.clone(),
+    }
+}
+
+#[test]
+fn a_weak_clone_fails_direction_naming_claim_seed_figure_and_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = ch58(dir.path(), &["--seeds", "0,1", "--demos", "2", "--epochs", "1", "--eval-episodes", "10"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}\n{err}");
+    let line =
+        err.lines().find(|l| l.contains("claim 'direction' failed")).unwrap_or_else(|| panic!("{err}"));
+    assert!(line.contains("seed 0: clone"), "{line}");
+    assert!(line.contains("clone >= 0.9"), "{line}");
+
+    // The report says the same, per seed and per claim.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["passed"], false);
+    let direction = report["claims"].as_array().unwrap().iter().find(|c| c["id"] == "direction").unwrap();
+    assert_eq!(direction["verdict"], "failed");
+    assert_eq!(report["per_seed"].as_array().unwrap().len(), 2);
+    assert!(report["per_seed"][0]["final_loss_obs_swap"].is_number());
+    assert!(report["per_seed"][1]["final_loss_obs_swap"].is_null());
+}
+
+#[test]
+fn the_default_check_passes_and_a_planted_threshold_fails_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = ch58(dir.path(), &["--seeds", "0"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("all gating claims held"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report/report.json")).unwrap())
+            .unwrap();
+    let verdict = |id: &str| {
+        report["claims"].as_array().unwrap().iter().find(|c| c["id"] == id).unwrap()["verdict"].clone()
+    };
+    for id in
+        ["direction", "obs-swap-loss-unchanged", "obs-swap-collapses", "expert-reaches", "deterministic"]
+    {
+        assert_eq!(verdict(id), "held", "{id}: {stdout}");
+    }
+    // Measured, not asserted: whichever way it comes out, it is never a gate.
+    assert!(
+        verdict("normalised-loss-matters") == "held"
+            || verdict("normalised-loss-matters") == "not-reproduced"
+    );
+    assert!(dir.path().join("report/seed-0/rollouts.json").is_file());
+    insta::with_settings!({ snapshot_path => "../golden", prepend_module_to_snapshot => true }, {
+        insta::assert_json_snapshot!("report_shape", shape(&report));
+    });
+
+    // The same measurements against a registry whose threshold cannot be met.
+    let registry = dir.path().join("planted.json");
+    let text =
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json"))
+            .unwrap()
+            .replace("\"min_rate\": 0.95", "\"min_rate\": 1.01");
+    std::fs::write(&registry, text).unwrap();
+    let out = ch58(dir.path(), &["--seeds", "0", "--registry", registry.to_str().unwrap(), "--epochs", "30"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("claim 'expert-reaches' failed: seed 0: expert 1.000 < 1.01 (threshold: expert >= 1.01"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_flags_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = ch58(dir.path(), &["--seeds", "0", "--epochs", "0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(err.contains("--epochs must be at least 1"), "{err}");
+    assert!(!err.contains("panicked"));
+    let out = ch58(dir.path(), &["--seeds", "9999"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("held-out"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
