@@ -13,7 +13,7 @@ CARGO      ?= cargo
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB)
 export LIBTORCH := $(TORCH_VENV)/lib/python3.11/site-packages/torch
 
-.PHONY: all native build run test lerobot chromium bench clean-native fmt lint
+.PHONY: all native build run test lerobot chromium bench wallclock clean-native fmt lint
 
 all: build
 
@@ -60,10 +60,18 @@ build: native
 run: build
 	$(BIN) ch5.8 --mirror "$(MIRROR)"
 
+# The test suite, then what course CI runs: the region fingerprints, the chapter's claims
+# over five seeds, the page rendered from that report.
 test: build lerobot chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
 	  $(CARGO) test --release -- --test-threads=2
 	$(BIN) regions
+	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8
+	$(BIN) page ch5.8 --report out/ch5.8 --out site
+
+# Measure this machine's tier and update chapters/ch5.8_real_loop/wallclock.csv.
+wallclock: build
+	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8 --record-wallclock
 
 bench: build
 	$(BIN) bench --mirror "$(MIRROR)"

@@ -24,6 +24,7 @@ fn shape(v: &serde_json::Value) -> serde_json::Value {
     use serde_json::Value;
     match v {
         Value::Number(_) => Value::String("<number>".into()),
+        Value::Bool(_) => Value::String("<bool>".into()),
         Value::String(_) => Value::String("<string>".into()),
         Value::Array(items) => Value::Array(items.iter().take(1).map(shape).collect()),
         Value::Object(map) => Value::Object(map.iter().map(|(k, v)| (k.clone(), shape(v))).collect()),
