@@ -6,6 +6,7 @@
 pub mod config;
 pub mod dataset;
 pub mod eval;
+pub mod exercises;
 pub mod expert;
 pub mod fetch;
 pub mod pipeline;

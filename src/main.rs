@@ -9,6 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
+use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
 use course_check::{fetch, pipeline};
 use mujoco_rs::prelude::MjModel;
 
@@ -33,6 +34,46 @@ enum Command {
         #[arg(long, default_value = "out/run")]
         out: PathBuf,
     },
+    /// Exercise 1, predict then run: how do the clone, no-op and random rates order?
+    Ex1(PredictArgs),
+    /// Exercise 2, predict then run: what does --break obs_swap do to success and loss?
+    Ex2(PredictArgs),
+    /// Exercise 3, code completion: write the scripted expert, then close the loop with it.
+    Ex3(Ex3Args),
+}
+
+#[derive(Args, Clone)]
+struct PredictArgs {
+    /// Commit to an answer (A, B or C); the run and the answer are revealed only then.
+    #[arg(long, value_name = "LETTER")]
+    predict: Option<String>,
+    /// Show a hint with the question (reveals nothing).
+    #[arg(long)]
+    hint: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+    #[command(flatten)]
+    config: ConfigArgs,
+}
+
+#[derive(Args, Clone)]
+struct Ex3Args {
+    /// Print the hint.
+    #[arg(long, conflicts_with_all = ["reset", "solution"])]
+    hint: bool,
+    /// Check this file instead of chapters/ch5.8_real_loop/exercises/ex3_expert.rs.
+    #[arg(long, value_name = "PATH")]
+    file: Option<PathBuf>,
+    /// Restore the stub, after keeping a backup under out/exercises/backup/.
+    #[arg(long, conflicts_with = "solution")]
+    reset: bool,
+    /// Run every check on the reference solution (for CI and authors).
+    #[arg(long, conflicts_with = "file")]
+    solution: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+    #[command(flatten)]
+    config: ConfigArgs,
 }
 
 #[derive(Args, Clone)]
@@ -117,6 +158,14 @@ impl ConfigArgs {
 }
 
 impl ModelArgs {
+    fn spec(&self) -> exercises::ModelSpec {
+        exercises::ModelSpec {
+            cache: self.cache.clone(),
+            mirror: self.mirror.clone(),
+            menagerie_ref: self.menagerie_ref.clone(),
+        }
+    }
+
     fn load(&self) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
         fetch::fetch_and_load(self.cache.as_deref(), self.mirror.as_deref(), &self.menagerie_ref)
     }
@@ -180,5 +229,41 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
+        Command::Ex1(args) => predict_exercise(args, exercises::predict::ex1),
+        Command::Ex2(args) => predict_exercise(args, exercises::predict::ex2),
+        Command::Ex3(args) => {
+            let action = if args.hint {
+                Ex3Action::Hint
+            } else if args.reset {
+                Ex3Action::Reset { file: args.file }
+            } else if args.solution {
+                Ex3Action::Solution
+            } else {
+                Ex3Action::Check { file: args.file }
+            };
+            let req = exercises::ex3::Ex3Request {
+                action,
+                config: args.config.to_config(),
+                model: args.model.spec(),
+            };
+            let ctx = exercises::Context::from_project();
+            let outcome = exercises::ex3::ex3(&ctx, &req, &mut std::io::stdout().lock())?;
+            Ok(ExitCode::from(outcome.exit_code()))
+        }
     }
+}
+
+type PredictFn =
+    fn(&exercises::Context, &PredictRequest, &mut dyn std::io::Write) -> Result<exercises::Outcome>;
+
+fn predict_exercise(args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> {
+    let req = PredictRequest {
+        prediction: args.predict,
+        hint: args.hint,
+        config: args.config.to_config(),
+        model: args.model.spec(),
+    };
+    let ctx = exercises::Context::from_project();
+    let outcome = exercise(&ctx, &req, &mut std::io::stdout().lock())?;
+    Ok(ExitCode::from(outcome.exit_code()))
 }

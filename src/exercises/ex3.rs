@@ -1,0 +1,777 @@
+//! ex3, code completion: the learner writes the scripted expert's target for a box position
+//! (the shoulder_pan line is the point). Three steps: compile the learner's file on its own
+//! (see [`super::harness`]), compare it with [`crate::expert::target`] at a grid of box
+//! positions over the reset range without MuJoCo, then record with it, train, deploy and
+//! evaluate, and say whether the loop closes. Mistakes are diagnosed from the learner's
+//! numbers, each with its own message.
+
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+
+use super::harness::{self, Build, Harness, Reply, Stopped};
+use super::predict::FAR_ABOVE;
+use super::runs::describe;
+use super::spec::Catalog;
+use super::{Context, LazyModel, ModelSpec, Outcome, header, state, wrapped};
+use crate::config::RunConfig;
+use crate::expert::{self, PAN_GAIN, REACH_POSE};
+use crate::pipeline::{self, Stage};
+use crate::sim::{BOX_X, BOX_Y, JOINTS};
+
+/// The untouched exercise file, as `--reset` restores it.
+pub const STUB: &str = include_str!("stubs/ex3_expert.rs");
+/// Points per axis of the check grid over the reset range (GRID x GRID positions).
+pub const GRID: usize = 5;
+/// How close every target must be to the reference, in radians.
+pub const TOL: f64 = 1e-9;
+/// The loop closes when the clone reaches at least this share of held-out placements
+/// (the chapter's `direction` claim, `clone_min`), and beats the baselines by `FAR_ABOVE`.
+pub const CLONE_MIN: f64 = 0.9;
+
+pub enum Ex3Action {
+    /// Check the learner's file, or another one.
+    Check {
+        file: Option<PathBuf>,
+    },
+    /// Check the reference solution (for CI and authors).
+    Solution,
+    Hint,
+    /// Restore the stub, after keeping a backup of the current file.
+    Reset {
+        file: Option<PathBuf>,
+    },
+}
+
+pub struct Ex3Request {
+    pub action: Ex3Action,
+    pub config: RunConfig,
+    pub model: ModelSpec,
+}
+
+/// The box positions step 2 checks: a GRID x GRID grid over x in BOX_X, y in BOX_Y.
+pub fn grid() -> Vec<(f64, f64)> {
+    let axis = |(lo, hi): (f64, f64)| -> Vec<f64> {
+        (0..GRID).map(|i| lo + (hi - lo) * i as f64 / (GRID - 1) as f64).collect()
+    };
+    let (xs, ys) = (axis(BOX_X), axis(BOX_Y));
+    xs.iter().flat_map(|&x| ys.iter().map(move |&y| (x, y))).collect()
+}
+
+/// What is wrong with the learner's expert, diagnosed from its answers.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Mistake {
+    NotImplemented {
+        message: String,
+    },
+    DoesNotCompile {
+        stderr: String,
+        in_harness: bool,
+    },
+    Panics {
+        x: f64,
+        y: f64,
+        message: String,
+    },
+    Stopped {
+        x: f64,
+        y: f64,
+        how: Stopped,
+    },
+    WrongLength {
+        x: f64,
+        y: f64,
+        len: usize,
+    },
+    NotFinite {
+        x: f64,
+        y: f64,
+        joint: usize,
+        value: f64,
+    },
+    /// (joint index, first box where it is wrong, what the learner returned there)
+    WrongConstantJoint {
+        joints: Vec<(usize, (f64, f64), f64)>,
+    },
+    /// The pan's sign is flipped; `gain` is the gain implied when its size is off too.
+    MirroredReach {
+        samples: Vec<Sample>,
+        gain: Option<f64>,
+    },
+    ConstantPan {
+        value: f64,
+        samples: Vec<Sample>,
+    },
+    WrongGain {
+        implied: f64,
+        samples: Vec<Sample>,
+    },
+    SwappedArguments {
+        samples: Vec<Sample>,
+    },
+    WrongPan {
+        samples: Vec<Sample>,
+    },
+}
+
+/// The learner's pan next to the reference at one box.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub x: f64,
+    pub y: f64,
+    pub yours: f64,
+    pub reference: f64,
+}
+
+impl Mistake {
+    /// The few words that end step 2's progress line.
+    pub fn headline(&self) -> String {
+        match self {
+            Mistake::NotImplemented { .. } => "not yet implemented".into(),
+            Mistake::DoesNotCompile { .. } => "does not compile".into(),
+            Mistake::Panics { .. } => "panics".into(),
+            Mistake::Stopped { how: Stopped::TimedOut, .. } => "does not answer (an endless loop?)".into(),
+            Mistake::Stopped { .. } => "stopped the checker".into(),
+            Mistake::WrongLength { len, .. } => format!("wrong length ({len} values, not 6)"),
+            Mistake::NotFinite { value, .. } => format!("NaN or infinite ({value})"),
+            Mistake::WrongConstantJoint { joints } => {
+                let names: Vec<&str> = joints.iter().map(|(j, _, _)| JOINTS[*j]).collect();
+                let s = if names.len() > 1 { "s" } else { "" };
+                format!("wrong constant joint{s}: {}", names.join(", "))
+            }
+            Mistake::MirroredReach { .. } => "mirrored reach (the sign of shoulder_pan is flipped)".into(),
+            Mistake::ConstantPan { .. } => "constant pan (every demo drives to one spot)".into(),
+            Mistake::WrongGain { implied, .. } => format!("wrong gain ({implied:.4} instead of {PAN_GAIN})"),
+            Mistake::SwappedArguments { .. } => "swapped box_x and box_y".into(),
+            Mistake::WrongPan { .. } => "wrong pan".into(),
+        }
+    }
+
+    /// What went wrong and what to do about it, as paragraphs.
+    pub fn explain(&self) -> Vec<String> {
+        let at = |x: f64, y: f64| format!("box ({x:.3}, {y:.3})");
+        match self {
+            Mistake::NotImplemented { message } => vec![
+                format!("Your expert still hits the todo!(): \"{}\".", first_line(message)),
+                "Replace the todo!() with the six joint targets: compute shoulder_pan from box_x and box_y, then return it followed by the five REACH_POSE values.".into(),
+            ],
+            Mistake::DoesNotCompile { stderr, in_harness } => {
+                let mut v = vec![format!("  rustc says:\n{}", indent(stderr, "    "))];
+                if *in_harness {
+                    v.push("The checker calls `learner::expert_target(box_x, box_y)` with two f64 and takes a Vec<f64> (or [f64; 6]) back: keep the function's name, its `pub` and its signature.".into());
+                }
+                v
+            }
+            Mistake::Panics { x, y, message } => {
+                let (msg, place) = message.split_once('\n').unwrap_or((message.as_str(), ""));
+                let place = if place.is_empty() { String::new() } else { format!(" at {place}") };
+                vec![
+                    format!("  Your expert panicked for {}{place}:\n{}", at(*x, *y), indent(msg, "      ")),
+                    "An expert must answer for every box in the reset range (x in [0.26, 0.31], y in [-0.14, 0.14]); a teleoperator cannot refuse a demo.".into(),
+                ]
+            }
+            Mistake::Stopped { x, y, how } => vec![match how {
+                Stopped::TimedOut => format!(
+                    "expert_target({x}, {y}) did not return within {} s; look for a loop that never ends.",
+                    harness::ANSWER_TIMEOUT.as_secs()
+                ),
+                Stopped::Exited(status) => format!(
+                    "The checker's process {status} while your expert computed {}. Look for std::process::exit, an abort or unbounded recursion.",
+                    at(*x, *y)
+                ),
+            }],
+            Mistake::WrongLength { x, y, len } => vec![format!(
+                "For {} your expert returned {len} values. The arm has six actuators, in this order: {}; return one target for each.",
+                at(*x, *y),
+                JOINTS.join(", ")
+            )],
+            Mistake::NotFinite { x, y, joint, value } => vec![
+                format!("For {} your {} target is {value}.", at(*x, *y), JOINTS[*joint]),
+                "A NaN or infinite joint target cannot be sent to a servo (MuJoCo would clip or propagate it). Look for a division by zero, 0.0 / 0.0, or a function called outside its domain (asin, acos, sqrt, ln).".into(),
+            ],
+            Mistake::WrongConstantJoint { joints } => {
+                let mut v: Vec<String> = joints
+                    .iter()
+                    .map(|(j, (x, y), got)| {
+                        format!(
+                            "{} must be {} at every box (REACH_POSE[{}]); for {} you return {got}.",
+                            JOINTS[*j],
+                            REACH_POSE[*j - 1],
+                            *j - 1,
+                            at(*x, *y)
+                        )
+                    })
+                    .collect();
+                v.push("Only shoulder_pan (the first value) depends on the box; the five others are the fixed lower-to-the-table pose, in the order of REACH_POSE.".into());
+                v
+            }
+            Mistake::MirroredReach { samples, gain } => {
+                let mut v = vec![
+                    "Your shoulder_pan has the wrong sign: the arm would turn away from the box, to its mirror image across the x axis, and every demonstration would teach the clone to reach the wrong way.".into(),
+                    table(samples),
+                ];
+                if let Some(g) = gain {
+                    v.push(format!("Its size is off as well: your formula behaves as if the gain were {g:.4}, not {PAN_GAIN}."));
+                }
+                v.push("On this arm a positive shoulder_pan swings the tip toward -y, so the pan has the opposite sign of the box's azimuth.".into());
+                v
+            }
+            Mistake::ConstantPan { value, samples } => vec![
+                format!("You return shoulder_pan = {value} for every box: every demo drives to one spot, and only boxes that happen to lie there are reached. A clone of this expert learns to ignore where the box is."),
+                table(samples),
+                "Make shoulder_pan depend on box_x and box_y: the arm has to turn toward the box's azimuth.".into(),
+            ],
+            Mistake::WrongGain { implied, samples } => {
+                let why = if (implied - 1.0).abs() < 1e-6 {
+                    "It looks like the division by PAN_GAIN is missing.".to_string()
+                } else if (implied - 1.0 / PAN_GAIN).abs() < 1e-6 {
+                    "It looks like you multiplied by PAN_GAIN instead of dividing by it.".to_string()
+                } else if (implied - PAN_GAIN.to_radians()).abs() < 1e-9 {
+                    "Your pan is in degrees; joint targets are radians.".to_string()
+                } else {
+                    format!("Your pan is {:.4} times the reference at every box.", PAN_GAIN / implied)
+                };
+                vec![
+                    format!("Your shoulder_pan points the right way but turns by the wrong amount: your formula behaves as if the gain were {implied:.4}, and the fitted gain is {PAN_GAIN}. {why}"),
+                    table(samples),
+                    "The tip's azimuth changes by about PAN_GAIN radians per radian of pan, so the pan for an azimuth is that azimuth divided by PAN_GAIN.".into(),
+                ]
+            }
+            Mistake::SwappedArguments { samples } => vec![
+                "Your shoulder_pan uses box_x where the azimuth needs box_y and the other way round: f64::atan2 is called as y.atan2(x), that is atan2(y, x), y first. (Chapter 5.8 breaks the deployed loop in exactly this way on purpose: --break obs_swap.)".into(),
+                table(samples),
+            ],
+            Mistake::WrongPan { samples } => vec![
+                "Your shoulder_pan differs from the reference, in no pattern the checker recognises (not mirrored, not constant, not a different gain).".into(),
+                table(samples),
+                "The pan is the box's azimuth seen from the base, with the opposite sign, divided by PAN_GAIN.".into(),
+            ],
+        }
+    }
+}
+
+fn first_line(s: &str) -> &str {
+    s.lines().next().unwrap_or_default()
+}
+
+fn indent(text: &str, prefix: &str) -> String {
+    let line = |l: &str| if l.trim().is_empty() { String::new() } else { format!("{prefix}{l}") };
+    text.trim_end().lines().map(line).collect::<Vec<_>>().join("\n")
+}
+
+fn table(samples: &[Sample]) -> String {
+    let mut s = String::from("    box (x, y)         your pan     reference");
+    for p in samples {
+        s.push_str(&format!(
+            "\n    ({:.3}, {:>6.3})    {:>9.5}    {:>9.5}",
+            p.x,
+            p.y + 0.0,
+            p.yours + 0.0,
+            p.reference + 0.0
+        ));
+    }
+    s
+}
+
+fn samples(points: &[(f64, f64)], pans: &[f64]) -> Vec<Sample> {
+    // Three telling boxes: the first corner, the middle, the opposite corner.
+    let n = points.len();
+    let mut picks = vec![0, n / 2, n - 1];
+    picks.dedup();
+    picks
+        .into_iter()
+        .map(|i| {
+            let (x, y) = points[i];
+            Sample { x, y, yours: pans[i], reference: expert::target(x, y)[0] }
+        })
+        .collect()
+}
+
+/// Step 2 without MuJoCo: the learner's answers at `points` against the reference.
+pub fn check_answers(points: &[(f64, f64)], replies: &[Reply]) -> std::result::Result<(), Mistake> {
+    let mut answers = Vec::with_capacity(replies.len());
+    for (&(x, y), reply) in points.iter().zip(replies) {
+        match reply {
+            Reply::Panic(message) if message.starts_with("not yet implemented") => {
+                return Err(Mistake::NotImplemented { message: message.clone() });
+            }
+            Reply::Panic(message) => return Err(Mistake::Panics { x, y, message: message.clone() }),
+            Reply::Values(v) => answers.push(v),
+        }
+    }
+    for (&(x, y), v) in points.iter().zip(&answers) {
+        if v.len() != 6 {
+            return Err(Mistake::WrongLength { x, y, len: v.len() });
+        }
+    }
+    for (&(x, y), v) in points.iter().zip(&answers) {
+        if let Some(joint) = v.iter().position(|a| !a.is_finite()) {
+            return Err(Mistake::NotFinite { x, y, joint, value: v[joint] });
+        }
+    }
+    let mut wrong = Vec::new();
+    for j in 1..6 {
+        if let Some((p, v)) =
+            points.iter().zip(&answers).find(|(_, v)| (v[j] - REACH_POSE[j - 1]).abs() > TOL)
+        {
+            wrong.push((j, *p, v[j]));
+        }
+    }
+    if !wrong.is_empty() {
+        return Err(Mistake::WrongConstantJoint { joints: wrong });
+    }
+    let pans: Vec<f64> = answers.iter().map(|v| v[0]).collect();
+    match diagnose_pan(points, &pans) {
+        Some(m) => Err(m),
+        None => Ok(()),
+    }
+}
+
+/// None when every pan matches the reference within TOL; otherwise what the numbers show.
+pub fn diagnose_pan(points: &[(f64, f64)], pans: &[f64]) -> Option<Mistake> {
+    let reference: Vec<f64> = points.iter().map(|&(x, y)| expert::target(x, y)[0]).collect();
+    let all = |f: &dyn Fn(usize) -> bool| (0..points.len()).all(f);
+    if all(&|i| (pans[i] - reference[i]).abs() <= TOL) {
+        return None;
+    }
+    let samples = samples(points, pans);
+    if all(&|i| (pans[i] + reference[i]).abs() <= TOL) {
+        return Some(Mistake::MirroredReach { samples, gain: None });
+    }
+    let (lo, hi) = pans.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &p| (l.min(p), h.max(p)));
+    if hi - lo <= 1e-12 {
+        return Some(Mistake::ConstantPan { value: pans[0], samples });
+    }
+    if all(&|i| {
+        let (x, y) = points[i];
+        (pans[i] - -x.atan2(y) / PAN_GAIN).abs() <= TOL
+    }) {
+        return Some(Mistake::SwappedArguments { samples });
+    }
+    // The same ratio to the reference at every box: the formula is right up to a gain.
+    let ratios: Vec<f64> =
+        (0..points.len()).filter(|&i| reference[i].abs() > 1e-3).map(|i| pans[i] / reference[i]).collect();
+    if let Some(&r) = ratios.first()
+        && r != 0.0
+        && ratios.iter().all(|q| (q - r).abs() <= 1e-6 * r.abs())
+        && all(&|i| (pans[i] - r * reference[i]).abs() <= 1e-6 * r.abs().max(1.0))
+    {
+        let implied = PAN_GAIN / r.abs();
+        return Some(if r > 0.0 {
+            Mistake::WrongGain { implied, samples }
+        } else {
+            Mistake::MirroredReach { samples, gain: Some(implied) }
+        });
+    }
+    Some(Mistake::WrongPan { samples })
+}
+
+/// The learner-side failure of a query during the end-to-end run.
+#[derive(Debug)]
+struct LearnerFault(Mistake);
+
+impl fmt::Display for LearnerFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "the learner's expert: {}", self.0.headline())
+    }
+}
+
+impl std::error::Error for LearnerFault {}
+
+fn ask(h: &mut Harness, x: f64, y: f64) -> std::result::Result<Reply, Mistake> {
+    h.query(x, y).map_err(|how| Mistake::Stopped { x, y, how })
+}
+
+pub fn ex3(ctx: &Context, req: &Ex3Request, out: &mut dyn Write) -> Result<Outcome> {
+    let catalog = Catalog::load(&ctx.exercises)?;
+    let ex = catalog.get("ex3")?;
+    let learner_file = ctx.exercises.join(ex.file.as_deref().unwrap_or("ex3_expert.rs"));
+    match &req.action {
+        Ex3Action::Hint => {
+            header(out, ex)?;
+            writeln!(out, "Hint:")?;
+            wrapped(out, "  ", &ex.hint)?;
+            writeln!(out, "Your file: {}", ctx.show(&learner_file))?;
+            Ok(Outcome::Pass)
+        }
+        Ex3Action::Reset { file } => reset(ctx, file.as_deref().unwrap_or(&learner_file), out),
+        Ex3Action::Check { file } => {
+            if req.config.break_.is_some() {
+                bail!("ex3 closes the clean loop with your expert; --break does not apply");
+            }
+            req.config.validate()?;
+            let (path, is_learners) = match file {
+                Some(f) => (f.clone(), false),
+                None => (learner_file.clone(), true),
+            };
+            if !path.is_file() {
+                if is_learners {
+                    bail!("{} is missing; `course-check ex3 --reset` restores the stub", ctx.show(&path));
+                }
+                bail!("--file {}: no such file", path.display());
+            }
+            header(out, ex)?;
+            writeln!(out, "Your file: {}", ctx.show(&path))?;
+            writeln!(out)?;
+            let again = match file {
+                Some(f) => format!("course-check ex3 --file {}", f.display()),
+                None => "course-check ex3".to_string(),
+            };
+            let outcome = check_file(ctx, req, &path, &again, out)?;
+            if is_learners {
+                state::update(&ctx.state_file(), "ex3", |s| {
+                    s.attempts += 1;
+                    s.passed |= outcome.0 == Outcome::Pass;
+                    s.last_result = Some(outcome.1.clone());
+                })?;
+            }
+            Ok(outcome.0)
+        }
+        Ex3Action::Solution => {
+            if req.config.break_.is_some() {
+                bail!("ex3 closes the clean loop with the expert; --break does not apply");
+            }
+            req.config.validate()?;
+            let path = ctx.solutions.join(ex.file.as_deref().unwrap_or("ex3_expert.rs"));
+            header(out, ex)?;
+            writeln!(out, "Checking the reference solution: {}", ctx.show(&path))?;
+            writeln!(out)?;
+            Ok(check_file(ctx, req, &path, "course-check ex3 --solution", out)?.0)
+        }
+    }
+}
+
+/// The three steps on one file; returns the outcome and a word for the state file.
+fn check_file(
+    ctx: &Context,
+    req: &Ex3Request,
+    path: &Path,
+    again: &str,
+    out: &mut dyn Write,
+) -> Result<(Outcome, String)> {
+    let fail = |out: &mut dyn Write, m: &Mistake| -> Result<(Outcome, String)> {
+        writeln!(out, " {}", m.headline())?;
+        writeln!(out)?;
+        for paragraph in m.explain() {
+            if paragraph.contains('\n') {
+                writeln!(out, "{paragraph}")?;
+            } else {
+                wrapped(out, "  ", &paragraph)?;
+            }
+        }
+        writeln!(out)?;
+        writeln!(out, "Edit {} and run `{again}` again.", ctx.show(path))?;
+        writeln!(out, "Stuck? course-check ex3 --hint")?;
+        Ok((Outcome::NotYet, m.headline()))
+    };
+
+    write!(out, "ex3 step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
+    out.flush()?;
+    let build_dir = ctx.state_dir.join("ex3-build");
+    let binary = match harness::build(path, &build_dir)? {
+        Build::Built(b) => b,
+        Build::CompileError(stderr) => {
+            let in_harness = stderr.contains("harness.rs");
+            let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
+            return fail(out, &Mistake::DoesNotCompile { stderr, in_harness });
+        }
+    };
+    writeln!(out, " ok")?;
+
+    let points = grid();
+    write!(
+        out,
+        "ex3 step 2/3: checking your expert at {} box positions against the reference...",
+        points.len()
+    )?;
+    out.flush()?;
+    let mut h = Harness::start(&binary)?;
+    let mut replies = Vec::with_capacity(points.len());
+    for &(x, y) in &points {
+        match ask(&mut h, x, y) {
+            Ok(r) => replies.push(r),
+            Err(m) => return fail(out, &m),
+        }
+    }
+    if let Err(m) = check_answers(&points, &replies) {
+        let m = match m {
+            Mistake::Panics { x, y, message } => Mistake::Panics { x, y, message: tidy(&message, ctx, path) },
+            other => other,
+        };
+        return fail(out, &m);
+    }
+    writeln!(out, " ok")?;
+    writeln!(
+        out,
+        "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
+    )?;
+    if !h.printed.is_empty() {
+        writeln!(out, "  (your expert printed on stdout, first line: {:?})", h.printed[0])?;
+    }
+
+    let cfg = &req.config;
+    write!(out, "ex3 step 3/3: closing the loop with your expert ({})...", describe(cfg))?;
+    out.flush()?;
+    let mut model = LazyModel::new(&req.model);
+    let model = model.get()?;
+    let dir = ctx.state_dir.join("ex3-run");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir)?;
+    }
+    let t = Instant::now();
+    let mut stage_err = Ok(());
+    let mut learner = |x: f64, y: f64| -> Result<[f64; 6]> {
+        let fault = |m: Mistake| anyhow::Error::new(LearnerFault(m));
+        match ask(&mut h, x, y).map_err(fault)? {
+            Reply::Panic(message) => Err(fault(Mistake::Panics { x, y, message: tidy(&message, ctx, path) })),
+            Reply::Values(v) if v.len() != 6 => Err(fault(Mistake::WrongLength { x, y, len: v.len() })),
+            Reply::Values(v) => match v.iter().position(|a| !a.is_finite()) {
+                Some(joint) => Err(fault(Mistake::NotFinite { x, y, joint, value: v[joint] })),
+                None => Ok([v[0], v[1], v[2], v[3], v[4], v[5]]),
+            },
+        }
+    };
+    let result =
+        pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |stage| {
+            let name = match stage {
+                Stage::Record => " record",
+                Stage::Train => " train",
+                Stage::Eval => " deploy+eval",
+                Stage::Report | Stage::Done => "",
+            };
+            if !name.is_empty() && stage_err.is_ok() {
+                stage_err = write!(out, "{name}").and_then(|_| out.flush());
+            }
+        });
+    stage_err?;
+    let output = match result {
+        Ok(o) => o,
+        Err(e) => match e.downcast_ref::<LearnerFault>() {
+            Some(LearnerFault(m)) => {
+                write!(out, "...")?;
+                return fail(out, m);
+            }
+            None => return Err(e),
+        },
+    };
+    writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;
+    let r = &output.metrics.rates;
+    let n = cfg.eval_episodes;
+    let count = |rate: f64| (rate * n as f64).round() as usize;
+    writeln!(
+        out,
+        "  clone {:.3} ({} of {n})   no-op {:.3}   random {:.3}   (metrics: {})",
+        r.clone,
+        count(r.clone),
+        r.noop,
+        r.random,
+        ctx.show(&dir.join("metrics.json"))
+    )?;
+    writeln!(out)?;
+    let margin = r.clone - r.noop.max(r.random);
+    if r.clone >= CLONE_MIN && margin >= FAR_ABOVE {
+        wrapped(
+            out,
+            "",
+            &format!(
+                "The loop closes: a clone trained only on demonstrations from your expert reached {} of {n} held-out placements ({:.3}, at least {CLONE_MIN} needed), {margin:.3} above the better baseline (at least {FAR_ABOVE}). Your one line of geometry is what every demonstration, every gradient step and every deployed reach rested on.",
+                count(r.clone),
+                r.clone
+            ),
+        )?;
+        writeln!(out)?;
+        writeln!(out, "ex3 passed.")?;
+        Ok((Outcome::Pass, "passed".into()))
+    } else {
+        wrapped(
+            out,
+            "",
+            &format!(
+                "The loop does not close: the clone reached {} of {n} held-out placements ({:.3}; the loop closes at {CLONE_MIN} or more, at least {FAR_ABOVE} above the better baseline, here {margin:.3}). Your expert matches the reference at every checked box, so look at the run's settings (for instance far too few --epochs) or run `course-check run` with the same flags.",
+                count(r.clone),
+                r.clone
+            ),
+        )?;
+        Ok((Outcome::NotYet, "the loop does not close".into()))
+    }
+}
+
+/// Absolute paths in messages, shown as the learner knows them.
+fn tidy(text: &str, ctx: &Context, learner: &Path) -> String {
+    let mut t = text.to_string();
+    if let Ok(abs) = learner.canonicalize() {
+        t = t.replace(&abs.to_string_lossy().into_owned(), &ctx.show(learner));
+    }
+    t
+}
+
+/// rustc's error blocks only (warnings dropped), paths tidied, at most 40 lines.
+fn tidy_compiler_output(stderr: &str, ctx: &Context, learner: &Path, build_dir: &Path) -> String {
+    let blocks: Vec<&str> = stderr.split("\n\n").filter(|b| b.trim_start().starts_with("error")).collect();
+    let text = if blocks.is_empty() { stderr.to_string() } else { blocks.join("\n\n") };
+    let text = tidy(&text, ctx, learner)
+        .replace(&build_dir.join("harness.rs").to_string_lossy().into_owned(), "<checker>/harness.rs");
+    let lines: Vec<&str> = text.lines().collect();
+    if lines.len() > 40 {
+        format!("{}\n... ({} more lines)", lines[..40].join("\n"), lines.len() - 40)
+    } else {
+        text
+    }
+}
+
+/// Keeps a backup of `file` (unless it is the untouched stub), then writes the stub there.
+fn reset(ctx: &Context, file: &Path, out: &mut dyn Write) -> Result<Outcome> {
+    match std::fs::read_to_string(file) {
+        Ok(current) if current == STUB => {
+            writeln!(
+                out,
+                "{} is already the untouched stub; nothing to back up or restore.",
+                ctx.show(file)
+            )?;
+            return Ok(Outcome::Pass);
+        }
+        Ok(_) | Err(_) if file.exists() => {
+            let backup_dir = ctx.state_dir.join("backup");
+            std::fs::create_dir_all(&backup_dir)?;
+            let name =
+                file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or("ex3_expert.rs".into());
+            let stamp = super::unix_time();
+            let mut backup = backup_dir.join(format!("{name}.{stamp}"));
+            let mut k = 1;
+            while backup.exists() {
+                backup = backup_dir.join(format!("{name}.{stamp}-{k}"));
+                k += 1;
+            }
+            std::fs::copy(file, &backup)?;
+            writeln!(out, "Kept your file as {}", ctx.show(&backup))?;
+        }
+        _ => {}
+    }
+    if let Some(dir) = file.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(file, STUB)?;
+    writeln!(
+        out,
+        "Restored the stub at {}. Run `course-check ex3` when you have filled it in.",
+        ctx.show(file)
+    )?;
+    Ok(Outcome::Pass)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answers(f: impl Fn(f64, f64) -> Vec<f64>) -> Vec<Reply> {
+        grid().into_iter().map(|(x, y)| Reply::Values(f(x, y))).collect()
+    }
+
+    fn with_pan(pan: impl Fn(f64, f64) -> f64) -> Vec<Reply> {
+        answers(|x, y| {
+            let mut v = vec![pan(x, y)];
+            v.extend_from_slice(&REACH_POSE);
+            v
+        })
+    }
+
+    #[test]
+    fn the_grid_covers_the_reset_range_corners_included() {
+        let g = grid();
+        assert_eq!(g.len(), 25);
+        assert_eq!(g[0], (BOX_X.0, BOX_Y.0));
+        assert_eq!(*g.last().unwrap(), (BOX_X.1, BOX_Y.1));
+        assert!(g.iter().any(|&(_, y)| y.abs() < 1e-15), "straight ahead is checked");
+    }
+
+    #[test]
+    fn the_reference_passes() {
+        assert_eq!(check_answers(&grid(), &answers(|x, y| expert::target(x, y).to_vec())), Ok(()));
+    }
+
+    #[test]
+    fn each_mistake_is_told_apart_by_its_numbers() {
+        let g = grid();
+        let check = |r: Vec<Reply>| check_answers(&g, &r).unwrap_err();
+        assert!(matches!(
+            check(with_pan(|x, y| y.atan2(x) / PAN_GAIN)),
+            Mistake::MirroredReach { gain: None, .. }
+        ));
+        assert!(matches!(check(with_pan(|_, _| 0.0)), Mistake::ConstantPan { .. }));
+        assert!(matches!(check(with_pan(|x, y| -x.atan2(y) / PAN_GAIN)), Mistake::SwappedArguments { .. }));
+        match check(with_pan(|x, y| -y.atan2(x))) {
+            Mistake::WrongGain { implied, .. } => assert!((implied - 1.0).abs() < 1e-9),
+            m => panic!("{m:?}"),
+        }
+        match check(with_pan(|x, y| -y.atan2(x) * PAN_GAIN)) {
+            m @ Mistake::WrongGain { .. } => assert!(m.explain()[0].contains("multiplied")),
+            m => panic!("{m:?}"),
+        }
+        match check(with_pan(|x, y| (-y.atan2(x) / PAN_GAIN).to_degrees())) {
+            m @ Mistake::WrongGain { .. } => assert!(m.explain()[0].contains("degrees")),
+            m => panic!("{m:?}"),
+        }
+        match check(with_pan(|x, y| y.atan2(x))) {
+            Mistake::MirroredReach { gain: Some(g), .. } => assert!((g - 1.0).abs() < 1e-9),
+            m => panic!("{m:?}"),
+        }
+        assert!(matches!(check(with_pan(|x, y| -y.atan2(x) / PAN_GAIN + 0.01)), Mistake::WrongPan { .. }));
+        assert!(matches!(check(with_pan(|_, _| f64::NAN)), Mistake::NotFinite { joint: 0, .. }));
+        assert!(matches!(check(answers(|_, _| vec![0.0; 5])), Mistake::WrongLength { len: 5, .. }));
+        let gripper_closed = answers(|x, y| {
+            let mut v = expert::target(x, y).to_vec();
+            v[5] = 0.0;
+            v
+        });
+        match check(gripper_closed) {
+            m @ Mistake::WrongConstantJoint { .. } => {
+                assert_eq!(m.headline(), "wrong constant joint: gripper")
+            }
+            m => panic!("{m:?}"),
+        }
+        let mut replies = answers(|x, y| expert::target(x, y).to_vec());
+        replies[3] = Reply::Panic("not yet implemented: compute shoulder_pan\nsrc:1:1".into());
+        assert!(matches!(check(replies.clone()), Mistake::NotImplemented { .. }));
+        replies[3] = Reply::Panic("box too close\nsrc:1:1".into());
+        assert!(matches!(check(replies), Mistake::Panics { .. }));
+    }
+
+    #[test]
+    fn every_headline_is_distinct() {
+        let s = || vec![Sample { x: 0.3, y: 0.0, yours: 0.0, reference: 0.0 }];
+        let all = [
+            Mistake::NotImplemented { message: String::new() },
+            Mistake::DoesNotCompile { stderr: String::new(), in_harness: false },
+            Mistake::Panics { x: 0.0, y: 0.0, message: String::new() },
+            Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::TimedOut },
+            Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::Exited("exited with code 3".into()) },
+            Mistake::WrongLength { x: 0.0, y: 0.0, len: 5 },
+            Mistake::NotFinite { x: 0.0, y: 0.0, joint: 0, value: f64::NAN },
+            Mistake::WrongConstantJoint { joints: vec![(2, (0.3, 0.0), 0.0)] },
+            Mistake::MirroredReach { samples: s(), gain: None },
+            Mistake::ConstantPan { value: 0.0, samples: s() },
+            Mistake::WrongGain { implied: 1.0, samples: s() },
+            Mistake::SwappedArguments { samples: s() },
+            Mistake::WrongPan { samples: s() },
+        ];
+        let heads: std::collections::BTreeSet<String> = all.iter().map(|m| m.headline()).collect();
+        assert_eq!(heads.len(), all.len());
+        assert!(all.iter().all(|m| !m.explain().is_empty()));
+    }
+
+    #[test]
+    fn the_stub_is_the_chapters_exercise_file_at_head() {
+        // The learner edits the working copy; the committed file must stay the stub.
+        let root = env!("CARGO_MANIFEST_DIR");
+        let committed = std::process::Command::new("git")
+            .args(["-C", root, "show", "HEAD:chapters/ch5.8_real_loop/exercises/ex3_expert.rs"])
+            .output();
+        match committed {
+            Ok(o) if o.status.success() => assert_eq!(String::from_utf8_lossy(&o.stdout), STUB),
+            _ => eprintln!("no git history here; skipping"),
+        }
+    }
+}
