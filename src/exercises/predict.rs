@@ -268,15 +268,10 @@ fn print_ex2_evidence(
     writeln!(out, "Evidence, from two full runs (record, train, deploy, evaluate):")?;
     writeln!(out, "  clean run:        {}", ctx.show(&clean.metrics_file()))?;
     writeln!(out, "  --break obs_swap: {}", ctx.show(&broken.metrics_file()))?;
-    writeln!(out, "                    {:<22} {}", "clean", "--break obs_swap")?;
+    writeln!(out, "                    clean                  --break obs_swap")?;
     let rate = |r: f64| format!("{r:.3} ({} of {n})", count(r, n));
     writeln!(out, "  clone success     {:<22} {}", rate(e.clean_rate), rate(e.broken_rate))?;
-    writeln!(
-        out,
-        "  final loss        {:<22} {}",
-        format!("{:.6e}", e.clean_loss),
-        format!("{:.6e}", e.broken_loss)
-    )?;
+    writeln!(out, "  final loss        {:<22} {:.6e}", format!("{:.6e}", e.clean_loss), e.broken_loss)?;
     let same = if e.clean_bits == e.broken_bits { "  (identical to the bit)" } else { "  (different bits)" };
     writeln!(out, "  final loss bits   {:<22} {}{same}", e.clean_bits, e.broken_bits)?;
     if (c.rates.obs_swap_clone - e.broken_rate).abs() < 1e-12 {

@@ -1,0 +1,378 @@
+//! The learner's exercises through the real binary, each in a throw-away project root
+//! (COURSE_CHECK_ROOT) holding a copy of the chapter's exercises and solutions, so the real
+//! learner state and files are never touched. Runs of the loop use small settings.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use tempfile::TempDir;
+
+const CHAPTER: &str = "chapters/ch5.8_real_loop";
+/// Enough to train a clone that reaches (a few seconds per run), not the chapter's settings.
+const SMALL: [&str; 4] = ["--epochs", "40", "--eval-episodes", "10"];
+/// The pan line of the reference solution; the planted mistakes replace it.
+const PAN_LINE: &str = "let pan = -box_y.atan2(box_x) / PAN_GAIN;";
+
+fn manifest() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn mirror() -> String {
+    std::env::var("COURSE_CHECK_MIRROR")
+        .unwrap_or_else(|_| manifest().join("../shared/menagerie").to_string_lossy().into_owned())
+}
+
+/// A project root with the chapter's exercises and solutions, and nothing else.
+fn project() -> TempDir {
+    let root = tempfile::tempdir().unwrap();
+    for sub in ["exercises", "solutions"] {
+        let from = manifest().join(CHAPTER).join(sub);
+        let to = root.path().join(CHAPTER).join(sub);
+        std::fs::create_dir_all(&to).unwrap();
+        for entry in std::fs::read_dir(&from).unwrap() {
+            let entry = entry.unwrap();
+            if entry.file_type().unwrap().is_file() {
+                std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+            }
+        }
+    }
+    root
+}
+
+struct Run {
+    code: i32,
+    stdout: String,
+    stderr: String,
+}
+
+fn course_check(root: &Path, args: &[&str]) -> Run {
+    let Output { status, stdout, stderr } = Command::new(env!("CARGO_BIN_EXE_course-check"))
+        .args(args)
+        .env("COURSE_CHECK_ROOT", root)
+        .env("COURSE_CHECK_MIRROR", mirror())
+        .output()
+        .unwrap();
+    let run = Run {
+        code: status.code().expect("course-check was killed"),
+        stdout: String::from_utf8(stdout).unwrap(),
+        stderr: String::from_utf8(stderr).unwrap(),
+    };
+    // Never a stack trace, whatever the learner wrote.
+    assert!(!run.stderr.contains("panicked") && !run.stdout.contains("RUST_BACKTRACE"), "{}", run.stderr);
+    run
+}
+
+fn with(args: &[&str], extra: &[&str]) -> Vec<String> {
+    args.iter().chain(extra).map(|s| s.to_string()).collect()
+}
+
+fn run_args(root: &Path, args: &[String]) -> Run {
+    course_check(root, &args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+fn metrics(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The path after `label` on the first line that has it, resolved against the root.
+fn path_after(root: &Path, stdout: &str, label: &str) -> PathBuf {
+    let line =
+        stdout.lines().find(|l| l.contains(label)).unwrap_or_else(|| panic!("no {label:?} in\n{stdout}"));
+    let rest = line.split(label).nth(1).unwrap().trim().trim_end_matches(':');
+    root.join(rest.split_whitespace().next().unwrap())
+}
+
+/// The first number after `name` on the line that starts with it.
+fn number_after(stdout: &str, start: &str) -> String {
+    let line =
+        stdout.lines().find(|l| l.starts_with(start)).unwrap_or_else(|| panic!("no {start:?} in\n{stdout}"));
+    line[start.len()..].split_whitespace().next().unwrap().to_string()
+}
+
+fn rate(m: &serde_json::Value, key: &str) -> String {
+    format!("{:.3}", m["rates"][key].as_f64().unwrap())
+}
+
+// ---- ex3 -------------------------------------------------------------------------------
+
+#[test]
+fn ex3_on_the_stub_says_not_yet_implemented() {
+    let root = project();
+    let learner = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
+    let before = std::fs::read_to_string(&learner).unwrap();
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    assert!(
+        r.stdout.contains("ex3 step 1/3: compiling your file on its own (rustc --edition 2021 -O)... ok")
+    );
+    assert!(r.stdout.contains("against the reference... not yet implemented"), "{}", r.stdout);
+    assert!(r.stdout.contains("Your expert still hits the todo!()"), "{}", r.stdout);
+    assert!(!r.stdout.contains("step 3/3"), "no loop runs for an unfinished expert");
+    assert_eq!(std::fs::read_to_string(&learner).unwrap(), before, "the learner's file is never written");
+    let state = metrics(&root.path().join("out/exercises/state.json"));
+    assert_eq!(state["exercises"]["ex3"]["last_result"], "not yet implemented");
+}
+
+#[test]
+fn ex3_reference_solution_passes_end_to_end() {
+    let root = project();
+    let r = run_args(root.path(), &with(&["ex3", "--solution"], &SMALL));
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("checking your expert at 25 box positions against the reference... ok"));
+    assert!(
+        r.stdout.contains("ex3 step 3/3: closing the loop with your expert (seed 0: 64 demos, 40 epochs")
+    );
+    assert!(
+        r.stdout.contains("The loop closes") && r.stdout.trim_end().ends_with("ex3 passed."),
+        "{}",
+        r.stdout
+    );
+    let m = metrics(&root.path().join("out/exercises/ex3-run/metrics.json"));
+    assert_eq!(m["config"]["epochs"], 40);
+    assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
+    assert!(m["rates"]["clone"].as_f64().unwrap() >= 0.9);
+}
+
+#[test]
+fn ex3_planted_mistakes_each_fail_with_their_own_message() {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    assert!(solution.contains(PAN_LINE));
+    let mistakes: &[(&str, &str, &[&str])] = &[
+        ("sign flip", "let pan = box_y.atan2(box_x) / PAN_GAIN;", &["mirrored reach", "the wrong sign"]),
+        (
+            "constant pan",
+            "let pan = 0.25;",
+            &["constant pan (every demo drives to one spot)", "= 0.25 for every box"],
+        ),
+        (
+            "gain 1.0",
+            "let pan = -box_y.atan2(box_x);",
+            &["wrong gain (1.0000 instead of 0.87)", "division by PAN_GAIN is missing"],
+        ),
+        (
+            "multiplied gain",
+            "let pan = -box_y.atan2(box_x) * PAN_GAIN;",
+            &["wrong gain (1.1494 instead of 0.87)", "multiplied"],
+        ),
+        ("swapped atan2", "let pan = -box_x.atan2(box_y) / PAN_GAIN;", &["swapped box_x and box_y"]),
+        (
+            "a panic",
+            "assert!(box_x > 0.28, \"box at x = {box_x} is out of reach\"); let pan = -box_y.atan2(box_x) / PAN_GAIN;",
+            &["... panics", "box at x = 0.26 is out of reach", "ex3_expert.rs:"],
+        ),
+        (
+            "a compile error",
+            "let pan = -atan2(box_y, box_x) / PAN_GAIN;",
+            &["... does not compile", "rustc says:", "cannot find function `atan2`"],
+        ),
+        (
+            "NaN",
+            "let pan = (box_y - box_y) / (box_x - box_x);",
+            &["NaN or infinite (NaN)", "shoulder_pan target is NaN"],
+        ),
+        (
+            "wrong length",
+            "let pan = -box_y.atan2(box_x) / PAN_GAIN; return vec![pan];",
+            &["wrong length (1 values, not 6)"],
+        ),
+        (
+            "wrong constant joint",
+            "let pan = -box_y.atan2(box_x) / PAN_GAIN; return vec![pan, 0.2, 0.0, 0.7, 0.0, 0.3];",
+            &["wrong constant joint: elbow_flex", "elbow_flex must be 0.3 at every box"],
+        ),
+        (
+            "process exit",
+            "if box_y > 0.1 { std::process::exit(3) } let pan = -box_y.atan2(box_x) / PAN_GAIN;",
+            &["stopped the checker", "exited with code 3"],
+        ),
+    ];
+    let renamed = solution.replace("pub fn expert_target", "pub fn expert");
+    let mut cases: Vec<(String, String, Vec<&str>)> = mistakes
+        .iter()
+        .map(|(name, line, expect)| (name.to_string(), solution.replace(PAN_LINE, line), expect.to_vec()))
+        .collect();
+    cases.push(("renamed function".into(), renamed, vec!["does not compile", "keep the function's name"]));
+    let dir = tempfile::tempdir().unwrap();
+    let mut headlines = std::collections::BTreeSet::new();
+    for (i, (name, text, expect)) in cases.iter().enumerate() {
+        let file = dir.path().join(format!("mistake{i}_ex3_expert.rs"));
+        std::fs::write(&file, text).unwrap();
+        let r = course_check(root.path(), &["ex3", "--file", file.to_str().unwrap()]);
+        assert_eq!(r.code, 1, "{name}: {}{}", r.stdout, r.stderr);
+        // Messages are wrapped to the terminal: compare with the line breaks flattened.
+        let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+        for e in expect {
+            assert!(flat.contains(e), "{name}: expected {e:?} in\n{}", r.stdout);
+        }
+        assert!(!r.stdout.contains("step 3/3"), "{name}: the loop must not run");
+        assert!(r.stdout.contains("Stuck? course-check ex3 --hint"), "{name}");
+        let headline = r.stdout.lines().find(|l| l.starts_with("ex3 step") && !l.ends_with(" ok")).unwrap();
+        headlines.insert(headline.rsplit("...").next().unwrap().trim().to_string());
+    }
+    // Only the two compile errors share their headline.
+    assert_eq!(headlines.len(), cases.len() - 1, "{headlines:?}");
+    let state = root.path().join("out/exercises/state.json");
+    assert!(!state.exists(), "--file checks do not count as the learner's attempts");
+}
+
+#[test]
+fn ex3_hint_and_reset_keep_a_backup() {
+    let root = project();
+    let r = course_check(root.path(), &["ex3", "--hint"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains("Hint:") && r.stdout.contains("atan2 takes y first"), "{}", r.stdout);
+
+    let learner = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
+    let stub = std::fs::read_to_string(&learner).unwrap();
+    let work = stub.replace("todo!(", "let _ = (box_x, box_y); unimplemented!(");
+    std::fs::write(&learner, &work).unwrap();
+    let r = course_check(root.path(), &["ex3", "--reset"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let backup = path_after(root.path(), &r.stdout, "Kept your file as ");
+    assert!(backup.starts_with(root.path().join("out/exercises/backup")), "{}", backup.display());
+    assert!(backup.file_name().unwrap().to_str().unwrap().starts_with("ex3_expert.rs."));
+    assert_eq!(std::fs::read_to_string(&backup).unwrap(), work);
+    assert_eq!(std::fs::read_to_string(&learner).unwrap(), stub);
+    let r = course_check(root.path(), &["ex3", "--reset"]);
+    assert!(r.stdout.contains("already the untouched stub"), "{}", r.stdout);
+    assert_eq!(std::fs::read_dir(backup.parent().unwrap()).unwrap().count(), 1);
+}
+
+#[test]
+fn ex3_usage_errors_exit_2() {
+    let root = project();
+    let r = course_check(root.path(), &["ex3", "--file", "/no/such/file.rs"]);
+    assert_eq!(r.code, 2);
+    assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+    let r = course_check(root.path(), &["ex3", "--solution", "--file", "x.rs"]);
+    assert_eq!(r.code, 2);
+}
+
+// ---- ex1 and ex2 -----------------------------------------------------------------------
+
+fn assert_nothing_revealed(r: &Run) {
+    for word in ["Right", "Not this time", "measurements support", "Evidence", "Why", "0.000", "1.000"] {
+        assert!(!r.stdout.contains(word), "{word:?} revealed in\n{}", r.stdout);
+    }
+}
+
+#[test]
+fn ex1_and_ex2_reveal_nothing_before_a_prediction() {
+    let root = project();
+    for ex in ["ex1", "ex2"] {
+        let r = course_check(root.path(), &[ex]);
+        assert_eq!(r.code, 1, "{}", r.stderr);
+        assert!(
+            r.stdout.contains("Question:") && r.stdout.contains("    A) ") && r.stdout.contains("    C) ")
+        );
+        assert!(r.stdout.contains(&format!("course-check {ex} --predict <A|B|C>")), "{}", r.stdout);
+        assert_nothing_revealed(&r);
+        let r = course_check(root.path(), &[ex, "--hint"]);
+        assert_eq!(r.code, 0);
+        assert!(r.stdout.contains("Hint:"));
+        assert_nothing_revealed(&r);
+    }
+    assert!(!root.path().join("out/exercises/runs").exists(), "nothing ran");
+}
+
+#[test]
+fn invalid_predictions_are_a_one_line_usage_error() {
+    let root = project();
+    for (ex, bad) in [("ex1", "D"), ("ex2", "AB"), ("ex1", "")] {
+        let r = course_check(root.path(), &[ex, "--predict", bad]);
+        assert_eq!(r.code, 2);
+        assert!(r.stdout.is_empty(), "{}", r.stdout);
+        assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+        assert!(r.stderr.contains("--predict takes A, B or C"), "{}", r.stderr);
+    }
+    let r = course_check(root.path(), &["ex2", "--predict", "C", "--break", "obs-swap"]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("drop --break"), "{}", r.stderr);
+    assert!(!root.path().join("out/exercises/state.json").exists(), "no prediction recorded");
+}
+
+#[test]
+fn ex1_right_and_wrong_predictions_from_one_real_run() {
+    let root = project();
+    let r = run_args(root.path(), &with(&["ex1", "--predict", "B"], &SMALL));
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("ex1 step 1/2: running the loop (seed 0: 64 demos, 40 epochs, 10 held-out"));
+    assert!(r.stdout.contains("The measurements support B)"), "{}", r.stdout);
+    assert!(r.stdout.contains("Right: you predicted B, and the run shows B."));
+    let file = path_after(root.path(), &r.stdout, "Evidence, from ");
+    assert!(file.starts_with(root.path().join("out/exercises/runs")), "{}", file.display());
+    let m = metrics(&file);
+    assert_eq!(m["config"]["epochs"], 40);
+    assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
+    assert_eq!(number_after(&r.stdout, "  no-op "), rate(&m, "noop"));
+    assert_eq!(number_after(&r.stdout, "  random "), rate(&m, "random"));
+
+    // A wrong prediction, lower case: the same run is reused.
+    let r = run_args(root.path(), &with(&["ex1", "--predict", "a"], &SMALL));
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("reusing the run in"), "{}", r.stdout);
+    assert!(r.stdout.contains("Not this time: you predicted A, the run shows B."), "{}", r.stdout);
+    assert!(r.stdout.contains("What A missed:"));
+    assert_eq!(path_after(root.path(), &r.stdout, "Evidence, from "), file);
+    assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
+
+    // A cached run whose metrics do not parse is never trusted: the loop runs again.
+    std::fs::write(&file, "{").unwrap();
+    let r = run_args(root.path(), &with(&["ex1", "--predict", "C"], &SMALL));
+    assert_eq!(r.code, 1);
+    assert!(r.stdout.contains("running the loop") && !r.stdout.contains("reusing"), "{}", r.stdout);
+    assert_eq!(metrics(&file), m.clone().tap_seconds(&metrics(&file)));
+
+    let state = metrics(&root.path().join("out/exercises/state.json"));
+    let letters: Vec<&str> = state["exercises"]["ex1"]["predictions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["letter"].as_str().unwrap())
+        .collect();
+    assert_eq!(letters, ["B", "A", "C"]);
+}
+
+#[test]
+fn ex2_compares_a_clean_and_a_broken_run() {
+    let root = project();
+    let r = run_args(root.path(), &with(&["ex2", "--predict", "C"], &SMALL));
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("ex2 step 2/3 (obs_swap): running the loop (seed 0: 64 demos, 40 epochs, 10 held-out placements, --break obs_swap)"));
+    assert!(r.stdout.contains("Right: you predicted C, and the run shows C."), "{}", r.stdout);
+    let clean = metrics(&path_after(root.path(), &r.stdout, "clean run: "));
+    let broken = metrics(&path_after(root.path(), &r.stdout, "--break obs_swap: "));
+    assert_eq!(clean["config"]["break"], serde_json::Value::Null);
+    assert_eq!(broken["config"]["break"], "obs_swap");
+    let success = r.stdout.lines().find(|l| l.starts_with("  clone success")).unwrap();
+    let cols: Vec<&str> = success.split_whitespace().collect();
+    assert_eq!(
+        (cols[2], cols[6]),
+        (rate(&clean, "clone").as_str(), rate(&broken, "clone").as_str()),
+        "{success}"
+    );
+    let bits = r.stdout.lines().find(|l| l.starts_with("  final loss bits")).unwrap();
+    let cols: Vec<&str> = bits.split_whitespace().collect();
+    assert_eq!(cols[3], clean["final_loss_bits"].as_str().unwrap());
+    assert_eq!(cols[4], broken["final_loss_bits"].as_str().unwrap());
+    assert!(bits.ends_with("(identical to the bit)"));
+
+    let r = run_args(root.path(), &with(&["ex2", "--predict", "B"], &SMALL));
+    assert_eq!(r.code, 1);
+    assert_eq!(r.stdout.matches("reusing the run in").count(), 2, "{}", r.stdout);
+    assert!(r.stdout.contains("Not this time: you predicted B, the run shows C."), "{}", r.stdout);
+}
+
+trait TapSeconds {
+    fn tap_seconds(self, other: &serde_json::Value) -> serde_json::Value;
+}
+
+impl TapSeconds for serde_json::Value {
+    /// The same metrics with the other run's timings, so two runs compare on what must repeat.
+    fn tap_seconds(mut self, other: &serde_json::Value) -> serde_json::Value {
+        self["seconds"] = other["seconds"].clone();
+        self
+    }
+}
