@@ -9,6 +9,7 @@ pub mod claims;
 pub mod config;
 pub mod dataset;
 pub mod eval;
+pub mod exercises;
 pub mod expert;
 pub mod fetch;
 pub mod page;
