@@ -74,7 +74,7 @@ wallclock: build
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8 --record-wallclock
 
 bench: build
-	$(BIN) bench --mirror "$(MIRROR)"
+	$(BIN) bench --mirror "$(MIRROR)" --check-seeds 0,1,2,3,4
 
 fmt:
 	$(CARGO) fmt --all

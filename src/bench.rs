@@ -118,3 +118,60 @@ pub fn bench(model: &Arc<MjModel>, menagerie_ref: &str, out: &std::path::Path) -
     );
     Ok(o)
 }
+
+/// The chapter check over `seeds`, timed, next to the naive way a reader would do it: two
+/// full runs per seed (clean, then `--break obs_swap`), one after the other, estimated from
+/// the measured time of one default run.
+pub fn bench_check(
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &std::path::Path,
+    seeds: &[u64],
+) -> Result<String> {
+    let opts = crate::verify::VerifyOptions {
+        seeds: seeds.to_vec(),
+        jobs: crate::wallclock::cores(),
+        base: RunConfig::default(),
+        out: out.join("ch5.8"),
+        registry: crate::chapter::registry_path(),
+        tier: crate::wallclock::detect_tier(),
+        menagerie_ref: menagerie_ref.to_string(),
+        progress: false,
+    };
+    let report = crate::verify::verify(model, &opts)?;
+    let wall = report.seconds["wall"];
+    let one = report.seconds["one_default_run"];
+    let runs = seeds.len() + 3;
+    let mut stage: std::collections::BTreeMap<&str, f64> = Default::default();
+    for s in &report.per_seed {
+        for k in ["record", "train", "eval", "report"] {
+            *stage.entry(k).or_default() += s.seconds.get(k).copied().unwrap_or(0.0);
+        }
+    }
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "ch5.8 over {} seeds ({} runs: one per seed + repeat, obs_swap run and raw-loss run on the first) with {} jobs:",
+        seeds.len(),
+        runs,
+        opts.jobs
+    );
+    let _ = writeln!(
+        o,
+        "  wall {wall:.1} s; {}",
+        if report.passed { "all gating claims held" } else { "CHECK FAILED" }
+    );
+    let _ = writeln!(
+        o,
+        "  summed over the per-seed runs: record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
+        stage["record"], stage["train"], stage["eval"], stage["report"]
+    );
+    let _ = writeln!(o, "  one default run alone (the repeat): {one:.1} s");
+    let _ = writeln!(
+        o,
+        "  naive (2 full runs per seed, serial): about {:.1} s = 2 x {} x {one:.1} s, and it still would not test determinism or the raw loss",
+        2.0 * seeds.len() as f64 * one,
+        seeds.len()
+    );
+    Ok(o)
+}

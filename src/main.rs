@@ -49,6 +49,9 @@ enum Command {
         model: ModelArgs,
         #[arg(long, default_value = "out/bench")]
         out: PathBuf,
+        /// Also time `course-check ch5.8` over these seeds (e.g. 0,1,2,3,4).
+        #[arg(long, value_delimiter = ',')]
+        check_seeds: Vec<u64>,
     },
     /// Render the chapter page to one self-contained HTML file.
     Page {
@@ -251,9 +254,15 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Ch58(args) => ch58(args),
-        Command::Bench { model, out } => {
+        Command::Bench { model, out, check_seeds } => {
             let (scene, _) = model.load()?;
-            print!("{}", course_check::bench::bench(&scene, &model.menagerie_ref, &out)?);
+            print!("{}", course_check::bench::bench(&scene, &model.menagerie_ref, &out.join("run"))?);
+            if !check_seeds.is_empty() {
+                print!(
+                    "{}",
+                    course_check::bench::bench_check(&scene, &model.menagerie_ref, &out, &check_seeds)?
+                );
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Regions { write } => regions(write),
