@@ -64,7 +64,7 @@ run: build
 # over five seeds, the page rendered from that report.
 test: build lerobot chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
-	  $(CARGO) test --release -- --test-threads=2
+	  $(CARGO) test --release --no-fail-fast -- --test-threads=2
 	$(BIN) regions
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8
 	$(BIN) page ch5.8 --report out/ch5.8 --out site
