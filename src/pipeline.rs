@@ -49,6 +49,18 @@ pub enum Stage {
     Done,
 }
 
+impl Stage {
+    /// The word a progress line prints as the stage starts (empty for the last two).
+    pub fn verb(self) -> &'static str {
+        match self {
+            Stage::Record => "record",
+            Stage::Train => "train",
+            Stage::Eval => "deploy+eval",
+            Stage::Report | Stage::Done => "",
+        }
+    }
+}
+
 pub struct RunOutput {
     pub metrics: Metrics,
     pub policy: Policy,

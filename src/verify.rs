@@ -219,7 +219,8 @@ fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<
     Ok(Repeat { metrics_identical, data_files_identical, difference })
 }
 
-fn data_files(dataset: &Path) -> Result<Vec<(PathBuf, Vec<u8>)>> {
+/// Every file under the dataset's data/ folder, with its bytes, sorted by path.
+pub fn data_files(dataset: &Path) -> Result<Vec<(PathBuf, Vec<u8>)>> {
     let mut files = Vec::new();
     let mut stack = vec![dataset.join("data")];
     while let Some(dir) = stack.pop() {

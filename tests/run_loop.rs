@@ -7,6 +7,7 @@ use std::path::Path;
 use course_check::config::{Break, RunConfig};
 use course_check::fetch;
 use course_check::pipeline::{self, RunOutput};
+use course_check::verify::data_files;
 
 fn run(cfg: &RunConfig, out: &Path) -> RunOutput {
     let cache = out.join("cache");
@@ -14,26 +15,6 @@ fn run(cfg: &RunConfig, out: &Path) -> RunOutput {
         fetch::fetch_and_load(Some(&cache), Some(common::mirror().to_str().unwrap()), fetch::DEFAULT_REF)
             .unwrap();
     pipeline::run(cfg, &model, fetch::DEFAULT_REF, &out.join("run"), &mut |_| {}).unwrap()
-}
-
-fn data_files(dataset: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut files = Vec::new();
-    let mut stack = vec![dataset.join("data")];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let p = entry.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push((
-                    p.strip_prefix(dataset).unwrap().display().to_string(),
-                    std::fs::read(&p).unwrap(),
-                ));
-            }
-        }
-    }
-    files.sort();
-    files
 }
 
 #[test]
@@ -60,7 +41,10 @@ fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
 
     let second = run(&cfg, b.path());
     assert_eq!(first.metrics.without_timings(), second.metrics.without_timings());
-    let (da, db) = (data_files(&a.path().join("run/dataset")), data_files(&b.path().join("run/dataset")));
+    let (da, db) = (
+        data_files(&a.path().join("run/dataset")).unwrap(),
+        data_files(&b.path().join("run/dataset")).unwrap(),
+    );
     assert!(!da.is_empty());
     assert_eq!(da, db, "the dataset's data files differ between two runs of one seed");
 }

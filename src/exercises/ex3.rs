@@ -19,7 +19,7 @@ use super::spec::Catalog;
 use super::{Context, LazyModel, ModelSpec, Outcome, header, state, wrapped};
 use crate::config::RunConfig;
 use crate::expert::{self, PAN_GAIN, REACH_POSE};
-use crate::pipeline::{self, Stage};
+use crate::pipeline;
 use crate::sim::{BOX_X, BOX_Y, JOINTS};
 
 /// The untouched exercise file, as `--reset` restores it.
@@ -536,14 +536,9 @@ fn check_file(
     };
     let result =
         pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |stage| {
-            let name = match stage {
-                Stage::Record => " record",
-                Stage::Train => " train",
-                Stage::Eval => " deploy+eval",
-                Stage::Report | Stage::Done => "",
-            };
+            let name = stage.verb();
             if !name.is_empty() && stage_err.is_ok() {
-                stage_err = write!(out, "{name}").and_then(|_| out.flush());
+                stage_err = write!(out, " {name}").and_then(|_| out.flush());
             }
         });
     stage_err?;

@@ -12,7 +12,7 @@ use anyhow::{Context as _, Result};
 use super::{Context, LazyModel};
 use crate::config::{Break, RunConfig};
 use crate::fetch::sha256_hex;
-use crate::pipeline::{self, Stage};
+use crate::pipeline;
 use crate::report::{Metrics, Versions};
 
 pub struct CachedRun {
@@ -84,14 +84,9 @@ pub fn cached_or_run(
     let t = Instant::now();
     let mut stage_err = Ok(());
     let output = pipeline::run(cfg, &model, &versions.menagerie_ref, &dir, &mut |stage| {
-        let name = match stage {
-            Stage::Record => " record",
-            Stage::Train => " train",
-            Stage::Eval => " deploy+eval",
-            Stage::Report | Stage::Done => "",
-        };
+        let name = stage.verb();
         if !name.is_empty() && stage_err.is_ok() {
-            stage_err = write!(out, "{name}").and_then(|_| out.flush());
+            stage_err = write!(out, " {name}").and_then(|_| out.flush());
         }
     });
     stage_err?;
