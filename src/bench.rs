@@ -137,10 +137,11 @@ pub fn bench_check(
         tier: crate::wallclock::detect_tier(),
         menagerie_ref: menagerie_ref.to_string(),
         progress: false,
+        time_one_run_alone: true,
     };
     let report = crate::verify::verify(model, &opts)?;
     let wall = report.seconds["wall"];
-    let one = report.seconds["one_default_run"];
+    let one = report.seconds["one_run_alone"];
     let runs = seeds.len() + 3;
     let mut stage: std::collections::BTreeMap<&str, f64> = Default::default();
     for s in &report.per_seed {
@@ -166,7 +167,7 @@ pub fn bench_check(
         "  summed over the per-seed runs: record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
         stage["record"], stage["train"], stage["eval"], stage["report"]
     );
-    let _ = writeln!(o, "  one default run alone (the repeat): {one:.1} s");
+    let _ = writeln!(o, "  one default run alone (the repeat, timed after the pool): {one:.1} s");
     let _ = writeln!(
         o,
         "  naive (2 full runs per seed, serial): about {:.1} s = 2 x {} x {one:.1} s, and it still would not test determinism or the raw loss",

@@ -70,7 +70,7 @@ pub fn wallclock_row(report: &Report) -> Result<wallclock::Row> {
         bail!("--record-wallclock records the chapter's default settings only; drop the config flags");
     }
     let wall_seconds =
-        report.seconds.get("one_default_run").copied().context("the report has no timed run")?;
+        report.seconds.get("one_run_alone").copied().context("the report has no run timed alone")?;
     Ok(wallclock::Row {
         tier: report.tier.clone(),
         wall_seconds,

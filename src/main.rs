@@ -345,6 +345,7 @@ fn ch58(args: Ch58Args) -> Result<ExitCode> {
         tier: tier.clone(),
         menagerie_ref: args.model.menagerie_ref.clone(),
         progress: true,
+        time_one_run_alone: args.record_wallclock,
     };
     let report = verify::verify(&model, &opts)?;
     print!("{}", chapter::table(&report));

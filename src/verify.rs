@@ -30,6 +30,9 @@ pub struct VerifyOptions {
     pub tier: String,
     pub menagerie_ref: String,
     pub progress: bool,
+    /// Run the repeat alone after the others, so its time is one run on a quiet machine
+    /// (what `--record-wallclock` records); otherwise it shares the pool.
+    pub time_one_run_alone: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -78,7 +81,7 @@ pub struct Report {
     pub config: RunConfig,
     pub per_seed: Vec<SeedFigures>,
     pub claims: Vec<ClaimResult>,
-    /// Wall seconds of the whole check, and of the repeat run (one default run, alone).
+    /// Wall seconds of the whole check, and (when timed alone) of one run.
     pub seconds: BTreeMap<String, f64>,
     pub jobs: usize,
 }
@@ -94,13 +97,18 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
     let started = Instant::now();
     let first = opts.seeds[0];
-    let mut parallel: Vec<Task> = vec![Task::ObsSwapRun(first), Task::RawLoss(first)];
-    parallel.extend(opts.seeds.iter().map(|s| Task::Clean(*s)));
-
-    let board = Board::new(&parallel, Task::Repeat(first), opts.progress);
-    let mut results = run_pool(model, opts, &parallel, &board)?;
-    // The repeat runs alone, so its time is one default run on a quiet machine.
-    results.extend(run_pool(model, opts, &[Task::Repeat(first)], &board)?);
+    let mut tasks: Vec<Task> = vec![Task::ObsSwapRun(first), Task::RawLoss(first)];
+    tasks.extend(opts.seeds.iter().map(|s| Task::Clean(*s)));
+    tasks.push(Task::Repeat(first));
+    let board = Board::new(&tasks, opts.progress);
+    let results = if opts.time_one_run_alone {
+        let (pooled, alone) = tasks.split_at(tasks.len() - 1);
+        let mut r = run_pool(model, opts, pooled, &board)?;
+        r.extend(run_pool(model, opts, alone, &board)?);
+        r
+    } else {
+        run_pool(model, opts, &tasks, &board)?
+    };
     board.finish();
 
     let mut per_seed = Vec::new();
@@ -128,7 +136,10 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     let one_run = results[&Task::Repeat(first)].metrics.seconds.get("total").copied().unwrap_or(0.0);
-    seconds.insert("one_default_run".to_string(), one_run);
+    // Only a run timed alone stands for "one run on this machine".
+    if opts.time_one_run_alone {
+        seconds.insert("one_run_alone".to_string(), one_run);
+    }
     let report = Report {
         chapter: registry.chapter.clone(),
         title: registry.title.clone(),
@@ -246,9 +257,8 @@ struct Board {
 }
 
 impl Board {
-    fn new(tasks: &[Task], last: Task, enabled: bool) -> Board {
-        let mut rows: Vec<(Task, Option<Stage>)> = tasks.iter().map(|t| (*t, None)).collect();
-        rows.push((last, None));
+    fn new(tasks: &[Task], enabled: bool) -> Board {
+        let rows: Vec<(Task, Option<Stage>)> = tasks.iter().map(|t| (*t, None)).collect();
         let live = enabled && std::io::stderr().is_terminal();
         Board { rows: Mutex::new(rows), live, drawn: Mutex::new(0) }
     }
