@@ -1373,7 +1373,7 @@ fn loop_figure(shown: &BTreeSet<String>) -> String {
 fn wallclock_table(rows: &[WallRow], rep: &Report) -> String {
     let mut s = String::from(
         "<figure class=\"figure wallclock\" id=\"wallclock\">\n<table class=\"wallclock-table\" id=\"wallclock-table\">\n\
-<caption>Wall-clock time of one full <code>course-check ch5.8</code> run, per hardware tier</caption>\n\
+<caption>Wall-clock time of one default run of the loop (<code>course-check run</code>), per hardware tier</caption>\n\
 <thead><tr><th scope=\"col\">Tier</th><th scope=\"col\">Wall-clock</th><th scope=\"col\">Date</th><th scope=\"col\">Commit</th><th scope=\"col\">CPU</th><th scope=\"col\">Cores</th></tr></thead>\n<tbody>\n",
     );
     let latest = |tier: &str| rows.iter().rev().find(|r| r.tier == tier);
