@@ -15,6 +15,23 @@ pub fn mirror() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/menagerie"))
 }
 
+/// The lerobot venv's python (`COURSE_CHECK_LEROBOT_PYTHON`, set by `make test`). A missing
+/// venv fails the test; `COURSE_CHECK_SKIP_INTEROP=1` skips it on a machine without one.
+pub fn lerobot_python() -> Option<PathBuf> {
+    if std::env::var_os("COURSE_CHECK_SKIP_INTEROP").is_some() {
+        return None;
+    }
+    let py = std::env::var_os("COURSE_CHECK_LEROBOT_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".native/lerobot-venv/bin/python"));
+    assert!(
+        py.exists(),
+        "no lerobot venv at {}: run `make lerobot` (or set COURSE_CHECK_SKIP_INTEROP=1)",
+        py.display()
+    );
+    Some(py)
+}
+
 pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_course-check"))
 }

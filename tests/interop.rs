@@ -4,29 +4,15 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use course_check::config::RunConfig;
+use course_check::dataset::{self, Episode};
 use course_check::{expert, fetch, pipeline};
-
-fn lerobot_python() -> Option<PathBuf> {
-    if std::env::var_os("COURSE_CHECK_SKIP_INTEROP").is_some() {
-        return None;
-    }
-    let py = std::env::var_os("COURSE_CHECK_LEROBOT_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".native/lerobot-venv/bin/python"));
-    assert!(
-        py.exists(),
-        "no lerobot venv at {}: run `make lerobot` (or set COURSE_CHECK_SKIP_INTEROP=1)",
-        py.display()
-    );
-    Some(py)
-}
 
 #[test]
 fn lerobot_loads_the_chapters_recording() {
-    let Some(py) = lerobot_python() else { return };
+    let Some(py) = common::lerobot_python() else { return };
     let dir = tempfile::tempdir().unwrap();
     let (model, _) = fetch::fetch_and_load(
         Some(&dir.path().join("cache")),
@@ -39,11 +25,41 @@ fn lerobot_loads_the_chapters_recording() {
         pipeline::record_dataset(&model, &RunConfig::default(), &root, &mut |x, y| Ok(expert::target(x, y)))
             .unwrap();
     assert_eq!((ds.len(), ds.episodes.len()), (64 * 60, 64));
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/lerobot_check.py");
-    let out = std::process::Command::new(py).arg(script).arg(&root).output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
+    let text = lerobot_check(&py, &root);
     assert!(text.contains("3840 frames, 64 episodes"), "{text}");
     assert!(text.contains("ds[0].task='Reach the box with the SO-101 gripper.'"), "{text}");
     assert!(text.contains("stats match lerobot"), "{text}");
+}
+
+fn lerobot_check(py: &Path, root: &Path) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/lerobot_check.py");
+    let out = std::process::Command::new(py).arg(script).arg(root).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{}: {text}", root.display());
+    text
+}
+
+/// Shapes the chapter never records: one- and two-frame episodes (lerobot's n == 1 and n == 2
+/// stats paths), uneven lengths and two tasks, and enough episodes for numpy's pairwise sums.
+#[test]
+fn lerobot_loads_uneven_datasets_from_our_writer() {
+    let Some(py) = common::lerobot_python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let meta = pipeline::dataset_meta();
+    for (name, lengths) in [("edge", vec![60, 1, 37, 2, 60]), ("many", vec![20; 12])] {
+        let episodes: Vec<Episode> = lengths
+            .iter()
+            .enumerate()
+            .map(|(e, &n)| Episode {
+                task: if e % 2 == 0 { "Reach the box with the SO-101 gripper." } else { "Push the box." }
+                    .to_string(),
+                state: (0..n * 9).map(|k| ((k * 7 + e) as f32 * 0.37).sin()).collect(),
+                action: (0..n * 6).map(|k| ((k * 3 + e) as f32 * 0.21).cos()).collect(),
+            })
+            .collect();
+        let root = dir.path().join(name);
+        dataset::write_dataset(&root, &meta, &episodes).unwrap();
+        let text = lerobot_check(&py, &root);
+        assert!(text.contains("2 tasks") && text.contains("stats match lerobot"), "{text}");
+    }
 }
