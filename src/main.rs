@@ -146,6 +146,8 @@ struct ModelArgs {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum BreakArg {
+    /// Feed the deployed clone box_x and box_y in swapped order.
+    #[value(name = "obs_swap", alias = "obs-swap")]
     ObsSwap,
 }
 

@@ -287,7 +287,7 @@ fn invalid_predictions_are_a_one_line_usage_error() {
         assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
         assert!(r.stderr.contains("--predict takes A, B or C"), "{}", r.stderr);
     }
-    let r = course_check(root.path(), &["ex2", "--predict", "C", "--break", "obs-swap"]);
+    let r = course_check(root.path(), &["ex2", "--predict", "C", "--break", "obs_swap"]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("drop --break"), "{}", r.stderr);
     assert!(!root.path().join("out/exercises/state.json").exists(), "no prediction recorded");
