@@ -44,22 +44,27 @@ pub const REPO_ID: &str = "zero2robot/so101_reach";
 pub const ROBOT_TYPE: &str = "so101_follower";
 pub const FPS: u32 = 10;
 
+impl RunConfig {
+    /// The brief's numbers; also the CLI's flag defaults.
+    pub const DEFAULT: RunConfig = RunConfig {
+        seed: 0,
+        demos: 64,
+        steps: 60,
+        epochs: 300,
+        batch_size: 256,
+        lr: 1e-3,
+        hidden_dim: 256,
+        eval_episodes: 30,
+        success_tol: 0.08,
+        loss: LossSpace::Normalised,
+        break_: None,
+        torch_threads: 1,
+    };
+}
+
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig {
-            seed: 0,
-            demos: 64,
-            steps: 60,
-            epochs: 300,
-            batch_size: 256,
-            lr: 1e-3,
-            hidden_dim: 256,
-            eval_episodes: 30,
-            success_tol: 0.08,
-            loss: LossSpace::Normalised,
-            break_: None,
-            torch_threads: 1,
-        }
+        RunConfig::DEFAULT
     }
 }
 

@@ -157,29 +157,32 @@ enum LossArg {
     Raw,
 }
 
+const DEFAULTS: RunConfig = RunConfig::DEFAULT;
+
 #[derive(Args, Clone)]
+/// The chapter's numbers as flags; their defaults are `RunConfig::default()`, stated once.
 struct ConfigArgs {
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULTS.seed)]
     seed: u64,
     /// Demonstrations to record.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = DEFAULTS.demos)]
     demos: usize,
     /// Control steps per episode (recorded and evaluated).
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = DEFAULTS.steps)]
     steps: usize,
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = DEFAULTS.epochs)]
     epochs: usize,
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = DEFAULTS.batch_size)]
     batch_size: usize,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = DEFAULTS.lr)]
     lr: f64,
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = DEFAULTS.hidden_dim)]
     hidden_dim: usize,
     /// Held-out placements to evaluate on.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = DEFAULTS.eval_episodes)]
     eval_episodes: usize,
     /// Success: final tip-to-box distance below this, in metres.
-    #[arg(long, default_value_t = 0.08)]
+    #[arg(long, default_value_t = DEFAULTS.success_tol)]
     success_tol: f64,
     /// Space of the behaviour-cloning MSE.
     #[arg(long, value_enum, default_value = "normalised")]
@@ -188,7 +191,7 @@ struct ConfigArgs {
     #[arg(long = "break", value_enum)]
     break_: Option<BreakArg>,
     /// libtorch threads for training. Results repeat bit for bit at a fixed count.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = DEFAULTS.torch_threads)]
     torch_threads: usize,
 }
 
