@@ -126,6 +126,7 @@ pub fn bench_check(
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &std::path::Path,
+    registry: &std::path::Path,
     seeds: &[u64],
 ) -> Result<String> {
     let opts = crate::verify::VerifyOptions {
@@ -133,7 +134,7 @@ pub fn bench_check(
         jobs: crate::wallclock::cores(),
         base: RunConfig::default(),
         out: out.join("ch5.8"),
-        registry: crate::chapter::registry_path(),
+        registry: registry.to_path_buf(),
         tier: crate::wallclock::detect_tier(),
         menagerie_ref: menagerie_ref.to_string(),
         progress: false,

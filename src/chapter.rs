@@ -12,16 +12,16 @@ use crate::regions;
 use crate::verify::Report;
 use crate::wallclock;
 
-pub fn chapter_dir() -> PathBuf {
-    crate::project_root().join("chapters/ch5.8_real_loop")
+pub fn chapter_dir(root: &Path) -> PathBuf {
+    root.join("chapters/ch5.8_real_loop")
 }
 
-pub fn registry_path() -> PathBuf {
-    crate::project_root().join("checks/ch5.8.json")
+pub fn registry_path(root: &Path) -> PathBuf {
+    root.join("checks/ch5.8.json")
 }
 
-pub fn wallclock_path() -> PathBuf {
-    chapter_dir().join("wallclock.csv")
+pub fn wallclock_path(root: &Path) -> PathBuf {
+    chapter_dir(root).join("wallclock.csv")
 }
 
 /// The claims table printed after a check: claim, per-seed figures, verdict.
@@ -42,6 +42,9 @@ pub fn table(report: &Report) -> String {
         }
         if c.figures.is_empty() {
             let _ = writeln!(out, "{:<26} {verdict:<15} (not measured)", c.id);
+        }
+        if let Some(p) = &c.pooled {
+            let _ = writeln!(out, "{:<26} {:<15} {}", "", "", p.text);
         }
     }
     let _ = writeln!(
@@ -65,7 +68,7 @@ pub fn failures(report: &Report) -> Vec<String> {
 }
 
 /// The wall-clock row: one default run's seconds, timed alone after the parallel part.
-pub fn wallclock_row(report: &Report) -> Result<wallclock::Row> {
+pub fn wallclock_row(root: &Path, report: &Report) -> Result<wallclock::Row> {
     if report.config != RunConfig::default() {
         bail!("--record-wallclock records the chapter's default settings only; drop the config flags");
     }
@@ -75,7 +78,7 @@ pub fn wallclock_row(report: &Report) -> Result<wallclock::Row> {
         tier: report.tier.clone(),
         wall_seconds,
         date: wallclock::today(),
-        commit: wallclock::commit(&crate::project_root()),
+        commit: wallclock::commit(root),
         cpu: wallclock::cpu_model(),
         cores: wallclock::cores(),
     })
@@ -88,9 +91,8 @@ pub struct RegionOutcome {
 }
 
 /// `course-check regions [--write]`.
-pub fn check_regions(write: bool) -> Result<RegionOutcome> {
-    let root = crate::project_root();
-    let found = regions::scan(&root.join("src"), &root)?;
+pub fn check_regions(root: &Path, write: bool) -> Result<RegionOutcome> {
+    let found = regions::scan(&root.join("src"), root)?;
     let chapter_md = root.join(regions::CHAPTER_PATH);
     let md = std::fs::read_to_string(&chapter_md)
         .with_context(|| format!("cannot read {}", chapter_md.display()))?;
@@ -135,11 +137,10 @@ pub fn check_regions(write: bool) -> Result<RegionOutcome> {
 
 /// `course-check page ch5.8`: the page from the chapter source, the sources' regions, the
 /// latest report and wallclock.csv.
-pub fn render_page(name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf> {
+pub fn render_page(root: &Path, name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf> {
     if name != "ch5.8" {
         bail!("unknown chapter '{name}'; the only chapter is ch5.8");
     }
-    let root = crate::project_root();
     let read = |p: &Path, hint: &str| -> Result<String> {
         std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", p.display()))
     };
@@ -152,9 +153,9 @@ pub fn render_page(name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf>
     let rollouts: serde_json::Value = serde_json::from_str(&read(&rollouts_path, run_first)?)
         .with_context(|| format!("{} is not JSON", rollouts_path.display()))?;
     let wallclock_csv =
-        std::fs::read_to_string(wallclock_path()).unwrap_or_else(|_| format!("{}\n", wallclock::HEADER));
+        std::fs::read_to_string(wallclock_path(root)).unwrap_or_else(|_| format!("{}\n", wallclock::HEADER));
     let chapter_md = read(&root.join(regions::CHAPTER_PATH), "")?;
-    let found = regions::scan(&root.join("src"), &root)?;
+    let found = regions::scan(&root.join("src"), root)?;
     let html = crate::page::render(&crate::page::PageInput {
         chapter_md: &chapter_md,
         chapter_path: regions::CHAPTER_PATH,
@@ -164,6 +165,6 @@ pub fn render_page(name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf>
         wallclock_csv: &wallclock_csv,
     })?;
     let path = out.join("ch5.8.html");
-    crate::fetch::write_atomic(&path, html.as_bytes())?;
+    crate::files::write_atomic(&path, html.as_bytes())?;
     Ok(path)
 }

@@ -8,6 +8,9 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::interval::successes;
+use crate::report::{Intervals, Rates};
+
 /// One claim as the registry states it.
 #[derive(Clone, Debug, Deserialize, Serialize)]
 pub struct ClaimSpec {
@@ -76,7 +79,68 @@ pub struct SeedFigures {
     pub raw_loss: Option<RawLoss>,
     /// From the repeated clean run (first seed only).
     pub repeat: Option<Repeat>,
+    /// Held-out episodes each rate was measured on, and the rates' 95% intervals.
+    pub episodes: usize,
+    pub ci95: Intervals,
     pub seconds: std::collections::BTreeMap<String, f64>,
+}
+
+/// The rates of all seeds pooled: successes and episodes summed, one interval over them all.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Pooled {
+    pub episodes: usize,
+    #[serde(flatten)]
+    pub rates: Rates,
+    #[serde(flatten)]
+    pub ci95: Intervals,
+}
+
+pub fn pooled(seeds: &[SeedFigures]) -> Pooled {
+    let episodes: usize = seeds.iter().map(|s| s.episodes).sum();
+    let pool = |rate: fn(&SeedFigures) -> f64| -> f64 {
+        let hits: usize = seeds.iter().map(|s| successes(rate(s), s.episodes)).sum();
+        if episodes == 0 { 0.0 } else { hits as f64 / episodes as f64 }
+    };
+    let rates = Rates {
+        clone: pool(|s| s.clean.clone),
+        noop: pool(|s| s.clean.noop),
+        random: pool(|s| s.clean.random),
+        expert: pool(|s| s.clean.expert),
+        obs_swap_clone: pool(|s| s.obs_swap.clone),
+    };
+    Pooled { episodes, ci95: Intervals::of(&rates, episodes), rates }
+}
+
+/// Whether, pooled over seeds, the clone's interval lies wholly above both baselines'.
+/// Reported next to the direction claim; the gate stays the chapter's threshold.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Separation {
+    pub episodes: usize,
+    pub clone_ci95: [f64; 2],
+    pub noop_ci95: [f64; 2],
+    pub random_ci95: [f64; 2],
+    /// clone's lower bound > no-op's upper bound and > random's upper bound.
+    pub separated: bool,
+    pub text: String,
+}
+
+fn separation(seeds: &[SeedFigures]) -> Separation {
+    let p = pooled(seeds);
+    let (c, n, r) = (p.ci95.clone_success_ci95, p.ci95.noop_success_ci95, p.ci95.random_success_ci95);
+    let separated = c[0] > n[1] && c[0] > r[1];
+    let text = format!(
+        "pooled over {} episodes: clone [{:.3}, {:.3}], no-op [{:.3}, {:.3}], random [{:.3}, {:.3}] (95% Wilson); \
+         the clone's lower bound is {} both baselines' upper bounds",
+        p.episodes,
+        c[0],
+        c[1],
+        n[0],
+        n[1],
+        r[0],
+        r[1],
+        if separated { "above" } else { "NOT above" }
+    );
+    Separation { episodes: p.episodes, clone_ci95: c, noop_ci95: n, random_ci95: r, separated, text }
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -132,6 +196,9 @@ pub struct ClaimResult {
     pub figures: Vec<Figure>,
     /// For a claim that did not hold: which seed, which figure, against what.
     pub detail: String,
+    /// The direction claim only: the seeds pooled, with intervals.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pooled: Option<Separation>,
 }
 
 enum Threshold {
@@ -258,6 +325,10 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
         (false, false) => Verdict::NotReproduced,
     };
     let detail = if missing { "no seed measured this claim".to_string() } else { failures.join("; ") };
+    let pooled = match t {
+        Threshold::Direction { .. } if !seeds.is_empty() => Some(separation(seeds)),
+        _ => None,
+    };
     Ok(ClaimResult {
         id: spec.id.clone(),
         statement: spec.statement.clone(),
@@ -267,6 +338,7 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
         verdict,
         figures,
         detail,
+        pooled,
     })
 }
 
@@ -309,6 +381,29 @@ mod tests {
     }
 
     #[test]
+    fn direction_reports_whether_the_pooled_intervals_separate() {
+        let s = spec("direction", serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
+        let with_n = |mut f: SeedFigures, n| {
+            f.episodes = n;
+            f
+        };
+        // 5 seeds x 30 episodes: 150 clone successes against 1 no-op success.
+        let seeds: Vec<_> = (0..5).map(|_| with_n(seed(1.0, 0.0, 0.0, 0.3), 30)).collect();
+        let mut seeds = seeds;
+        seeds[0].clean.noop = 1.0 / 30.0;
+        let p = judge(&s, &seeds).unwrap().pooled.unwrap();
+        assert_eq!(p.episodes, 150);
+        assert!(p.separated, "{}", p.text);
+        assert!(p.noop_ci95[1] > 0.0 && p.clone_ci95[0] > 0.97, "{:?} {:?}", p.noop_ci95, p.clone_ci95);
+        // Two episodes a seed cannot separate anything, though the gate passes.
+        let few: Vec<_> = (0..2).map(|_| with_n(seed(1.0, 0.0, 0.5, 0.3), 2)).collect();
+        let r = judge(&s, &few).unwrap();
+        assert_eq!(r.verdict, Verdict::Held);
+        let p = r.pooled.unwrap();
+        assert!(!p.separated && p.text.contains("NOT above"), "{}", p.text);
+    }
+
+    #[test]
     fn a_non_gating_claim_that_does_not_hold_is_not_reproduced_never_held() {
         let s = spec("normalised-loss-matters", serde_json::json!({"min_advantage": 0.1}), false);
         let mut f = seed(1.0, 0.0, 0.0, 0.3);
@@ -333,7 +428,7 @@ mod tests {
 
     #[test]
     fn the_shipped_registry_loads_and_names_every_known_claim() {
-        let reg = Registry::load(&crate::project_root().join("checks/ch5.8.json")).unwrap();
+        let reg = Registry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json")).unwrap();
         let ids: Vec<&str> = reg.claims.iter().map(|c| c.id.as_str()).collect();
         assert_eq!(ids, KNOWN);
         assert!(!reg.claims.iter().find(|c| c.id == "normalised-loss-matters").unwrap().gate);

@@ -1,14 +1,14 @@
 //! Fetching Menagerie's SO-101 into a git-ignored cache: pinned, verified, atomic, resumable.
 
-use std::fmt::Write as _;
 use std::fs;
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
+
+pub use crate::files::{sha256_hex, write_atomic};
 
 /// The Menagerie commit whose `robotstudio_so101` the pins below describe.
 pub const DEFAULT_REF: &str = "191a7ba5e6d5ca0af05303bf725a644bcceffb0c";
@@ -222,6 +222,8 @@ pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) 
         FetchReport { scene: model_dir.join(SCENE), model_dir: model_dir.clone(), ..Default::default() };
     for pin in &FILES {
         let dest = model_dir.join(pin.path);
+        // A fetch killed mid-write leaves only a hidden `.part` file; drop it, never trust it.
+        crate::files::sweep_stale(&dest);
         let cached = match fs::read(&dest) {
             Ok(bytes) => Some(check(pin, &bytes).is_ok()),
             Err(_) => None,
@@ -250,9 +252,9 @@ pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) 
 }
 // ANCHOR_END: fetch
 
-/// Where the model is cached by default: `<project>/cache/menagerie`, git-ignored.
-pub fn default_cache() -> PathBuf {
-    crate::project_root().join("cache").join("menagerie")
+/// Where a course caches the model: `<course root>/cache/menagerie`, git-ignored.
+pub fn default_cache(course_root: &Path) -> PathBuf {
+    course_root.join("cache").join("menagerie")
 }
 
 /// Fetch (or verify) the model, then prove it compiles: what every command starts with.
@@ -261,7 +263,10 @@ pub fn fetch_and_load(
     mirror: Option<&str>,
     menagerie_ref: &str,
 ) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
-    let cache = cache.map(Path::to_path_buf).unwrap_or_else(default_cache);
+    let cache = match cache {
+        Some(c) => c.to_path_buf(),
+        None => default_cache(&crate::root::find(None)?),
+    };
     let source = Source::from_mirror(mirror)?;
     let report = fetch(&cache, &source, menagerie_ref, &Retry::default())?;
     let model = crate::sim::load_scene(&report.scene)?;
@@ -275,35 +280,6 @@ fn check(pin: &Pin, bytes: &[u8]) -> std::result::Result<(), String> {
     let actual = sha256_hex(bytes);
     if actual != pin.sha256 {
         return Err(format!("has sha256 {actual}, expected {}", pin.sha256));
-    }
-    Ok(())
-}
-
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    let digest = Sha256::digest(bytes);
-    let mut out = String::with_capacity(64);
-    for b in digest {
-        let _ = write!(out, "{b:02x}");
-    }
-    out
-}
-
-/// Temp file in the same folder, then rename: a killed process never leaves a file at
-/// `dest` that a later run would trust.
-pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = dest.parent().context("destination has no parent folder")?;
-    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let name = dest.file_name().context("destination has no file name")?.to_string_lossy();
-    let tmp = dir.join(format!(".{name}.part-{}", std::process::id()));
-    let result = (|| -> std::io::Result<()> {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, dest)
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("cannot write {}", dest.display()));
     }
     Ok(())
 }

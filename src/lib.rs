@@ -12,6 +12,8 @@ pub mod eval;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;
+pub mod files;
+pub mod interval;
 pub mod page;
 pub mod pipeline;
 pub mod policy;
@@ -19,17 +21,8 @@ pub mod record;
 pub mod regions;
 pub mod report;
 pub mod rng;
+pub mod root;
 pub mod sim;
 pub mod train;
 pub mod verify;
 pub mod wallclock;
-
-use std::path::PathBuf;
-
-/// The project checkout: where `chapters/`, `checks/` and the default cache live.
-/// `COURSE_CHECK_ROOT` overrides the folder the binary was built from.
-pub fn project_root() -> PathBuf {
-    std::env::var_os("COURSE_CHECK_ROOT")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
-}

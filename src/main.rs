@@ -16,8 +16,37 @@ use mujoco_rs::prelude::MjModel;
 #[derive(Parser)]
 #[command(name = "course-check", version, about = "Proves a robotics course chapter is true.")]
 struct Cli {
+    /// The course to work on (default: the nearest folder with course.toml at or above the
+    /// working directory).
+    #[arg(long, global = true, env = "COURSE_CHECK_ROOT", value_name = "DIR")]
+    root: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
+}
+
+/// The course root, looked up the first time a command needs it: a `run` with `--cache` and
+/// `--out` works anywhere.
+struct Course {
+    flag: Option<PathBuf>,
+    found: std::cell::OnceCell<PathBuf>,
+}
+
+impl Course {
+    fn root(&self) -> Result<&std::path::Path> {
+        if let Some(r) = self.found.get() {
+            return Ok(r);
+        }
+        let r = course_check::root::find(self.flag.as_deref())?;
+        Ok(self.found.get_or_init(|| r))
+    }
+
+    /// `flag`, or `<root>/out/<name>`.
+    fn out(&self, flag: &Option<PathBuf>, name: &str) -> Result<PathBuf> {
+        match flag {
+            Some(p) => Ok(p.clone()),
+            None => Ok(self.root()?.join("out").join(name)),
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -30,9 +59,10 @@ enum Command {
         model: ModelArgs,
         #[command(flatten)]
         config: ConfigArgs,
-        /// Output folder for the dataset, the policy, metrics.json and rollouts.json.
-        #[arg(long, default_value = "out/run")]
-        out: PathBuf,
+        /// Output folder for the dataset, the policy, metrics.json and rollouts.json
+        /// [default: <course root>/out/run].
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
     #[command(name = "ch5.8")]
@@ -47,8 +77,9 @@ enum Command {
     Bench {
         #[command(flatten)]
         model: ModelArgs,
-        #[arg(long, default_value = "out/bench")]
-        out: PathBuf,
+        /// [default: <course root>/out/bench]
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// Also time `course-check ch5.8` over these seeds (e.g. 0,1,2,3,4).
         #[arg(long, value_delimiter = ',')]
         check_seeds: Vec<u64>,
@@ -57,12 +88,13 @@ enum Command {
     Page {
         /// The chapter (only ch5.8 exists).
         chapter: String,
-        /// Folder to write the page into.
-        #[arg(long, default_value = "site")]
-        out: PathBuf,
-        /// The folder `course-check ch5.8 --out` wrote (report.json, seed-N/rollouts.json).
-        #[arg(long, default_value = "out/ch5.8")]
-        report: PathBuf,
+        /// Folder to write the page into [default: <course root>/site].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The folder `course-check ch5.8 --out` wrote (report.json, seed-N/rollouts.json)
+        /// [default: <course root>/out/ch5.8].
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
     /// Exercise 1, predict then run: how do the clone, no-op and random rates order?
     Ex1(PredictArgs),
@@ -118,8 +150,9 @@ struct Ch58Args {
     /// Hardware tier for wallclock.csv (default: detected).
     #[arg(long)]
     tier: Option<String>,
-    #[arg(long, default_value = "out/ch5.8")]
-    out: PathBuf,
+    /// Output folder for report.json and each run [default: <course root>/out/ch5.8].
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Runs in parallel (default: one per core).
     #[arg(long)]
     jobs: Option<usize>,
@@ -133,7 +166,7 @@ struct Ch58Args {
 
 #[derive(Args, Clone)]
 struct ModelArgs {
-    /// Cache folder for the model files (git-ignored).
+    /// Cache folder for the model files [default: <course root>/cache/menagerie].
     #[arg(long)]
     cache: Option<PathBuf>,
     /// A local copy of the Menagerie, or an http(s) mirror of it, instead of the CDN.
@@ -218,22 +251,30 @@ impl ConfigArgs {
 }
 
 impl ModelArgs {
-    fn spec(&self) -> exercises::ModelSpec {
-        exercises::ModelSpec {
-            cache: self.cache.clone(),
-            mirror: self.mirror.clone(),
-            menagerie_ref: self.menagerie_ref.clone(),
+    fn cache(&self, course: &Course) -> Result<PathBuf> {
+        match &self.cache {
+            Some(c) => Ok(c.clone()),
+            None => Ok(fetch::default_cache(course.root()?)),
         }
     }
 
-    fn load(&self) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
-        fetch::fetch_and_load(self.cache.as_deref(), self.mirror.as_deref(), &self.menagerie_ref)
+    fn spec(&self, course: &Course) -> Result<exercises::ModelSpec> {
+        Ok(exercises::ModelSpec {
+            cache: Some(self.cache(course)?),
+            mirror: self.mirror.clone(),
+            menagerie_ref: self.menagerie_ref.clone(),
+        })
+    }
+
+    fn load(&self, course: &Course) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
+        fetch::fetch_and_load(Some(&self.cache(course)?), self.mirror.as_deref(), &self.menagerie_ref)
     }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match dispatch(cli.command) {
+    let course = Course { flag: cli.root, found: std::cell::OnceCell::new() };
+    match dispatch(&course, cli.command) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -242,10 +283,10 @@ fn main() -> ExitCode {
     }
 }
 
-fn dispatch(command: Command) -> Result<ExitCode> {
+fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
     match command {
         Command::Fetch(model) => {
-            let (_, report) = model.load()?;
+            let (_, report) = model.load(course)?;
             println!(
                 "{}: {} verified, {} fetched, {} repaired; MuJoCo compiles it (nu = 6, nq = 13)",
                 report.model_dir.display(),
@@ -258,39 +299,57 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Ch58(args) => ch58(args),
+        Command::Ch58(args) => ch58(course, args),
         Command::Bench { model, out, check_seeds } => {
-            let (scene, _) = model.load()?;
+            let out = course.out(&out, "bench")?;
+            let (scene, _) = model.load(course)?;
             print!("{}", course_check::bench::bench(&scene, &model.menagerie_ref, &out.join("run"))?);
             if !check_seeds.is_empty() {
                 print!(
                     "{}",
-                    course_check::bench::bench_check(&scene, &model.menagerie_ref, &out, &check_seeds)?
+                    course_check::bench::bench_check(
+                        &scene,
+                        &model.menagerie_ref,
+                        &out,
+                        &chapter::registry_path(course.root()?),
+                        &check_seeds
+                    )?
                 );
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Regions { write } => regions(write),
-        Command::Page { chapter, out, report } => page(&chapter, &out, &report),
+        Command::Regions { write } => regions(course.root()?, write),
+        Command::Page { chapter, out, report } => {
+            let root = course.root()?;
+            let out = out.unwrap_or_else(|| root.join("site"));
+            page(root, &chapter, &out, &course.out(&report, "ch5.8")?)
+        }
         Command::Run { model, config, out } => {
             let cfg = config.to_config();
             cfg.validate()?;
+            let out = course.out(&out, "run")?;
             let t = std::time::Instant::now();
-            let (scene, _) = model.load()?;
+            let (scene, _) = model.load(course)?;
             let fetch_s = t.elapsed().as_secs_f64();
             let output = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |stage| {
                 eprintln!("[course-check] {stage:?}");
             })?;
             let m = &output.metrics;
+            let ci = |c: [f64; 2]| format!("[{:.2}, {:.2}]", c[0], c[1]);
             println!(
-                "seed {}: clone {:.3}  no-op {:.3}  random {:.3}  (obs_swap clone {:.3}, expert {:.3})  final loss {:.3e}",
+                "seed {}: clone {:.3} {}  no-op {:.3} {}  random {:.3} {}  (95% intervals over {} episodes)",
                 cfg.seed,
                 m.rates.clone,
+                ci(m.ci95.clone_success_ci95),
                 m.rates.noop,
+                ci(m.ci95.noop_success_ci95),
                 m.rates.random,
-                m.rates.obs_swap_clone,
-                m.rates.expert,
-                m.final_loss
+                ci(m.ci95.random_success_ci95),
+                m.eval_episodes
+            );
+            println!(
+                "  obs_swap clone {:.3}, expert {:.3}; final training loss {:.3e} (bits {})",
+                m.rates.obs_swap_clone, m.rates.expert, m.final_loss, m.final_loss_bits
             );
             let s = &m.seconds;
             println!(
@@ -303,8 +362,8 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Ex1(args) => predict_exercise(args, exercises::predict::ex1),
-        Command::Ex2(args) => predict_exercise(args, exercises::predict::ex2),
+        Command::Ex1(args) => predict_exercise(course, args, exercises::predict::ex1),
+        Command::Ex2(args) => predict_exercise(course, args, exercises::predict::ex2),
         Command::Ex3(args) => {
             let action = if args.hint {
                 Ex3Action::Hint
@@ -318,16 +377,16 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             let req = exercises::ex3::Ex3Request {
                 action,
                 config: args.config.to_config(),
-                model: args.model.spec(),
+                model: args.model.spec(course)?,
             };
-            let ctx = exercises::Context::from_project();
+            let ctx = exercises::Context::new(course.root()?);
             let outcome = exercises::ex3::ex3(&ctx, &req, &mut std::io::stdout().lock())?;
             Ok(ExitCode::from(outcome.exit_code()))
         }
     }
 }
 
-fn ch58(args: Ch58Args) -> Result<ExitCode> {
+fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
     let jobs = args.jobs.unwrap_or_else(wallclock::cores).max(1);
     let base = RunConfig { seed: 0, ..args.config.to_config() };
     base.validate()?;
@@ -340,13 +399,18 @@ fn ch58(args: Ch58Args) -> Result<ExitCode> {
         args.seeds,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let (model, _) = args.model.load()?;
+    let out = course.out(&args.out, "ch5.8")?;
+    let registry = match &args.registry {
+        Some(r) => r.clone(),
+        None => chapter::registry_path(course.root()?),
+    };
+    let (model, _) = args.model.load(course)?;
     let opts = verify::VerifyOptions {
         seeds: args.seeds.clone(),
         jobs,
         base: base.clone(),
-        out: args.out.clone(),
-        registry: args.registry.clone().unwrap_or_else(chapter::registry_path),
+        out: out.clone(),
+        registry,
         tier: tier.clone(),
         menagerie_ref: args.model.menagerie_ref.clone(),
         progress: true,
@@ -354,10 +418,11 @@ fn ch58(args: Ch58Args) -> Result<ExitCode> {
     };
     let report = verify::verify(&model, &opts)?;
     print!("{}", chapter::table(&report));
-    println!("wrote {}", args.out.join("report.json").display());
+    println!("wrote {}", out.join("report.json").display());
     if args.record_wallclock {
-        let row = chapter::wallclock_row(&report)?;
-        let path = chapter::wallclock_path();
+        let root = course.root()?;
+        let row = chapter::wallclock_row(root, &report)?;
+        let path = chapter::wallclock_path(root);
         let secs = row.wall_seconds;
         wallclock::record(&path, row)?;
         println!("recorded {tier}: {secs:.2} s for one default run in {}", path.display());
@@ -372,8 +437,8 @@ fn ch58(args: Ch58Args) -> Result<ExitCode> {
     }
 }
 
-fn regions(write: bool) -> Result<ExitCode> {
-    let outcome = chapter::check_regions(write)?;
+fn regions(root: &std::path::Path, write: bool) -> Result<ExitCode> {
+    let outcome = chapter::check_regions(root, write)?;
     for line in &outcome.lines {
         println!("{line}");
     }
@@ -387,8 +452,13 @@ fn regions(write: bool) -> Result<ExitCode> {
     }
 }
 
-fn page(chapter_name: &str, out: &std::path::Path, report: &std::path::Path) -> Result<ExitCode> {
-    let path = chapter::render_page(chapter_name, out, report)?;
+fn page(
+    root: &std::path::Path,
+    chapter_name: &str,
+    out: &std::path::Path,
+    report: &std::path::Path,
+) -> Result<ExitCode> {
+    let path = chapter::render_page(root, chapter_name, out, report)?;
     println!("wrote {}", path.display());
     Ok(ExitCode::SUCCESS)
 }
@@ -396,14 +466,14 @@ fn page(chapter_name: &str, out: &std::path::Path, report: &std::path::Path) -> 
 type PredictFn =
     fn(&exercises::Context, &PredictRequest, &mut dyn std::io::Write) -> Result<exercises::Outcome>;
 
-fn predict_exercise(args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> {
+fn predict_exercise(course: &Course, args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> {
     let req = PredictRequest {
         prediction: args.predict,
         hint: args.hint,
         config: args.config.to_config(),
-        model: args.model.spec(),
+        model: args.model.spec(course)?,
     };
-    let ctx = exercises::Context::from_project();
+    let ctx = exercises::Context::new(course.root()?);
     let outcome = exercise(&ctx, &req, &mut std::io::stdout().lock())?;
     Ok(ExitCode::from(outcome.exit_code()))
 }

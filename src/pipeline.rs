@@ -5,16 +5,17 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use mujoco_rs::prelude::MjModel;
 
 use crate::config::{Break, FPS, REPO_ID, ROBOT_TYPE, RunConfig};
 use crate::dataset::{self, DatasetMeta, LoadedDataset};
 use crate::eval::{Controller, Evaluation, evaluate};
 use crate::expert;
+use crate::files::StagedDir;
 use crate::policy::Policy;
 use crate::record::{Expert, record_parallel};
-use crate::report::{Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
+use crate::report::{Intervals, Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
 use crate::sim::{JOINTS, OBS_NAMES};
 use crate::train::{TrainConfig, Trained, train};
 
@@ -130,7 +131,14 @@ pub fn run(
     run_with_expert(cfg, model, menagerie_ref, out, &mut |x, y| Ok(expert::target(x, y)), progress)
 }
 
-/// The loop with any expert (ex3 passes the learner's).
+/// A folder a run wrote: it has the metrics.json a run writes last.
+pub fn is_run_dir(dir: &Path) -> bool {
+    dir.join("metrics.json").is_file()
+}
+
+/// The loop with any expert (ex3 passes the learner's). Everything is written into a hidden
+/// sibling of `out` and moved into place at the end, so `out` holds the previous complete run
+/// or this one, whenever the process is killed.
 pub fn run_with_expert(
     cfg: &RunConfig,
     model: &Arc<MjModel>,
@@ -141,9 +149,8 @@ pub fn run_with_expert(
 ) -> Result<RunOutput> {
     cfg.validate()?;
     tch::set_num_threads(cfg.torch_threads as i32);
-    let paths = RunPaths::new(out);
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    let staged = StagedDir::new(out, "run folder", is_run_dir)?;
+    let paths = RunPaths::new(staged.path());
     let mut seconds = BTreeMap::new();
     let total = Instant::now();
 
@@ -191,23 +198,30 @@ pub fn run_with_expert(
     write_rollouts(&paths.rollouts, tol, &clean, &obs_swap)?;
     seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
     seconds.insert("total".to_string(), total.elapsed().as_secs_f64());
+    let rates = Rates {
+        clone: clone.rate,
+        noop: noop.rate,
+        random: random.rate,
+        expert: expert_eval.rate,
+        obs_swap_clone: obs_swap.rate,
+    };
     let metrics = Metrics {
-        config: cfg.clone(),
-        rates: Rates {
-            clone: clone.rate,
-            noop: noop.rate,
-            random: random.rate,
-            expert: expert_eval.rate,
-            obs_swap_clone: obs_swap.rate,
-        },
-        final_distances,
+        ci95: Intervals::of(&rates, n),
+        rates,
         final_loss,
         final_loss_bits: loss_bits(final_loss),
+        break_: cfg.break_,
+        seed: cfg.seed,
+        eval_episodes: n,
+        success_tol: tol,
         frames,
+        config: cfg.clone(),
+        final_distances,
         seconds,
         versions: versions(menagerie_ref),
     };
     write_json(&paths.metrics, &metrics)?;
+    staged.commit()?;
     progress(Stage::Done);
     Ok(RunOutput { metrics, policy, clone, noop, random, expert: expert_eval, obs_swap })
 }

@@ -11,7 +11,6 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use sha2::{Digest, Sha256};
 
 /// Where the lock lives, relative to the project root: next to the chapter it serves.
 pub const LOCK_PATH: &str = "chapters/ch5.8_real_loop/regions.lock";
@@ -47,12 +46,7 @@ fn location(file: &Path, start: usize, end: usize) -> String {
 
 /// Lowercase hex sha256, the fingerprint of a region's bytes.
 pub fn fingerprint(bytes: &str) -> String {
-    let digest = Sha256::digest(bytes.as_bytes());
-    let mut hex = String::with_capacity(64);
-    for b in digest {
-        hex.push_str(&format!("{b:02x}"));
-    }
-    hex
+    crate::files::sha256_hex(bytes.as_bytes())
 }
 
 /// Region names are used as HTML ids and lock keys, hence the small alphabet.
@@ -341,13 +335,9 @@ impl Lock {
     }
 }
 
-/// Writes the lock for `regions` to `path`, creating its folder.
+/// Writes the lock for `regions` to `path`, whole or not at all.
 pub fn write_lock(path: &Path, regions: &[Region]) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    std::fs::write(path, Lock::from_regions(regions).render())
-        .with_context(|| format!("writing {}", path.display()))
+    crate::files::write_atomic(path, Lock::from_regions(regions).render().as_bytes())
 }
 
 pub fn read_lock(path: &Path) -> Result<Lock> {

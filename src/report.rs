@@ -6,18 +6,48 @@ use std::path::Path;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
+use crate::config::{Break, RunConfig};
 use crate::eval::{EpisodeOutcome, Evaluation};
-use crate::fetch::write_atomic;
+use crate::interval::{successes, wilson95};
+pub use crate::files::write_json;
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+/// Success rates, under the key names the chapter's exercises quote (`clone_success_rate`...).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Rates {
+    #[serde(rename = "clone_success_rate")]
     pub clone: f64,
+    #[serde(rename = "noop_success_rate")]
     pub noop: f64,
+    #[serde(rename = "random_success_rate")]
     pub random: f64,
+    #[serde(rename = "expert_success_rate")]
     pub expert: f64,
     /// The same weights deployed with box_x and box_y swapped in their input.
+    #[serde(rename = "obs_swap_clone_success_rate")]
     pub obs_swap_clone: f64,
+}
+
+/// The 95% Wilson score interval of each rate in [`Rates`], over the run's held-out episodes.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Intervals {
+    pub clone_success_ci95: [f64; 2],
+    pub noop_success_ci95: [f64; 2],
+    pub random_success_ci95: [f64; 2],
+    pub expert_success_ci95: [f64; 2],
+    pub obs_swap_clone_success_ci95: [f64; 2],
+}
+
+impl Intervals {
+    pub fn of(rates: &Rates, episodes: usize) -> Intervals {
+        let ci = |r: f64| wilson95(successes(r, episodes), episodes);
+        Intervals {
+            clone_success_ci95: ci(rates.clone),
+            noop_success_ci95: ci(rates.noop),
+            random_success_ci95: ci(rates.random),
+            expert_success_ci95: ci(rates.expert),
+            obs_swap_clone_success_ci95: ci(rates.obs_swap_clone),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -29,17 +59,29 @@ pub struct Versions {
 }
 
 // ANCHOR: report
-/// Everything one run measured. `rates.clone` is the clone as deployed in this run, so with
-/// `--break obs_swap` it is the broken clone; `obs_swap_clone` is always the broken one.
+/// Everything one run measured, as `metrics.json`. The chapter's keys sit at the top level
+/// (`clone_success_rate`, `noop_success_rate`, `random_success_rate`, `final_train_loss`,
+/// `break`, ...). `clone_success_rate` is the clone as deployed in this run, so with
+/// `--break obs_swap` it is the broken clone; `obs_swap_clone_success_rate` always is.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Metrics {
-    pub config: RunConfig,
+    #[serde(flatten)]
     pub rates: Rates,
-    pub final_distances: BTreeMap<String, Vec<f64>>,
+    #[serde(rename = "final_train_loss")]
     pub final_loss: f64,
     /// The loss's exact bits, so "identical to the bit" can be checked from the file.
+    #[serde(rename = "final_train_loss_bits")]
     pub final_loss_bits: String,
+    #[serde(rename = "break")]
+    pub break_: Option<Break>,
+    pub seed: u64,
+    pub eval_episodes: usize,
+    pub success_tol: f64,
+    #[serde(flatten)]
+    pub ci95: Intervals,
     pub frames: usize,
+    pub config: RunConfig,
+    pub final_distances: BTreeMap<String, Vec<f64>>,
     pub seconds: BTreeMap<String, f64>,
     pub versions: Versions,
 }
@@ -89,8 +131,3 @@ pub fn write_rollouts(path: &Path, tol: f64, clone: &Evaluation, swapped: &Evalu
     write_json(path, &json)
 }
 
-pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value)?;
-    text.push('\n');
-    write_atomic(path, text.as_bytes())
-}

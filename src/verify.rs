@@ -15,9 +15,11 @@ use mujoco_rs::prelude::MjModel;
 use serde::{Deserialize, Serialize};
 
 use crate::claims::{
-    ClaimResult, CleanRates, RawLoss, Registry, Repeat, SeedFigures, SwapRates, Verdict, judge,
+    ClaimResult, CleanRates, Pooled, RawLoss, Registry, Repeat, SeedFigures, SwapRates, Verdict, judge,
+    pooled,
 };
 use crate::config::{Break, LossSpace, RunConfig};
+use crate::files::StagedDir;
 use crate::pipeline::{self, RunOutput, Stage};
 use crate::report::{Metrics, write_json};
 
@@ -80,6 +82,8 @@ pub struct Report {
     pub passed: bool,
     pub config: RunConfig,
     pub per_seed: Vec<SeedFigures>,
+    /// Every seed's rates pooled, with 95% intervals over all their episodes.
+    pub pooled: Pooled,
     pub claims: Vec<ClaimResult>,
     /// Wall seconds of the whole check, and (when timed alone) of one run.
     pub seconds: BTreeMap<String, f64>,
@@ -94,7 +98,10 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     for s in &opts.seeds {
         RunConfig { seed: *s, ..opts.base.clone() }.validate().with_context(|| format!("seed {s}"))?;
     }
-    std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+    // The whole report folder (report.json and every run) appears at once, so a page is never
+    // rendered from one check's report and another's rollouts.
+    let staged = StagedDir::new(&opts.out, "report folder", |d| d.join("report.json").is_file())?;
+    let out = staged.path();
     let started = Instant::now();
     let first = opts.seeds[0];
     let mut tasks: Vec<Task> = vec![Task::ObsSwapRun(first), Task::RawLoss(first)];
@@ -103,11 +110,11 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let board = Board::new(&tasks, opts.progress);
     let results = if opts.time_one_run_alone {
         let (pooled, alone) = tasks.split_at(tasks.len() - 1);
-        let mut r = run_pool(model, opts, pooled, &board)?;
-        r.extend(run_pool(model, opts, alone, &board)?);
+        let mut r = run_pool(model, opts, out, pooled, &board)?;
+        r.extend(run_pool(model, opts, out, alone, &board)?);
         r
     } else {
-        run_pool(model, opts, &tasks, &board)?
+        run_pool(model, opts, out, &tasks, &board)?
     };
     board.finish();
 
@@ -125,8 +132,8 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
             fig.repeat = Some(compare_runs(
                 &clean.metrics,
                 repeat,
-                &Task::Clean(seed).dir(&opts.out),
-                &Task::Repeat(seed).dir(&opts.out),
+                &Task::Clean(seed).dir(out),
+                &Task::Repeat(seed).dir(out),
             )?);
         }
         per_seed.push(fig);
@@ -147,12 +154,14 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
         tier: opts.tier.clone(),
         passed,
         config: opts.base.clone(),
+        pooled: pooled(&per_seed),
         per_seed,
         claims,
         seconds,
         jobs: opts.jobs,
     };
-    write_json(&opts.out.join("report.json"), &report)?;
+    write_json(&out.join("report.json"), &report)?;
+    staged.commit()?;
     Ok(report)
 }
 
@@ -168,6 +177,8 @@ fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {
         obs_swap: SwapRates { clone: m.rates.obs_swap_clone },
         final_loss: m.final_loss,
         final_loss_bits: m.final_loss_bits.clone(),
+        episodes: m.eval_episodes,
+        ci95: m.ci95.clone(),
         seconds: m.seconds.clone(),
         ..Default::default()
     }
@@ -176,6 +187,7 @@ fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {
 fn run_pool(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
+    out: &Path,
     tasks: &[Task],
     board: &Board,
 ) -> Result<BTreeMap<Task, RunOutput>> {
@@ -192,7 +204,7 @@ fn run_pool(
                     let Some(task) = queue.lock().unwrap().pop_front() else { return };
                     let cfg = task.config(&opts.base);
                     let mut progress = |stage: Stage| board.set(task, stage);
-                    match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(&opts.out), &mut progress)
+                    match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress)
                     {
                         Ok(out) => {
                             done.lock().unwrap().insert(task, out);

@@ -25,6 +25,7 @@ fn mirror() -> String {
 /// A project root with the chapter's exercises and solutions, and nothing else.
 fn project() -> TempDir {
     let root = tempfile::tempdir().unwrap();
+    std::fs::write(root.path().join("course.toml"), "").unwrap();
     for sub in ["exercises", "solutions"] {
         let from = manifest().join(CHAPTER).join(sub);
         let to = root.path().join(CHAPTER).join(sub);
@@ -90,7 +91,7 @@ fn number_after(stdout: &str, start: &str) -> String {
 }
 
 fn rate(m: &serde_json::Value, key: &str) -> String {
-    format!("{:.3}", m["rates"][key].as_f64().unwrap())
+    format!("{:.3}", m[format!("{key}_success_rate")].as_f64().unwrap())
 }
 
 // ---- ex3 -------------------------------------------------------------------------------
@@ -130,7 +131,7 @@ fn ex3_reference_solution_passes_end_to_end() {
     let m = metrics(&root.path().join("out/exercises/ex3-run/metrics.json"));
     assert_eq!(m["config"]["epochs"], 40);
     assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
-    assert!(m["rates"]["clone"].as_f64().unwrap() >= 0.9);
+    assert!(m["clone_success_rate"].as_f64().unwrap() >= 0.9);
 }
 
 #[test]
@@ -305,9 +306,9 @@ fn ex1_right_and_wrong_predictions_from_one_real_run() {
     assert!(file.starts_with(root.path().join("out/exercises/runs")), "{}", file.display());
     let m = metrics(&file);
     assert_eq!(m["config"]["epochs"], 40);
-    assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
-    assert_eq!(number_after(&r.stdout, "  no-op "), rate(&m, "noop"));
-    assert_eq!(number_after(&r.stdout, "  random "), rate(&m, "random"));
+    assert_eq!(number_after(&r.stdout, "  clone_success_rate "), rate(&m, "clone"));
+    assert_eq!(number_after(&r.stdout, "  noop_success_rate "), rate(&m, "noop"));
+    assert_eq!(number_after(&r.stdout, "  random_success_rate "), rate(&m, "random"));
 
     // A wrong prediction, lower case: the same run is reused.
     let r = run_args(root.path(), &with(&["ex1", "--predict", "a"], &SMALL));
@@ -316,7 +317,7 @@ fn ex1_right_and_wrong_predictions_from_one_real_run() {
     assert!(r.stdout.contains("Not this time: you predicted A, the run shows B."), "{}", r.stdout);
     assert!(r.stdout.contains("What A missed:"));
     assert_eq!(path_after(root.path(), &r.stdout, "Evidence, from "), file);
-    assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
+    assert_eq!(number_after(&r.stdout, "  clone_success_rate "), rate(&m, "clone"));
 
     // A cached run whose metrics do not parse is never trusted: the loop runs again.
     std::fs::write(&file, "{").unwrap();
@@ -346,17 +347,17 @@ fn ex2_compares_a_clean_and_a_broken_run() {
     let broken = metrics(&path_after(root.path(), &r.stdout, "--break obs_swap: "));
     assert_eq!(clean["config"]["break"], serde_json::Value::Null);
     assert_eq!(broken["config"]["break"], "obs_swap");
-    let success = r.stdout.lines().find(|l| l.starts_with("  clone success")).unwrap();
+    let success = r.stdout.lines().find(|l| l.starts_with("  clone_success_rate")).unwrap();
     let cols: Vec<&str> = success.split_whitespace().collect();
     assert_eq!(
-        (cols[2], cols[6]),
+        (cols[1], cols[5]),
         (rate(&clean, "clone").as_str(), rate(&broken, "clone").as_str()),
         "{success}"
     );
-    let bits = r.stdout.lines().find(|l| l.starts_with("  final loss bits")).unwrap();
+    let bits = r.stdout.lines().find(|l| l.starts_with("  final_train_loss_bits")).unwrap();
     let cols: Vec<&str> = bits.split_whitespace().collect();
-    assert_eq!(cols[3], clean["final_loss_bits"].as_str().unwrap());
-    assert_eq!(cols[4], broken["final_loss_bits"].as_str().unwrap());
+    assert_eq!(cols[1], clean["final_train_loss_bits"].as_str().unwrap());
+    assert_eq!(cols[2], broken["final_train_loss_bits"].as_str().unwrap());
     assert!(bits.ends_with("(identical to the bit)"));
 
     let r = run_args(root.path(), &with(&["ex2", "--predict", "B"], &SMALL));

@@ -31,7 +31,15 @@ fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
     // The files a user reads say the same.
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.path().join("run/metrics.json")).unwrap()).unwrap();
-    assert_eq!(on_disk["rates"]["clone"].as_f64(), Some(r.clone));
+    // The chapter's keys, at the top level, with their intervals.
+    assert_eq!(on_disk["clone_success_rate"].as_f64(), Some(r.clone));
+    for key in ["noop_success_rate", "random_success_rate", "final_train_loss", "eval_episodes", "success_tol"] {
+        assert!(on_disk[key].is_number(), "metrics.json lacks a number '{key}'");
+    }
+    assert_eq!(on_disk["break"], serde_json::Value::Null);
+    let ci = on_disk["clone_success_ci95"].as_array().unwrap();
+    let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+    assert!(lo <= r.clone && r.clone <= hi && hi - lo > 0.0, "[{lo}, {hi}] around {}", r.clone);
     assert_eq!(on_disk["versions"]["mujoco"], "3.17.0");
     let rollouts: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.path().join("run/rollouts.json")).unwrap()).unwrap();

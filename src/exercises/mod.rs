@@ -68,11 +68,6 @@ impl Context {
         }
     }
 
-    /// The checkout this binary belongs to (`COURSE_CHECK_ROOT` overrides).
-    pub fn from_project() -> Context {
-        Context::new(&crate::project_root())
-    }
-
     /// A path as the learner should read it: relative to the project root when inside it.
     pub fn show(&self, path: &Path) -> String {
         path.strip_prefix(&self.root).unwrap_or(path).display().to_string()

@@ -12,6 +12,7 @@ use super::spec::{self, Catalog, Exercise};
 use super::state::{self, Prediction, State};
 use super::{Context, LazyModel, ModelSpec, Outcome, header, wrapped};
 use crate::config::{Break, RunConfig};
+use crate::interval::successes;
 use crate::report::Rates;
 
 /// "Far above": the clone beats the better baseline by at least this (the chapter's
@@ -235,16 +236,22 @@ fn ask(out: &mut dyn Write, ex: &Exercise) -> Result<()> {
     Ok(())
 }
 
-fn count(rate: f64, episodes: usize) -> usize {
-    (rate * episodes as f64).round() as usize
-}
-
 fn print_ex1_evidence(ctx: &Context, run: &CachedRun, out: &mut dyn Write) -> Result<()> {
     let m = &run.metrics;
-    let n = m.config.eval_episodes;
+    let n = m.eval_episodes;
     writeln!(out, "Evidence, from {}:", ctx.show(&run.metrics_file()))?;
-    for (name, rate) in [("clone", m.rates.clone), ("no-op", m.rates.noop), ("random", m.rates.random)] {
-        writeln!(out, "  {name:<7} {rate:.3}  ({} of {n} held-out placements reached)", count(rate, n))?;
+    for (key, rate, ci) in [
+        ("clone_success_rate", m.rates.clone, m.ci95.clone_success_ci95),
+        ("noop_success_rate", m.rates.noop, m.ci95.noop_success_ci95),
+        ("random_success_rate", m.rates.random, m.ci95.random_success_ci95),
+    ] {
+        writeln!(
+            out,
+            "  {key:<20} {rate:.3}  ({} of {n} held-out placements reached; 95% interval {:.2} to {:.2})",
+            successes(rate, n),
+            ci[0],
+            ci[1]
+        )?;
     }
     Ok(())
 }
@@ -256,7 +263,7 @@ fn print_ex2_evidence(
     out: &mut dyn Write,
 ) -> Result<Ex2Evidence> {
     let (c, b) = (&clean.metrics, &broken.metrics);
-    let n = c.config.eval_episodes;
+    let n = c.eval_episodes;
     let e = Ex2Evidence {
         clean_rate: c.rates.clone,
         broken_rate: b.rates.clone,
@@ -268,12 +275,12 @@ fn print_ex2_evidence(
     writeln!(out, "Evidence, from two full runs (record, train, deploy, evaluate):")?;
     writeln!(out, "  clean run:        {}", ctx.show(&clean.metrics_file()))?;
     writeln!(out, "  --break obs_swap: {}", ctx.show(&broken.metrics_file()))?;
-    writeln!(out, "                    clean                  --break obs_swap")?;
-    let rate = |r: f64| format!("{r:.3} ({} of {n})", count(r, n));
-    writeln!(out, "  clone success     {:<22} {}", rate(e.clean_rate), rate(e.broken_rate))?;
-    writeln!(out, "  final loss        {:<22} {:.6e}", format!("{:.6e}", e.clean_loss), e.broken_loss)?;
+    writeln!(out, "  metrics.json key       clean                  --break obs_swap")?;
+    let rate = |r: f64| format!("{r:.3} ({} of {n})", successes(r, n));
+    writeln!(out, "  clone_success_rate     {:<22} {}", rate(e.clean_rate), rate(e.broken_rate))?;
+    writeln!(out, "  final_train_loss       {:<22} {:.6e}", format!("{:.6e}", e.clean_loss), e.broken_loss)?;
     let same = if e.clean_bits == e.broken_bits { "  (identical to the bit)" } else { "  (different bits)" };
-    writeln!(out, "  final loss bits   {:<22} {}{same}", e.clean_bits, e.broken_bits)?;
+    writeln!(out, "  final_train_loss_bits  {:<22} {}{same}", e.clean_bits, e.broken_bits)?;
     if (c.rates.obs_swap_clone - e.broken_rate).abs() < 1e-12 {
         writeln!(
             out,

@@ -11,7 +11,7 @@ use anyhow::{Context as _, Result};
 
 use super::{Context, LazyModel};
 use crate::config::{Break, RunConfig};
-use crate::fetch::sha256_hex;
+use crate::files::sha256_hex;
 use crate::pipeline;
 use crate::report::{Metrics, Versions};
 
@@ -133,19 +133,20 @@ mod tests {
         assert!(finished_run(dir.path(), &cfg, &versions()).is_none(), "no metrics.json");
         std::fs::write(dir.path().join("metrics.json"), "{\"config\": 1").unwrap();
         assert!(finished_run(dir.path(), &cfg, &versions()).is_none(), "unparsable");
+        let rates =
+            crate::report::Rates { clone: 1.0, noop: 0.0, random: 0.0, expert: 1.0, obs_swap_clone: 0.2 };
         let metrics = Metrics {
-            config: cfg.clone(),
-            rates: crate::report::Rates {
-                clone: 1.0,
-                noop: 0.0,
-                random: 0.0,
-                expert: 1.0,
-                obs_swap_clone: 0.2,
-            },
-            final_distances: Default::default(),
+            ci95: crate::report::Intervals::of(&rates, cfg.eval_episodes),
+            rates,
             final_loss: 1e-5,
             final_loss_bits: crate::report::loss_bits(1e-5),
+            break_: None,
+            seed: cfg.seed,
+            eval_episodes: cfg.eval_episodes,
+            success_tol: cfg.success_tol,
             frames: 10,
+            config: cfg.clone(),
+            final_distances: Default::default(),
             seconds: Default::default(),
             versions: versions(),
         };

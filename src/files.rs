@@ -1,0 +1,272 @@
+//! The one home for shared file plumbing: sha256, files and folders that appear whole or not
+//! at all, JSON outputs.
+//!
+//! A process can be killed at any instruction. Everything a later run or a reader trusts is
+//! therefore built under a hidden sibling name and moved into place with one `rename` (files)
+//! or one `renameat2(RENAME_EXCHANGE)` (folders), so the visible name always holds either the
+//! previous complete output or the new complete one.
+
+use std::fmt::Write as _;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+/// Lowercase hex sha256.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    let mut out = String::with_capacity(64);
+    for b in digest {
+        let _ = write!(out, "{b:02x}");
+    }
+    out
+}
+
+/// `.<name>.<tag>-<pid>-<n>`: hidden, unique per process and call, and parseable by
+/// [`sweep_stale`] so a killed process's leftovers can be told from a live one's.
+fn sibling(dest: &Path, tag: &str) -> Result<PathBuf> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let dir = parent_of(dest);
+    let name = dest.file_name().with_context(|| format!("{} has no file name", dest.display()))?;
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    Ok(dir.join(format!(".{}.{tag}-{}-{n}", name.to_string_lossy(), std::process::id())))
+}
+
+fn parent_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Temp file in the same folder, fsync, then rename: a killed process never leaves a file at
+/// `dest` that a later run would trust.
+pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = parent_of(dest);
+    fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let tmp = sibling(dest, "part")?;
+    let result = (|| -> std::io::Result<()> {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, dest)
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", dest.display()));
+    }
+    Ok(())
+}
+
+/// Pretty JSON with a final newline, written atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value)?;
+    text.push('\n');
+    write_atomic(path, text.as_bytes())
+}
+
+/// A folder being written: everything goes into a hidden sibling, and [`StagedDir::commit`]
+/// swaps it with `dest` in one step. Dropped without a commit, the sibling is removed and
+/// `dest` is untouched.
+pub struct StagedDir {
+    tmp: PathBuf,
+    dest: PathBuf,
+    committed: bool,
+}
+
+impl StagedDir {
+    /// Starts a new output for `dest`. `dest` may be absent, an empty folder, or a folder
+    /// `is_ours` recognises as an earlier output of the same kind; anything else is refused
+    /// (naming it), so a typo in `--out` never replaces someone's folder. `kind` names the
+    /// output in that message ("run folder", "report folder").
+    pub fn new(dest: &Path, kind: &str, is_ours: impl Fn(&Path) -> bool) -> Result<StagedDir> {
+        let parent = parent_of(dest);
+        fs::create_dir_all(&parent).with_context(|| format!("cannot create {}", parent.display()))?;
+        sweep_stale(dest);
+        match fs::symlink_metadata(dest) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => bail!("cannot inspect {}: {e}", dest.display()),
+            Ok(md) if md.file_type().is_symlink() => {
+                bail!("{} is a symlink; refusing to replace it (give the real folder)", dest.display())
+            }
+            Ok(md) if !md.is_dir() => {
+                bail!("{} exists and is not a folder; refusing to replace it", dest.display())
+            }
+            Ok(_) => {
+                let empty = fs::read_dir(dest)
+                    .with_context(|| format!("cannot list {}", dest.display()))?
+                    .next()
+                    .is_none();
+                if !empty && !is_ours(dest) {
+                    bail!(
+                        "{} exists and is not a course-check {kind}; refusing to replace it (choose another --out)",
+                        dest.display()
+                    );
+                }
+            }
+        }
+        let tmp = sibling(dest, "tmp")?;
+        fs::create_dir(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        Ok(StagedDir { tmp, dest: dest.to_path_buf(), committed: false })
+    }
+
+    /// Where to write.
+    pub fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Moves the finished folder into place and removes the previous one.
+    pub fn commit(mut self) -> Result<()> {
+        let moved = if self.dest.exists() {
+            exchange(&self.tmp, &self.dest).or_else(|_| self.two_renames())
+        } else {
+            fs::rename(&self.tmp, &self.dest)
+        };
+        moved.with_context(|| format!("cannot move the new output into {}", self.dest.display()))?;
+        self.committed = true;
+        // After an exchange `tmp` holds the previous output; it is only clutter now.
+        let _ = fs::remove_dir_all(&self.tmp);
+        Ok(())
+    }
+
+    /// Where an atomic exchange is not supported: old aside, new in, old removed. A kill
+    /// between the two renames leaves the old output under `.old-`, which the next
+    /// [`sweep_stale`] puts back.
+    fn two_renames(&self) -> std::io::Result<()> {
+        let old = sibling(&self.dest, "old").map_err(std::io::Error::other)?;
+        fs::rename(&self.dest, &old)?;
+        if let Err(e) = fs::rename(&self.tmp, &self.dest) {
+            let _ = fs::rename(&old, &self.dest);
+            return Err(e);
+        }
+        fs::rename(&old, &self.tmp)
+    }
+}
+
+impl Drop for StagedDir {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = fs::remove_dir_all(&self.tmp);
+        }
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let ca = std::ffi::CString::new(a.as_os_str().as_bytes())?;
+    let cb = std::ffi::CString::new(b.as_os_str().as_bytes())?;
+    // SAFETY: two valid NUL-terminated paths; renameat2 only reads them.
+    let rc = unsafe {
+        libc::renameat2(libc::AT_FDCWD, ca.as_ptr(), libc::AT_FDCWD, cb.as_ptr(), libc::RENAME_EXCHANGE)
+    };
+    if rc == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn exchange(_: &Path, _: &Path) -> std::io::Result<()> {
+    Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
+}
+
+/// Removes what killed processes left beside `dest` (`.name.tmp-PID-N`, `.name.part-PID-N`),
+/// and puts back an `.old-` folder if `dest` itself went missing between two renames. Entries
+/// of a process that is still running are left alone.
+pub fn sweep_stale(dest: &Path) {
+    let (Some(name), Ok(entries)) = (dest.file_name(), fs::read_dir(parent_of(dest))) else {
+        return;
+    };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file.strip_prefix(&prefix) else { continue };
+        let Some((tag, ids)) = rest.split_once('-') else { continue };
+        let Some(pid) = ids.split('-').next().and_then(|p| p.parse::<u32>().ok()) else { continue };
+        if !matches!(tag, "tmp" | "part" | "old") || alive(pid) {
+            continue;
+        }
+        let path = entry.path();
+        if tag == "old" && !dest.exists() && fs::rename(&path, dest).is_ok() {
+            continue;
+        }
+        let _ = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ours(p: &Path) -> bool {
+        p.join("done.txt").is_file()
+    }
+
+    #[test]
+    fn a_staged_folder_replaces_ours_whole_and_refuses_anything_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("out");
+        let s = StagedDir::new(&dest, "run folder", ours).unwrap();
+        fs::write(s.path().join("done.txt"), "1").unwrap();
+        assert!(!dest.exists(), "nothing is visible before the commit");
+        s.commit().unwrap();
+        assert_eq!(fs::read_to_string(dest.join("done.txt")).unwrap(), "1");
+
+        let s = StagedDir::new(&dest, "run folder", ours).unwrap();
+        fs::write(s.path().join("done.txt"), "2").unwrap();
+        assert_eq!(fs::read_to_string(dest.join("done.txt")).unwrap(), "1");
+        s.commit().unwrap();
+        assert_eq!(fs::read_to_string(dest.join("done.txt")).unwrap(), "2");
+        let left: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(left.len(), 1, "no sibling is left behind");
+
+        // Dropped without a commit: the old output stays, the sibling goes.
+        let s = StagedDir::new(&dest, "run folder", ours).unwrap();
+        fs::write(s.path().join("done.txt"), "3").unwrap();
+        drop(s);
+        assert_eq!(fs::read_to_string(dest.join("done.txt")).unwrap(), "2");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+
+        let foreign = dir.path().join("photos");
+        fs::create_dir(&foreign).unwrap();
+        fs::write(foreign.join("cat.jpg"), "meow").unwrap();
+        let err = StagedDir::new(&foreign, "run folder", ours).err().unwrap().to_string();
+        assert!(err.contains("photos exists and is not a course-check run folder"), "{err}");
+        assert_eq!(fs::read_to_string(foreign.join("cat.jpg")).unwrap(), "meow");
+    }
+
+    #[test]
+    fn leftovers_of_dead_processes_are_swept_and_a_lost_output_is_put_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("out");
+        // pid 4194304 is above Linux's pid_max: no process can have it.
+        let dead_tmp = dir.path().join(".out.tmp-4194304-0");
+        let dead_old = dir.path().join(".out.old-4194304-1");
+        let live_tmp = dir.path().join(format!(".out.tmp-{}-9", std::process::id()));
+        for d in [&dead_tmp, &dead_old, &live_tmp] {
+            fs::create_dir(d).unwrap();
+        }
+        fs::write(dead_old.join("done.txt"), "old").unwrap();
+        sweep_stale(&dest);
+        assert_eq!(fs::read_to_string(dest.join("done.txt")).unwrap(), "old", "the old output is back");
+        assert!(!dead_tmp.exists());
+        assert!(live_tmp.exists(), "a running process's folder is left alone");
+    }
+
+    #[test]
+    fn write_atomic_replaces_whole_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a/b.json");
+        write_json(&path, &serde_json::json!({"x": 1})).unwrap();
+        write_json(&path, &serde_json::json!({"x": 2})).unwrap();
+        assert_eq!(fs::read_to_string(&path).unwrap(), "{\n  \"x\": 2\n}\n");
+        assert_eq!(fs::read_dir(dir.path().join("a")).unwrap().count(), 1);
+        assert_eq!(sha256_hex(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+    }
+}
