@@ -428,7 +428,8 @@ mod tests {
 
     #[test]
     fn the_shipped_registry_loads_and_names_every_known_claim() {
-        let reg = Registry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json")).unwrap();
+        let reg = Registry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json"))
+            .unwrap();
         let ids: Vec<&str> = reg.claims.iter().map(|c| c.id.as_str()).collect();
         assert_eq!(ids, KNOWN);
         assert!(!reg.claims.iter().find(|c| c.id == "normalised-loss-matters").unwrap().gate);

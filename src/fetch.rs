@@ -316,23 +316,27 @@ fn write_manifest(root: &Path, source: &Source, menagerie_ref: &str) -> Result<(
     write_atomic(&root.join("manifest.json"), json.as_bytes())
 }
 
-/// Retry policy for transient HTTP failures (connection errors, 429, 5xx).
+/// Retry policy for transient HTTP failures (connection errors, stalls, 429, 5xx).
 #[derive(Clone, Debug)]
 pub struct Retry {
     pub attempts: u32,
     pub first_backoff: Duration,
+    /// How long to wait for a connection, or for a server that accepted to start answering;
+    /// a body may take four times this.
     pub timeout: Duration,
 }
 
 impl Default for Retry {
     fn default() -> Self {
-        Retry { attempts: 4, first_backoff: Duration::from_millis(500), timeout: Duration::from_secs(60) }
+        Retry { attempts: 4, first_backoff: Duration::from_millis(500), timeout: Duration::from_secs(20) }
     }
 }
 
 fn http_get(url: &str, retry: &Retry) -> Result<Vec<u8>> {
     let agent: ureq::Agent = ureq::Agent::config_builder()
-        .timeout_global(Some(retry.timeout))
+        .timeout_connect(Some(retry.timeout))
+        .timeout_recv_response(Some(retry.timeout))
+        .timeout_recv_body(Some(retry.timeout * 4))
         .http_status_as_error(false)
         .build()
         .into();
@@ -353,6 +357,9 @@ fn http_get(url: &str, retry: &Retry) -> Result<Vec<u8>> {
                 } else {
                     bail!("GET {url} answered HTTP {status} (is --menagerie-ref right?)");
                 }
+            }
+            Err(ureq::Error::Timeout(what)) => {
+                last = format!("no answer within {:.0?} (timeout: {what})", retry.timeout)
             }
             Err(e) => last = e.to_string(),
         }

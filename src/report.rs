@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Break, RunConfig};
 use crate::eval::{EpisodeOutcome, Evaluation};
-use crate::interval::{successes, wilson95};
 pub use crate::files::write_json;
+use crate::interval::{successes, wilson95};
 
 /// Success rates, under the key names the chapter's exercises quote (`clone_success_rate`...).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -130,4 +130,3 @@ pub fn write_rollouts(path: &Path, tol: f64, clone: &Evaluation, swapped: &Evalu
     });
     write_json(path, &json)
 }
-

@@ -16,7 +16,10 @@ pub fn find(explicit: Option<&Path>) -> Result<PathBuf> {
         if dir.join(MARKER).is_file() {
             return std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()));
         }
-        bail!("{} has no {MARKER}, so it is not a course root (from --root or COURSE_CHECK_ROOT)", dir.display());
+        bail!(
+            "{} has no {MARKER}, so it is not a course root (from --root or COURSE_CHECK_ROOT)",
+            dir.display()
+        );
     }
     let cwd = std::env::current_dir().context("cannot read the working directory")?;
     find_from(&cwd)

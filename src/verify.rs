@@ -204,8 +204,7 @@ fn run_pool(
                     let Some(task) = queue.lock().unwrap().pop_front() else { return };
                     let cfg = task.config(&opts.base);
                     let mut progress = |stage: Stage| board.set(task, stage);
-                    match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress)
-                    {
+                    match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
                         Ok(out) => {
                             done.lock().unwrap().insert(task, out);
                         }

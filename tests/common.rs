@@ -44,6 +44,22 @@ pub struct Server {
 }
 
 pub fn serve(root: PathBuf, fail_first: usize, max_requests: usize) -> Server {
+    serve_with(root, Serve { fail_first, max_requests, ..Serve::default() })
+}
+
+/// How the loopback server misbehaves.
+#[derive(Default, Clone, Copy)]
+pub struct Serve {
+    pub fail_first: usize,
+    pub max_requests: usize,
+    /// Wait this long before answering each request (a slow link).
+    pub delay: std::time::Duration,
+    /// Accept, read the request, then answer nothing and hold the connection this long.
+    pub stall: Option<std::time::Duration>,
+}
+
+pub fn serve_with(root: PathBuf, opts: Serve) -> Server {
+    let Serve { fail_first, max_requests, delay, stall } = opts;
     let listener = TcpListener::bind("127.0.0.1:0").expect("bind loopback");
     let url = format!("http://{}", listener.local_addr().unwrap());
     let requests = Arc::new(AtomicUsize::new(0));
@@ -64,6 +80,16 @@ pub fn serve(root: PathBuf, fail_first: usize, max_requests: usize) -> Server {
                     break;
                 }
             }
+            if let Some(hold) = stall {
+                // Keep the socket open without a byte of answer, on its own thread so the
+                // next connection is accepted (and stalled) too.
+                thread::spawn(move || {
+                    thread::sleep(hold);
+                    drop(stream);
+                });
+                continue;
+            }
+            thread::sleep(delay);
             let path = line.split_whitespace().nth(1).unwrap_or("/").trim_start_matches('/').to_string();
             let file = root.join(&path);
             let (status, body) = if n < fail_first {

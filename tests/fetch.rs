@@ -120,6 +120,68 @@ fn an_unreachable_source_is_a_one_line_error_not_a_hang() {
 }
 
 #[test]
+fn a_server_that_accepts_then_stalls_times_out_with_a_hint() {
+    let cache = tempfile::tempdir().unwrap();
+    let server = common::serve_with(
+        common::mirror(),
+        common::Serve { max_requests: 10, stall: Some(Duration::from_secs(30)), ..Default::default() },
+    );
+    let retry =
+        Retry { attempts: 2, first_backoff: Duration::from_millis(10), timeout: Duration::from_secs(1) };
+    let started = std::time::Instant::now();
+    let err = fetch::fetch(cache.path(), &Source::HttpMirror(server.url.clone()), "r", &retry).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(started.elapsed() < Duration::from_secs(15), "bounded: took {:?}", started.elapsed());
+    assert!(msg.contains("no answer within 1s") && msg.contains("--mirror"), "{msg}");
+    assert!(msg.contains(&server.url) && !msg.contains('\n'), "{msg}");
+    assert_eq!(server.requests.load(Ordering::SeqCst), 2, "one request per attempt");
+}
+
+#[test]
+fn a_fetch_killed_midway_leaves_no_trusted_partial_file_and_resumes() {
+    let cache = tempfile::tempdir().unwrap();
+    let slow = common::serve_with(
+        common::mirror(),
+        common::Serve { max_requests: 100, delay: Duration::from_millis(150), ..Default::default() },
+    );
+    let mut child = std::process::Command::new(common::bin())
+        .args(["fetch", "--menagerie-ref", "r", "--cache"])
+        .arg(cache.path())
+        .arg("--mirror")
+        .arg(&slow.url)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while slow.requests.load(Ordering::SeqCst) < 7 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL, mid-file or between files
+    assert!(!child.wait().unwrap().success());
+
+    // Every file at its real name is whole: the next fetch verifies those and fetches only the rest.
+    let model_dir = cache.path().join("r/robotstudio_so101");
+    let whole = FILES.iter().filter(|p| model_dir.join(p.path).is_file()).count();
+    assert!((5..20).contains(&whole), "{whole} files were in place when the fetch was killed");
+    for p in FILES.iter().filter(|p| model_dir.join(p.path).is_file()) {
+        assert_eq!(fetch::sha256_hex(&fs::read(model_dir.join(p.path)).unwrap()), p.sha256, "{}", p.path);
+    }
+    let counting = common::serve(common::mirror(), 0, 100);
+    let source = Source::from_mirror(Some(&counting.url)).unwrap();
+    let report = fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap();
+    assert_eq!(report.verified.len(), whole);
+    assert_eq!(report.fetched.len(), 20 - whole);
+    assert_eq!(counting.requests.load(Ordering::SeqCst), 20 - whole, "only what was missing is fetched");
+    let leftovers: Vec<_> = fs::read_dir(model_dir.join("assets"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "partial files left: {leftovers:?}");
+}
+
+#[test]
 fn a_mirror_without_the_model_is_named() {
     let empty = tempfile::tempdir().unwrap();
     let err = Source::from_mirror(Some(empty.path().to_str().unwrap())).unwrap_err();

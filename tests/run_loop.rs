@@ -33,7 +33,9 @@ fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
         serde_json::from_str(&std::fs::read_to_string(a.path().join("run/metrics.json")).unwrap()).unwrap();
     // The chapter's keys, at the top level, with their intervals.
     assert_eq!(on_disk["clone_success_rate"].as_f64(), Some(r.clone));
-    for key in ["noop_success_rate", "random_success_rate", "final_train_loss", "eval_episodes", "success_tol"] {
+    for key in
+        ["noop_success_rate", "random_success_rate", "final_train_loss", "eval_episodes", "success_tol"]
+    {
         assert!(on_disk[key].is_number(), "metrics.json lacks a number '{key}'");
     }
     assert_eq!(on_disk["break"], serde_json::Value::Null);
