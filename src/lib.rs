@@ -17,6 +17,7 @@ pub mod interval;
 pub mod page;
 pub mod pipeline;
 pub mod policy;
+pub mod progress;
 pub mod record;
 pub mod regions;
 pub mod report;

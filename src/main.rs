@@ -10,6 +10,7 @@ use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
 use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
+use course_check::progress::{self, RunProgress};
 use course_check::{chapter, fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
 
@@ -63,6 +64,8 @@ enum Command {
         /// [default: <course root>/out/run].
         #[arg(long)]
         out: Option<PathBuf>,
+        #[command(flatten)]
+        output: OutputArgs,
     },
     /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
     #[command(name = "ch5.8")]
@@ -162,6 +165,16 @@ struct Ch58Args {
     /// Another claims registry (for testing the checker itself).
     #[arg(long, hide = true)]
     registry: Option<PathBuf>,
+}
+
+#[derive(Args, Clone, Copy)]
+struct OutputArgs {
+    /// No progress on stderr.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Print the final metrics.json to stdout (and nothing else there), for scripts.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args, Clone)]
@@ -324,44 +337,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| root.join("site"));
             page(root, &chapter, &out, &course.out(&report, "ch5.8")?)
         }
-        Command::Run { model, config, out } => {
-            let cfg = config.to_config();
-            cfg.validate()?;
-            let out = course.out(&out, "run")?;
-            let t = std::time::Instant::now();
-            let (scene, _) = model.load(course)?;
-            let fetch_s = t.elapsed().as_secs_f64();
-            let output = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |stage| {
-                eprintln!("[course-check] {stage:?}");
-            })?;
-            let m = &output.metrics;
-            let ci = |c: [f64; 2]| format!("[{:.2}, {:.2}]", c[0], c[1]);
-            println!(
-                "seed {}: clone {:.3} {}  no-op {:.3} {}  random {:.3} {}  (95% intervals over {} episodes)",
-                cfg.seed,
-                m.rates.clone,
-                ci(m.ci95.clone_success_ci95),
-                m.rates.noop,
-                ci(m.ci95.noop_success_ci95),
-                m.rates.random,
-                ci(m.ci95.random_success_ci95),
-                m.eval_episodes
-            );
-            println!(
-                "  obs_swap clone {:.3}, expert {:.3}; final training loss {:.3e} (bits {})",
-                m.rates.obs_swap_clone, m.rates.expert, m.final_loss, m.final_loss_bits
-            );
-            let s = &m.seconds;
-            println!(
-                "seconds: fetch {fetch_s:.2}  record {:.2}  train {:.2}  eval {:.2}  total {:.2}; wrote {}",
-                s["record"],
-                s["train"],
-                s["eval"],
-                s["total"],
-                out.join("metrics.json").display()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Run { model, config, out, output } => run(course, &model, &config, &out, output),
         Command::Ex1(args) => predict_exercise(course, args, exercises::predict::ex1),
         Command::Ex2(args) => predict_exercise(course, args, exercises::predict::ex2),
         Command::Ex3(args) => {
@@ -384,6 +360,56 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             Ok(ExitCode::from(outcome.exit_code()))
         }
     }
+}
+
+fn run(
+    course: &Course,
+    model: &ModelArgs,
+    config: &ConfigArgs,
+    out: &Option<PathBuf>,
+    output: OutputArgs,
+) -> Result<ExitCode> {
+    let cfg = config.to_config();
+    cfg.validate()?;
+    let out = course.out(out, "run")?;
+    let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
+    shown.begin("Fetch");
+    let t = std::time::Instant::now();
+    let (scene, _) = model.load(course)?;
+    let fetch_s = t.elapsed().as_secs_f64();
+    let run = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |e| shown.event(e));
+    shown.finish();
+    let m = &run?.metrics;
+    if output.json {
+        println!("{}", serde_json::to_string_pretty(m)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let ci = |c: [f64; 2]| format!("[{:.2}, {:.2}]", c[0], c[1]);
+    println!(
+        "seed {}: clone {:.3} {}  no-op {:.3} {}  random {:.3} {}  (95% intervals over {} episodes)",
+        cfg.seed,
+        m.rates.clone,
+        ci(m.ci95.clone_success_ci95),
+        m.rates.noop,
+        ci(m.ci95.noop_success_ci95),
+        m.rates.random,
+        ci(m.ci95.random_success_ci95),
+        m.eval_episodes
+    );
+    println!(
+        "  obs_swap clone {:.3}, expert {:.3}; final training loss {:.3e} (bits {})",
+        m.rates.obs_swap_clone, m.rates.expert, m.final_loss, m.final_loss_bits
+    );
+    let s = &m.seconds;
+    println!(
+        "seconds: fetch {fetch_s:.2}  record {:.2}  train {:.2}  eval {:.2}  total {:.2}; wrote {}",
+        s["record"],
+        s["train"],
+        s["eval"],
+        s["total"],
+        out.join("metrics.json").display()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {

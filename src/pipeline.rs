@@ -62,6 +62,23 @@ impl Stage {
     }
 }
 
+/// What a run reports while it goes: stage starts, and finer steps within them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Event {
+    Stage(Stage),
+    /// An epoch of training finished, with its mean minibatch loss.
+    Epoch {
+        epoch: usize,
+        epochs: usize,
+        loss: f64,
+    },
+    /// One of the evaluations (clone, obs_swap clone, no-op, random, expert) finished.
+    Evaluated {
+        done: usize,
+        total: usize,
+    },
+}
+
 pub struct RunOutput {
     pub metrics: Metrics,
     pub policy: Policy,
@@ -126,7 +143,7 @@ pub fn run(
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &Path,
-    progress: &mut dyn FnMut(Stage),
+    progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     run_with_expert(cfg, model, menagerie_ref, out, &mut |x, y| Ok(expert::target(x, y)), progress)
 }
@@ -145,7 +162,7 @@ pub fn run_with_expert(
     menagerie_ref: &str,
     out: &Path,
     expert: &mut Expert,
-    progress: &mut dyn FnMut(Stage),
+    progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     cfg.validate()?;
     tch::set_num_threads(cfg.torch_threads as i32);
@@ -154,39 +171,39 @@ pub fn run_with_expert(
     let mut seconds = BTreeMap::new();
     let total = Instant::now();
 
-    progress(Stage::Record);
+    progress(Event::Stage(Stage::Record));
     let t = Instant::now();
     let ds = record_dataset(model, cfg, &paths.dataset, expert)?;
     seconds.insert("record".to_string(), t.elapsed().as_secs_f64());
 
-    progress(Stage::Train);
+    progress(Event::Stage(Stage::Train));
     let t = Instant::now();
     let Trained { policy, final_loss, frames, .. } = train(&ds, &train_config(cfg))?;
     policy.save(&paths.policy)?;
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
-    progress(Stage::Eval);
+    progress(Event::Stage(Stage::Eval));
     let t = Instant::now();
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
     let deployed_swapped = cfg.break_ == Some(Break::ObsSwap);
-    let clone =
-        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: deployed_swapped }, n, steps, tol)?;
-    let clean = if deployed_swapped {
-        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: false }, n, steps, tol)?
-    } else {
-        clone.clone()
+    let evaluations = 5;
+    let mut done = 0;
+    let mut eval = |controller: &Controller| -> Result<Evaluation> {
+        let e = evaluate(model, controller, n, steps, tol)?;
+        done += 1;
+        progress(Event::Evaluated { done, total: evaluations });
+        Ok(e)
     };
-    let obs_swap = if deployed_swapped {
-        clone.clone()
-    } else {
-        evaluate(model, &Controller::Clone { policy: &policy, obs_swap: true }, n, steps, tol)?
-    };
-    let noop = evaluate(model, &Controller::NoOp, n, steps, tol)?;
-    let random = evaluate(model, &Controller::Random { seed: cfg.seed }, n, steps, tol)?;
-    let expert_eval = evaluate(model, &Controller::Expert, n, steps, tol)?;
+    // The clone as this run deploys it, and the other way round: same weights, same boxes.
+    let clone = eval(&Controller::Clone { policy: &policy, obs_swap: deployed_swapped })?;
+    let other = eval(&Controller::Clone { policy: &policy, obs_swap: !deployed_swapped })?;
+    let (clean, obs_swap) = if deployed_swapped { (other, clone.clone()) } else { (clone.clone(), other) };
+    let noop = eval(&Controller::NoOp)?;
+    let random = eval(&Controller::Random { seed: cfg.seed })?;
+    let expert_eval = eval(&Controller::Expert)?;
     seconds.insert("eval".to_string(), t.elapsed().as_secs_f64());
 
-    progress(Stage::Report);
+    progress(Event::Stage(Stage::Report));
     let t = Instant::now();
     let finals = |e: &Evaluation| e.episodes.iter().map(|o| o.final_distance).collect::<Vec<_>>();
     let mut final_distances = BTreeMap::new();
@@ -222,6 +239,6 @@ pub fn run_with_expert(
     };
     write_json(&paths.metrics, &metrics)?;
     staged.commit()?;
-    progress(Stage::Done);
+    progress(Event::Stage(Stage::Done));
     Ok(RunOutput { metrics, policy, clone, noop, random, expert: expert_eval, obs_swap })
 }

@@ -20,7 +20,7 @@ use crate::claims::{
 };
 use crate::config::{Break, LossSpace, RunConfig};
 use crate::files::StagedDir;
-use crate::pipeline::{self, RunOutput, Stage};
+use crate::pipeline::{self, Event, RunOutput, Stage};
 use crate::report::{Metrics, write_json};
 
 pub struct VerifyOptions {
@@ -203,7 +203,11 @@ fn run_pool(
                     }
                     let Some(task) = queue.lock().unwrap().pop_front() else { return };
                     let cfg = task.config(&opts.base);
-                    let mut progress = |stage: Stage| board.set(task, stage);
+                    let mut progress = |e: Event| {
+                        if let Event::Stage(stage) = e {
+                            board.set(task, stage)
+                        }
+                    };
                     match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
                         Ok(out) => {
                             done.lock().unwrap().insert(task, out);

@@ -535,7 +535,8 @@ fn check_file(
         }
     };
     let result =
-        pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |stage| {
+        pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |e| {
+            let pipeline::Event::Stage(stage) = e else { return };
             let name = stage.verb();
             if !name.is_empty() && stage_err.is_ok() {
                 stage_err = write!(out, " {name}").and_then(|_| out.flush());

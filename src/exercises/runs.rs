@@ -83,7 +83,8 @@ pub fn cached_or_run(
     }
     let t = Instant::now();
     let mut stage_err = Ok(());
-    let output = pipeline::run(cfg, &model, &versions.menagerie_ref, &dir, &mut |stage| {
+    let output = pipeline::run(cfg, &model, &versions.menagerie_ref, &dir, &mut |e| {
+        let pipeline::Event::Stage(stage) = e else { return };
         let name = stage.verb();
         if !name.is_empty() && stage_err.is_ok() {
             stage_err = write!(out, " {name}").and_then(|_| out.flush());
