@@ -70,6 +70,17 @@ enum Command {
     /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
     #[command(name = "ch5.8")]
     Ch58(Ch58Args),
+    /// Join the folders of `ch5.8 --shard I/N` runs into one report, judged over every seed.
+    Merge {
+        /// The shards' --out folders.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        /// Where the joined report goes [default: <course root>/out/ch5.8].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, hide = true)]
+        registry: Option<PathBuf>,
+    },
     /// Check the code regions the chapter shows against their fingerprints.
     Regions {
         /// Regenerate the lock file from the sources.
@@ -162,6 +173,10 @@ struct Ch58Args {
     /// After the check, write this tier's row of chapters/ch5.8_real_loop/wallclock.csv.
     #[arg(long)]
     record_wallclock: bool,
+    /// Run only this machine's share of the seeds (e.g. 2/3, for a CI matrix) and write
+    /// shard.json; join the shards with `course-check merge`.
+    #[arg(long, value_name = "I/N", conflicts_with = "record_wallclock")]
+    shard: Option<verify::Shard>,
     /// Another claims registry (for testing the checker itself).
     #[arg(long, hide = true)]
     registry: Option<PathBuf>,
@@ -332,6 +347,17 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Regions { write } => regions(course.root()?, write),
+        Command::Merge { shards, out, registry } => {
+            let out = course.out(&out, "ch5.8")?;
+            let registry = match registry {
+                Some(r) => r,
+                None => chapter::registry_path(course.root()?),
+            };
+            let report = verify::merge(&shards, &registry, &out)?;
+            print!("{}", chapter::table(&report));
+            println!("wrote {} from {} shards", out.join("report.json").display(), shards.len());
+            Ok(verdict(&report))
+        }
         Command::Page { chapter, out, report } => {
             let root = course.root()?;
             let out = out.unwrap_or_else(|| root.join("site"));
@@ -442,6 +468,20 @@ fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
         progress: true,
         time_one_run_alone: args.record_wallclock,
     };
+    if let Some(shard) = args.shard {
+        let part = verify::verify_shard(&model, &opts, shard)?;
+        let seeds: Vec<u64> = part.per_seed.iter().map(|f| f.seed).collect();
+        println!(
+            "shard {}/{}: measured seeds {seeds:?} of {:?} in {:.1} s; wrote {}",
+            shard.index,
+            shard.count,
+            part.seeds,
+            part.seconds["wall"],
+            out.join("shard.json").display()
+        );
+        println!("join every shard's folder with: course-check merge DIR...");
+        return Ok(ExitCode::SUCCESS);
+    }
     let report = verify::verify(&model, &opts)?;
     print!("{}", chapter::table(&report));
     println!("wrote {}", out.join("report.json").display());
@@ -453,14 +493,18 @@ fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
         wallclock::record(&path, row)?;
         println!("recorded {tier}: {secs:.2} s for one default run in {}", path.display());
     }
+    Ok(verdict(&report))
+}
+
+/// Exit 0 when every gating claim held; otherwise one line per failed claim and exit 1.
+fn verdict(report: &verify::Report) -> ExitCode {
     if report.passed {
-        Ok(ExitCode::SUCCESS)
-    } else {
-        for line in chapter::failures(&report) {
-            eprintln!("{line}");
-        }
-        Ok(ExitCode::from(1))
+        return ExitCode::SUCCESS;
     }
+    for line in chapter::failures(report) {
+        eprintln!("{line}");
+    }
+    ExitCode::from(1)
 }
 
 fn regions(root: &std::path::Path, write: bool) -> Result<ExitCode> {

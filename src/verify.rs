@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use mujoco_rs::prelude::MjModel;
 use serde::{Deserialize, Serialize};
 
@@ -90,25 +90,255 @@ pub struct Report {
     pub jobs: usize,
 }
 
-/// Runs the experiments, judges every claim, writes `out/report.json`.
-pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
+/// One machine's share of the seeds in a CI matrix: `--shard INDEX/COUNT`, 1-based. Seed k of
+/// the list goes to shard `k % COUNT + 1`; the first seed's extra runs go with it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(text: &str) -> std::result::Result<Shard, String> {
+        let bad = || format!("'{text}' is not a shard like 1/3 (index from 1 to count)");
+        let (i, n) = text.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if count == 0 || index == 0 || index > count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl Shard {
+    pub fn seeds(&self, all: &[u64]) -> Vec<u64> {
+        all.iter().enumerate().filter(|(k, _)| k % self.count == self.index - 1).map(|(_, s)| *s).collect()
+    }
+}
+
+/// What one shard measured: `shard.json` in its folder, joined by [`merge`].
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ShardReport {
+    pub chapter: String,
+    /// sha256 of the claims registry the shard was run with; merge refuses a mix.
+    pub registry_sha256: String,
+    /// Every seed of the check, not only this shard's.
+    pub seeds: Vec<u64>,
+    pub shard: Shard,
+    pub tier: String,
+    pub config: RunConfig,
+    pub per_seed: Vec<SeedFigures>,
+    pub seconds: BTreeMap<String, f64>,
+    pub jobs: usize,
+}
+
+fn check_inputs(opts: &VerifyOptions) -> Result<Registry> {
     let registry = Registry::load(&opts.registry)?;
     opts.base.validate()?;
     anyhow::ensure!(!opts.seeds.is_empty(), "--seeds needs at least one seed");
+    let mut seen = std::collections::BTreeSet::new();
     for s in &opts.seeds {
+        anyhow::ensure!(seen.insert(s), "--seeds lists seed {s} twice");
         RunConfig { seed: *s, ..opts.base.clone() }.validate().with_context(|| format!("seed {s}"))?;
     }
+    Ok(registry)
+}
+
+/// Runs the experiments, judges every claim, writes `out/report.json`.
+pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
+    let registry = check_inputs(opts)?;
     // The whole report folder (report.json and every run) appears at once, so a page is never
     // rendered from one check's report and another's rollouts.
     let staged = StagedDir::new(&opts.out, "report folder", |d| d.join("report.json").is_file())?;
-    let out = staged.path();
     let started = Instant::now();
+    let (per_seed, one_run) = measure(model, opts, &opts.seeds, staged.path())?;
+    let mut seconds = BTreeMap::new();
+    seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
+    // Only a run timed alone stands for "one run on this machine".
+    if opts.time_one_run_alone {
+        seconds.insert("one_run_alone".to_string(), one_run);
+    }
+    let report = assemble(&registry, &opts.seeds, &opts.tier, &opts.base, per_seed, seconds, opts.jobs)?;
+    write_json(&staged.path().join("report.json"), &report)?;
+    staged.commit()?;
+    Ok(report)
+}
+
+/// Runs one shard's seeds and writes `out/shard.json`; no verdicts (they need every seed).
+pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) -> Result<ShardReport> {
+    check_inputs(opts)?;
+    let mine = shard.seeds(&opts.seeds);
+    anyhow::ensure!(
+        !mine.is_empty(),
+        "shard {}/{} has no seeds: {} seeds cannot fill {} shards",
+        shard.index,
+        shard.count,
+        opts.seeds.len(),
+        shard.count
+    );
+    let staged = StagedDir::new(&opts.out, "shard folder", |d| d.join("shard.json").is_file())?;
+    let started = Instant::now();
+    let (per_seed, _) = measure(model, opts, &mine, staged.path())?;
+    let mut seconds = BTreeMap::new();
+    seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
+    let report = ShardReport {
+        chapter: Registry::load(&opts.registry)?.chapter,
+        registry_sha256: registry_sha256(&opts.registry)?,
+        seeds: opts.seeds.clone(),
+        shard,
+        tier: opts.tier.clone(),
+        config: opts.base.clone(),
+        per_seed,
+        seconds,
+        jobs: opts.jobs,
+    };
+    write_json(&staged.path().join("shard.json"), &report)?;
+    staged.commit()?;
+    Ok(report)
+}
+
+fn registry_sha256(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(crate::files::sha256_hex(&bytes))
+}
+
+/// Joins shard folders into one report folder at `out`: the same verdicts a single machine
+/// would reach, judged here from every seed's figures.
+pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, out: &Path) -> Result<Report> {
+    anyhow::ensure!(!shard_dirs.is_empty(), "merge needs at least one shard folder");
+    let registry = Registry::load(registry_path)?;
+    let sha = registry_sha256(registry_path)?;
+    let mut shards = Vec::new();
+    for dir in shard_dirs {
+        let path = dir.join("shard.json");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!("cannot read {} (run `course-check ch5.8 --shard I/N --out DIR` first)", path.display())
+        })?;
+        let shard: ShardReport = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a shard report", path.display()))?;
+        shards.push((dir, shard));
+    }
+    let (_, first) = &shards[0];
+    for (dir, s) in &shards {
+        let name = dir.display();
+        anyhow::ensure!(
+            s.registry_sha256 == sha,
+            "{name} was checked against another claims registry than {}",
+            registry_path.display()
+        );
+        anyhow::ensure!(
+            s.seeds == first.seeds,
+            "{name} belongs to a check over seeds {:?}, not {:?}",
+            s.seeds,
+            first.seeds
+        );
+        anyhow::ensure!(
+            s.config == first.config,
+            "{name} was run with other settings than {}",
+            shard_dirs[0].display()
+        );
+        anyhow::ensure!(
+            s.shard.count == first.shard.count,
+            "{name} is shard {}/{}, not one of {} shards",
+            s.shard.index,
+            s.shard.count,
+            first.shard.count
+        );
+    }
+    let mut per_seed = Vec::new();
+    for seed in &first.seeds {
+        let found: Vec<_> =
+            shards.iter().flat_map(|(_, s)| s.per_seed.iter().filter(|f| f.seed == *seed)).collect();
+        match found.len() {
+            1 => per_seed.push(found[0].clone()),
+            0 => bail!(
+                "no shard measured seed {seed}; merge every shard of the check (1 to {})",
+                first.shard.count
+            ),
+            _ => bail!("seed {seed} was measured by more than one shard"),
+        }
+    }
+    let staged = StagedDir::new(out, "report folder", |d| d.join("report.json").is_file())?;
+    for (dir, _) in &shards {
+        for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+            let entry = entry?;
+            if entry.file_type()?.is_dir() && !entry.file_name().to_string_lossy().starts_with('.') {
+                copy_dir(&entry.path(), &staged.path().join(entry.file_name()))?;
+            }
+        }
+    }
+    let mut seconds = BTreeMap::new();
+    let wall = shards.iter().filter_map(|(_, s)| s.seconds.get("wall")).fold(0.0f64, |a, b| a.max(*b));
+    seconds.insert("wall".to_string(), wall);
+    let jobs = shards.iter().map(|(_, s)| s.jobs).sum();
+    let report = assemble(&registry, &first.seeds, &first.tier, &first.config, per_seed, seconds, jobs)?;
+    write_json(&staged.path().join("report.json"), &report)?;
+    staged.commit()?;
+    Ok(report)
+}
+
+fn copy_dir(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir(to)
+        .with_context(|| format!("cannot create {} (two shards wrote it?)", to.display()))?;
+    for entry in std::fs::read_dir(from)? {
+        let entry = entry?;
+        let target = to.join(entry.file_name());
+        if entry.file_type()?.is_dir() {
+            copy_dir(&entry.path(), &target)?;
+        } else {
+            std::fs::copy(entry.path(), &target)
+                .with_context(|| format!("cannot copy to {}", target.display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn assemble(
+    registry: &Registry,
+    seeds: &[u64],
+    tier: &str,
+    config: &RunConfig,
+    per_seed: Vec<SeedFigures>,
+    seconds: BTreeMap<String, f64>,
+    jobs: usize,
+) -> Result<Report> {
+    let claims = registry.claims.iter().map(|c| judge(c, &per_seed)).collect::<Result<Vec<_>>>()?;
+    let passed = claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held);
+    Ok(Report {
+        chapter: registry.chapter.clone(),
+        title: registry.title.clone(),
+        seeds: seeds.to_vec(),
+        tier: tier.to_string(),
+        passed,
+        config: config.clone(),
+        pooled: pooled(&per_seed),
+        per_seed,
+        claims,
+        seconds,
+        jobs,
+    })
+}
+
+/// The runs `seeds` need under `out`, trained once per seed; the first seed of the whole
+/// check also gets the repeat, the `--break obs_swap` run and the raw-loss run when it is
+/// among `seeds`. Returns the figures per seed and the repeat's total seconds.
+fn measure(
+    model: &Arc<MjModel>,
+    opts: &VerifyOptions,
+    seeds: &[u64],
+    out: &Path,
+) -> Result<(Vec<SeedFigures>, f64)> {
     let first = opts.seeds[0];
-    let mut tasks: Vec<Task> = vec![Task::ObsSwapRun(first), Task::RawLoss(first)];
-    tasks.extend(opts.seeds.iter().map(|s| Task::Clean(*s)));
-    tasks.push(Task::Repeat(first));
+    let extras = seeds.contains(&first);
+    let mut tasks: Vec<Task> =
+        if extras { vec![Task::ObsSwapRun(first), Task::RawLoss(first)] } else { Vec::new() };
+    tasks.extend(seeds.iter().map(|s| Task::Clean(*s)));
+    if extras {
+        tasks.push(Task::Repeat(first));
+    }
     let board = Board::new(&tasks, opts.progress);
-    let results = if opts.time_one_run_alone {
+    let results = if opts.time_one_run_alone && extras {
         let (pooled, alone) = tasks.split_at(tasks.len() - 1);
         let mut r = run_pool(model, opts, out, pooled, &board)?;
         r.extend(run_pool(model, opts, out, alone, &board)?);
@@ -119,7 +349,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     board.finish();
 
     let mut per_seed = Vec::new();
-    for &seed in &opts.seeds {
+    for &seed in seeds {
         let clean = &results[&Task::Clean(seed)];
         let mut fig = figures_of(seed, &clean.metrics);
         if seed == first {
@@ -138,31 +368,11 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
         }
         per_seed.push(fig);
     }
-    let claims = registry.claims.iter().map(|c| judge(c, &per_seed)).collect::<Result<Vec<_>>>()?;
-    let passed = claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held);
-    let mut seconds = BTreeMap::new();
-    seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
-    let one_run = results[&Task::Repeat(first)].metrics.seconds.get("total").copied().unwrap_or(0.0);
-    // Only a run timed alone stands for "one run on this machine".
-    if opts.time_one_run_alone {
-        seconds.insert("one_run_alone".to_string(), one_run);
-    }
-    let report = Report {
-        chapter: registry.chapter.clone(),
-        title: registry.title.clone(),
-        seeds: opts.seeds.clone(),
-        tier: opts.tier.clone(),
-        passed,
-        config: opts.base.clone(),
-        pooled: pooled(&per_seed),
-        per_seed,
-        claims,
-        seconds,
-        jobs: opts.jobs,
-    };
-    write_json(&out.join("report.json"), &report)?;
-    staged.commit()?;
-    Ok(report)
+    let one_run = results
+        .get(&Task::Repeat(first))
+        .and_then(|r| r.metrics.seconds.get("total").copied())
+        .unwrap_or(0.0);
+    Ok((per_seed, one_run))
 }
 
 fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {

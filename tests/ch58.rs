@@ -115,3 +115,71 @@ fn bad_flags_are_one_line_errors() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// report.json without what differs between machines and schedules: timings and job counts.
+fn without_timings(mut v: serde_json::Value) -> serde_json::Value {
+    let o = v.as_object_mut().unwrap();
+    o.remove("seconds");
+    o.remove("jobs");
+    for s in o["per_seed"].as_array_mut().unwrap() {
+        s.as_object_mut().unwrap().remove("seconds");
+    }
+    v
+}
+
+#[test]
+fn two_shards_merged_give_the_single_machine_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = ["--seeds", "0,1,2", "--demos", "4", "--epochs", "30", "--eval-episodes", "4"];
+    let cache = dir.path().join("cache");
+    let check = |out: &std::path::Path, extra: &[&str]| {
+        Command::new(common::bin())
+            .arg("ch5.8")
+            .args(small)
+            .args(extra)
+            .arg("--mirror")
+            .arg(common::mirror())
+            .arg("--cache")
+            .arg(&cache)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let whole = check(&dir.path().join("whole"), &[]);
+    let (s1, s2) = (dir.path().join("shard-1"), dir.path().join("shard-2"));
+    for (shard, out) in [("1/2", &s1), ("2/2", &s2)] {
+        let r = check(out, &["--shard", shard]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        assert!(String::from_utf8_lossy(&r.stdout).starts_with(&format!("shard {shard}: measured seeds")));
+    }
+    let merge = |shards: &[&std::path::Path], out: &str| {
+        Command::new(common::bin())
+            .arg("merge")
+            .args(shards)
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap()
+    };
+    let merged = merge(&[&s2, &s1], "merged");
+    assert_eq!(merged.status.code(), whole.status.code(), "{}", String::from_utf8_lossy(&merged.stderr));
+    let read = |p: std::path::PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (a, b) = (read(dir.path().join("whole/report.json")), read(dir.path().join("merged/report.json")));
+    assert_eq!(without_timings(a), without_timings(b));
+    assert!(dir.path().join("merged/seed-1/rollouts.json").is_file());
+    assert!(dir.path().join("merged/seed-0-repeat/metrics.json").is_file());
+
+    // A missing shard or one given twice is named, and no report is written.
+    let r = merge(&[&s1], "partial");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("no shard measured seed 1"), "{err}");
+    let r = merge(&[&s1, &s1], "twice");
+    assert!(String::from_utf8_lossy(&r.stderr).contains("more than one shard"));
+    assert!(!dir.path().join("partial").exists() && !dir.path().join("twice").exists());
+    let r = check(&dir.path().join("s9"), &["--shard", "3/2"]);
+    assert!(String::from_utf8_lossy(&r.stderr).contains("'3/2' is not a shard like 1/3"));
+}
