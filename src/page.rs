@@ -321,6 +321,8 @@ struct Claim {
     verdict: Verdict,
     figures: Vec<ClaimFigure>,
     detail: Option<String>,
+    /// The seeds pooled, with intervals (the direction claim).
+    pooled: Option<String>,
 }
 
 struct SeedRow {
@@ -341,6 +343,9 @@ struct Report {
     seeds: Vec<i64>,
     per_seed: Vec<SeedRow>,
     claims: Vec<Claim>,
+    /// Held-out episodes over all seeds and each rate's 95% interval over them, keyed like
+    /// report.json's `pooled` (`clone_success_ci95`...); absent in reports from before intervals.
+    pooled: Option<(i64, Vec<(String, [f64; 2])>)>,
 }
 
 impl Report {
@@ -411,9 +416,29 @@ impl Report {
                 verdict,
                 figures,
                 detail: opt_str("detail")?,
+                pooled: c.opt("pooled").map(|p| p.key("text")?.str().map(str::to_string)).transpose()?,
             });
         }
+        let pooled = match root.opt("pooled") {
+            None => None,
+            Some(p) => {
+                let mut cis = Vec::new();
+                for key in ["clone", "noop", "random", "obs_swap_clone", "expert"]
+                    .map(|k| format!("{k}_success_ci95"))
+                {
+                    if let Some(ci) = p.opt(&key) {
+                        let items = ci.items()?;
+                        if items.len() != 2 {
+                            return Err(ci.err("expected [lo, hi]"));
+                        }
+                        cis.push((key, [items[0].rate()?, items[1].rate()?]));
+                    }
+                }
+                Some((p.key("episodes")?.i64()?, cis))
+            }
+        };
         Ok(Report {
+            pooled,
             chapter: root.opt("chapter").map(|n| n.str().map(str::to_string)).transpose()?,
             tier: root.key("tier")?.str()?.to_string(),
             passed: root.key("passed")?.bool()?,
@@ -851,6 +876,11 @@ fn code_panel(r: &Region) -> String {
 // ---------------------------------------------------------------------------------------------
 // Claims.
 
+fn capitalised(text: &str) -> String {
+    let mut chars = text.chars();
+    chars.next().map(|c| c.to_uppercase().chain(chars).collect()).unwrap_or_default()
+}
+
 fn claim_card(c: &Claim) -> String {
     let v = c.verdict;
     let mut h = format!(
@@ -882,6 +912,9 @@ fn claim_card(c: &Claim) -> String {
             }
         }
         h.push_str("</ul>\n");
+    }
+    if let Some(p) = &c.pooled {
+        let _ = writeln!(h, "<p class=\"claim-pooled\">{}</p>", esc(&capitalised(p)));
     }
     if let Some(d) = &c.detail {
         let _ = writeln!(h, "<p class=\"claim-detail\">{}</p>", esc(d));
@@ -1194,6 +1227,8 @@ struct Bar {
     label: &'static str,
     class: &'static str,
     values: Vec<(i64, f64)>,
+    /// The rate's key stem in report.json (`clone` for `clone_success_ci95`).
+    key: &'static str,
 }
 
 fn bars(rep: &Report) -> Vec<Bar> {
@@ -1201,19 +1236,33 @@ fn bars(rep: &Report) -> Vec<Bar> {
         rep.per_seed.iter().filter_map(|r| f(r).map(|v| (r.seed, v))).collect()
     };
     let all = [
-        Bar { label: "clone", class: "clone", values: pick(&|r| Some(r.clone)) },
-        Bar { label: "no-op", class: "noop", values: pick(&|r| Some(r.noop)) },
-        Bar { label: "random", class: "random", values: pick(&|r| Some(r.random)) },
-        Bar { label: "clone, obs_swap", class: "broken", values: pick(&|r| r.obs_swap) },
-        Bar { label: "scripted expert", class: "expert", values: pick(&|r| r.expert) },
+        Bar { label: "clone", class: "clone", values: pick(&|r| Some(r.clone)), key: "clone" },
+        Bar { label: "no-op", class: "noop", values: pick(&|r| Some(r.noop)), key: "noop" },
+        Bar { label: "random", class: "random", values: pick(&|r| Some(r.random)), key: "random" },
+        Bar {
+            label: "clone, obs_swap",
+            class: "broken",
+            values: pick(&|r| r.obs_swap),
+            key: "obs_swap_clone",
+        },
+        Bar { label: "scripted expert", class: "expert", values: pick(&|r| r.expert), key: "expert" },
     ];
     all.into_iter().filter(|b| !b.values.is_empty()).collect()
+}
+
+impl Report {
+    /// The pooled 95% interval of a rate, if the report has intervals.
+    fn ci(&self, key: &str) -> Option<[f64; 2]> {
+        let (_, cis) = self.pooled.as_ref()?;
+        let want = format!("{key}_success_ci95");
+        cis.iter().find(|(k, _)| *k == want).map(|(_, ci)| *ci)
+    }
 }
 
 fn rates_figure(rep: &Report) -> String {
     let bars = bars(rep);
     let (label_w, track_w, row_h, top) = (130.0, 360.0, 36.0, 26.0);
-    let width = label_w + track_w + 210.0;
+    let width = label_w + track_w + 300.0;
     let height = top + row_h * bars.len() as f64 + 10.0;
     let summary: Vec<String> = bars
         .iter()
@@ -1266,6 +1315,26 @@ fn rates_figure(rep: &Report) -> String {
             class = b.class,
             label = b.label,
         );
+        let mut ci_text = String::new();
+        if let Some([lo, hi]) = rep.ci(b.key) {
+            // The interval as a whisker across the bar, drawn before the seed dots.
+            let (x0, x1, yc) = (label_w + lo * track_w, label_w + hi * track_w, y + 9.0);
+            let episodes = rep.pooled.as_ref().map(|p| p.0).unwrap_or(0);
+            let _ = write!(
+                s,
+                "<g class=\"rate-ci\"><title>95% interval over {episodes} episodes: {} to {}</title>\
+<line x1=\"{x0:.1}\" y1=\"{yc:.1}\" x2=\"{x1:.1}\" y2=\"{yc:.1}\"/>\
+<line x1=\"{x0:.1}\" y1=\"{:.1}\" x2=\"{x0:.1}\" y2=\"{:.1}\"/>\
+<line x1=\"{x1:.1}\" y1=\"{:.1}\" x2=\"{x1:.1}\" y2=\"{:.1}\"/></g>",
+                rate(lo),
+                rate(hi),
+                yc - 6.0,
+                yc + 6.0,
+                yc - 6.0,
+                yc + 6.0
+            );
+            ci_text = format!(" [{}, {}]", rate(lo), rate(hi));
+        }
         for (seed, val) in &b.values {
             let _ = write!(
                 s,
@@ -1277,7 +1346,7 @@ fn rates_figure(rep: &Report) -> String {
         }
         let _ = writeln!(
             s,
-            "<text class=\"rate-value\" x=\"{:.1}\" y=\"{:.1}\">{}{spread} \u{b7} {seeds}</text></g>",
+            "<text class=\"rate-value\" x=\"{:.1}\" y=\"{:.1}\">{}{ci_text}{spread} \u{b7} {seeds}</text></g>",
             label_w + track_w + 10.0,
             y + 13.0,
             rate(m)
@@ -1330,11 +1399,43 @@ fn rates_figure(rep: &Report) -> String {
         }
         s.push_str("</tr>\n");
     }
-    s.push_str("</tbody>\n</table>\n");
+    s.push_str("</tbody>\n");
+    let interval_note = match &rep.pooled {
+        Some((episodes, _)) => {
+            // The pooled interval per column, as the table's last row.
+            let cell = |key: &str| match rep.ci(key) {
+                Some([lo, hi]) => format!("<td>{} to {}</td>", rate(lo), rate(hi)),
+                None => dash.to_string(),
+            };
+            let _ = write!(
+                s,
+                "<tfoot><tr><th scope=\"row\">95% interval, all {episodes} episodes</th>{}{}{}",
+                cell("clone"),
+                cell("noop"),
+                cell("random")
+            );
+            if has_swap {
+                s.push_str(&cell("obs_swap_clone"));
+            }
+            if has_expert {
+                s.push_str(&cell("expert"));
+            }
+            if has_loss {
+                s.push_str("<td></td>");
+            }
+            s.push_str("</tr></tfoot>\n");
+            format!(
+                " The whiskers are 95% Wilson score intervals over all {episodes} held-out episodes of the seeds, pooled."
+            )
+        }
+        None => String::new(),
+    };
+    s.push_str("</table>\n");
     let _ = writeln!(
         s,
-        "<figcaption>Bars are the mean over seeds {}; each dot is one seed. {}</figcaption>\n</figure>",
+        "<figcaption>Bars are the mean over seeds {}; each dot is one seed.{} {}</figcaption>\n</figure>",
         seed_list(&rep.per_seed.iter().map(|r| r.seed).collect::<Vec<_>>()),
+        esc(&interval_note),
         esc(&aria)
     );
     s
@@ -1890,6 +1991,7 @@ html.js #poster { display: none; }
 .rate-label { fill: var(--fg); font-size: 13px; }
 .rate-value { fill: var(--fg); font-size: 12px; font-variant-numeric: tabular-nums; }
 .rate-seed { fill: var(--bg); stroke: var(--fg); stroke-width: 1.2; }
+.rate-ci line { stroke: var(--fg); stroke-width: 1.6; }
 .rate-row.clone .rate-bar { fill: var(--clone); } .rate-row.noop .rate-bar { fill: var(--noop); }
 .rate-row.random .rate-bar { fill: var(--random); } .rate-row.broken .rate-bar { fill: var(--broken); }
 .rate-row.expert .rate-bar { fill: var(--expert); }

@@ -216,6 +216,31 @@ fn interactive_controls_are_hidden_until_script_runs() {
 }
 
 #[test]
+fn rate_bars_carry_the_pooled_intervals_and_the_direction_card_says_if_they_separate() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let rates = inner_html(&html, by_id(&els, "rates").unwrap());
+    // One whisker per bar that has a pooled interval (clone, no-op, random, expert).
+    assert_eq!(rates.matches("<g class=\"rate-ci\">").count(), 4, "{rates}");
+    assert!(rates.contains("95% interval over 150 episodes: 0.94 to 0.99"), "{rates}");
+    assert!(
+        rates.contains(
+            "95% interval, all 150 episodes</th><td>0.94 to 0.99</td><td>0.01 to 0.08</td><td>0.00 to 0.04</td>"
+        ),
+        "{rates}"
+    );
+    let card = squash(&text_of(inner_html(&html, by_id(&els, "claim-direction").unwrap())));
+    assert!(card.contains("Pooled over 150 episodes: clone [0.943, 0.993]"), "{card}");
+    assert!(card.contains("lower bound is above both baselines"), "{card}");
+
+    // A report from before intervals renders without them.
+    let mut old = report();
+    old.as_object_mut().unwrap().remove("pooled");
+    let html = render_with(&chapter(), &fixture_regions(), &old, &rollouts(), &wallclock()).unwrap();
+    assert!(!html.contains("rate-ci\">") && !html.contains("95% interval, all"));
+}
+
+#[test]
 fn wallclock_lists_every_tier_and_marks_unmeasured_ones() {
     let html = render_fixture();
     let els = elements(&html);
