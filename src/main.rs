@@ -435,7 +435,33 @@ fn run(
         s["total"],
         out.join("metrics.json").display()
     );
+    if cfg.break_.is_some() {
+        compare_with_clean(course, model, &cfg, m, output)?;
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A broken run means something next to a clean one: the same settings without the break,
+/// from the course's run cache (reused when ex2 or an earlier run made it), side by side.
+fn compare_with_clean(
+    course: &Course,
+    model: &ModelArgs,
+    cfg: &RunConfig,
+    broken: &course_check::report::Metrics,
+    output: OutputArgs,
+) -> Result<()> {
+    let ctx = exercises::Context::new(course.root()?);
+    let clean_cfg = RunConfig { break_: None, ..cfg.clone() };
+    let spec = model.spec(course)?;
+    let mut lazy = exercises::LazyModel::new(&spec);
+    let mut log: Box<dyn std::io::Write> =
+        if output.quiet { Box::new(std::io::sink()) } else { Box::new(std::io::stderr()) };
+    let clean =
+        exercises::runs::cached_or_run(&ctx, &clean_cfg, &mut lazy, &mut log, "clean run to compare")?;
+    println!();
+    println!("--break obs_swap next to a clean run of seed {} ({}):", cfg.seed, ctx.show(&clean.dir));
+    print!("{}", course_check::report::break_comparison(&clean.metrics, broken));
+    Ok(())
 }
 
 fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {

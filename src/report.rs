@@ -94,6 +94,39 @@ impl Metrics {
     }
 }
 
+/// What `--break` changed and what it did not, next to a clean run of the same settings:
+/// the chapter's keys side by side.
+pub fn break_comparison(clean: &Metrics, broken: &Metrics) -> String {
+    let n = broken.eval_episodes;
+    let rate = |r: f64| format!("{r:.3} ({} of {n})", successes(r, n));
+    let success =
+        if (clean.rates.clone - broken.rates.clone).abs() < 1e-12 { "unchanged" } else { "changed" };
+    let bits = if clean.final_loss_bits == broken.final_loss_bits {
+        "identical to the bit: training never saw the break"
+    } else {
+        "DIFFERENT: the two runs did not train the same weights"
+    };
+    let mut out = format!("  {:<24} {:<20} --break obs_swap\n", "metrics.json key", "clean");
+    out += &format!(
+        "  {:<24} {:<20} {:<20} {success}\n",
+        "clone_success_rate",
+        rate(clean.rates.clone),
+        rate(broken.rates.clone)
+    );
+    out += &format!(
+        "  {:<24} {:<20} {:<20} {}\n",
+        "final_train_loss",
+        format!("{:.6e}", clean.final_loss),
+        format!("{:.6e}", broken.final_loss),
+        if clean.final_loss == broken.final_loss { "unchanged" } else { "changed" }
+    );
+    out += &format!(
+        "  {:<24} {:<20} {:<20} {bits}\n",
+        "final_train_loss_bits", clean.final_loss_bits, broken.final_loss_bits
+    );
+    out
+}
+
 pub fn loss_bits(loss: f64) -> String {
     format!("{:016x}", loss.to_bits())
 }

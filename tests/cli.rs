@@ -5,7 +5,10 @@ mod common;
 #[test]
 fn run_takes_break_obs_swap_as_the_chapter_spells_it() {
     let dir = tempfile::tempdir().unwrap();
+    // A course of its own, so the clean run it compares with is cached there.
+    std::fs::write(dir.path().join("course.toml"), "").unwrap();
     let out = std::process::Command::new(common::bin())
+        .env("COURSE_CHECK_ROOT", dir.path())
         .args([
             "run",
             "--break",
@@ -34,7 +37,34 @@ fn run_takes_break_obs_swap_as_the_chapter_spells_it() {
     // Off a terminal, one plain line per stage (what logs and scripts watch for).
     let err = String::from_utf8_lossy(&out.stderr);
     let stages: Vec<&str> = err.lines().filter_map(|l| l.strip_prefix("[course-check] ")).collect();
-    assert_eq!(stages, ["Fetch", "Record", "Train", "Eval", "Report"], "{err}");
+    assert_eq!(stages[..5], ["Fetch", "Record", "Train", "Eval", "Report"], "{err}");
+
+    // Next to a clean run of the same seed: the rate may move, the loss bits may not.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("--break obs_swap next to a clean run of seed 0 (out/exercises/runs/"),
+        "{stdout}"
+    );
+    let clean_dir = dir.path().join(
+        stdout
+            .lines()
+            .find_map(|l| l.split_once("(out/"))
+            .map(|(_, r)| format!("out/{}", &r[..r.len() - 2]))
+            .unwrap(),
+    );
+    let clean: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(clean_dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(clean["break"], serde_json::Value::Null);
+    let bits = stdout.lines().find(|l| l.trim_start().starts_with("final_train_loss_bits")).unwrap();
+    let cols: Vec<&str> = bits.split_whitespace().collect();
+    assert_eq!(
+        (cols[1], cols[2]),
+        (
+            clean["final_train_loss_bits"].as_str().unwrap(),
+            metrics["final_train_loss_bits"].as_str().unwrap()
+        )
+    );
+    assert!(bits.contains("identical to the bit"), "{bits}");
 }
 
 #[test]
