@@ -24,24 +24,38 @@ pub fn seconds_per_mj_step(model: &Arc<MjModel>, steps: usize) -> Result<f64> {
     Ok(t.elapsed().as_secs_f64() / (per_call * PHYSICS_STEPS_PER_ACTION) as f64)
 }
 
-/// f32 GEMM throughput of libtorch here, in FLOP/s, with `threads` threads.
-pub fn gemm_flops(threads: usize, n: i64, reps: usize) -> f64 {
+/// f32 GEMM throughput of libtorch's matmul here, in FLOP/s: [m, k] x [k, n] with `threads`
+/// threads, best of a few timed batches so a neighbour's burst does not set the figure.
+pub fn gemm_flops(threads: usize, (m, k, n): (i64, i64, i64), reps: usize) -> f64 {
     tch::set_num_threads(threads as i32);
-    let a = tch::Tensor::ones([n, n], (tch::Kind::Float, tch::Device::Cpu));
-    let b = tch::Tensor::ones([n, n], (tch::Kind::Float, tch::Device::Cpu));
-    let _ = a.matmul(&b); // warm up
-    let t = Instant::now();
-    for _ in 0..reps {
-        let _ = a.matmul(&b);
+    let f32 = (tch::Kind::Float, tch::Device::Cpu);
+    let (a, b) = (tch::Tensor::rand([m, k], f32), tch::Tensor::rand([k, n], f32));
+    let out = tch::Tensor::zeros([m, n], f32);
+    let _ = a.mm_out(&out, &b); // warm up
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t = Instant::now();
+        for _ in 0..reps {
+            let _ = a.mm_out(&out, &b);
+        }
+        best = best.min(t.elapsed().as_secs_f64() / reps as f64);
     }
-    (2 * n * n * n) as f64 * reps as f64 / t.elapsed().as_secs_f64()
+    (2 * m * k * n) as f64 / best
 }
 
-/// FLOPs of training: forward + backward (about twice the forward) per sample and epoch.
+/// Which GEMM library libtorch was built with (its CPU matmul goes to MKL when present).
+pub fn gemm_library() -> &'static str {
+    if tch::utils::has_mkl() { "MKL sgemm" } else { "libtorch's BLAS" }
+}
+
+/// FLOPs one training does, counting what the chapter's MLP needs: per sample, the forward
+/// GEMMs, the weight gradients of all layers and the input gradients of all but the first.
 pub fn training_flops(cfg: &RunConfig, frames: usize) -> f64 {
     let h = cfg.hidden_dim as f64;
-    let forward = 2.0 * (9.0 * h + h * h + h * 6.0);
-    3.0 * forward * frames as f64 * cfg.epochs as f64
+    let (obs, act) = (crate::sim::OBS_DIM as f64, crate::sim::ACT_DIM as f64);
+    let layers = 2.0 * (obs * h + h * h + h * act);
+    let input_grads = 2.0 * (h * h + h * act);
+    (2.0 * layers + input_grads) * frames as f64 * cfg.epochs as f64
 }
 
 /// Physics steps one run does: recording, plus five evaluations (clone, obs_swap, no-op,
@@ -50,11 +64,64 @@ pub fn physics_steps(cfg: &RunConfig) -> usize {
     (cfg.demos + 5 * cfg.eval_episodes) * cfg.steps * PHYSICS_STEPS_PER_ACTION
 }
 
+/// The one-minute load average, so a reader can tell a quiet machine's figures from a busy one's.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The lerobot venv's python (`COURSE_CHECK_LEROBOT_PYTHON`, else the Makefile's place).
+fn interop_python() -> Option<std::path::PathBuf> {
+    let p = std::env::var_os("COURSE_CHECK_LEROBOT_PYTHON")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| crate::project_root().join(".native/lerobot-venv/bin/python"));
+    p.is_file().then_some(p)
+}
+
+/// The same training in eager PyTorch (bench/python_train.py) on the run's dataset: seconds
+/// of its training loop, or why it could not run.
+fn python_training_seconds(dataset: &std::path::Path, threads: usize) -> Result<(f64, String), String> {
+    let py = interop_python().ok_or("no interop venv (make lerobot)")?;
+    let script = crate::project_root().join("bench/python_train.py");
+    let out = std::process::Command::new(&py)
+        .arg(&script)
+        .arg(dataset)
+        .args(["--threads", &threads.to_string()])
+        .output()
+        .map_err(|e| format!("cannot start {}: {e}", py.display()))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or("");
+    let v: serde_json::Value = serde_json::from_str(line).map_err(|_| {
+        let err = String::from_utf8_lossy(&out.stderr);
+        format!("python_train.py failed: {}", err.lines().last().unwrap_or("no output"))
+    })?;
+    let secs = v["seconds"].as_f64().ok_or("python_train.py printed no seconds")?;
+    Ok((secs, v["torch"].as_str().unwrap_or("?").to_string()))
+}
+
 pub fn bench(model: &Arc<MjModel>, menagerie_ref: &str, out: &std::path::Path) -> Result<String> {
     let cfg = RunConfig::default();
+    let load = load_average();
     let mj = seconds_per_mj_step(model, 20_000)?;
-    let peak_all = gemm_flops(crate::wallclock::cores(), 1024, 20);
-    let peak_one = gemm_flops(1, 1024, 10);
+    let h = cfg.hidden_dim as i64;
+    let big = (1024, 1024, 1024);
+    let peak_one = gemm_flops(1, big, 10);
+    let peak_all = gemm_flops(crate::wallclock::cores(), big, 20);
+    // The shapes one training step multiplies (rows = batch size), at one thread.
+    let b = cfg.batch_size as i64;
+    let (obs, act) = (crate::sim::OBS_DIM as i64, crate::sim::ACT_DIM as i64);
+    let shapes = [
+        ("hidden x hidden (forward, input grad)", (b, h, h)),
+        ("weight grad, hidden x hidden", (h, b, h)),
+        ("first layer forward", (b, obs, h)),
+        ("output layer forward", (b, h, act)),
+    ];
+    let shape_flops: Vec<f64> = shapes.iter().map(|(_, s)| gemm_flops(1, *s, 200)).collect();
+    let peak = shape_flops.iter().copied().fold(peak_one, f64::max);
+    tch::set_num_threads(cfg.torch_threads as i32);
+
     let t = Instant::now();
     let run = pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?;
     let wall = t.elapsed().as_secs_f64();
@@ -62,60 +129,90 @@ pub fn bench(model: &Arc<MjModel>, menagerie_ref: &str, out: &std::path::Path) -
     let steps = physics_steps(&cfg);
     let flops = training_flops(&cfg, run.metrics.frames);
     let mut o = String::new();
-    let _ =
-        writeln!(o, "measured on {} ({} cores)", crate::wallclock::cpu_model(), crate::wallclock::cores());
     let _ = writeln!(
         o,
-        "  mj_step: {:.2} us; f32 GEMM peak: {:.0} GFLOP/s on all cores, {:.0} on one",
-        mj * 1e6,
-        peak_all / 1e9,
-        peak_one / 1e9
+        "measured on {} ({} cores), load average {load} at the start",
+        crate::wallclock::cpu_model(),
+        crate::wallclock::cores()
     );
+    let _ = writeln!(o, "  mj_step: {:.2} us", mj * 1e6);
+    let _ = writeln!(
+        o,
+        "  f32 GEMM, libtorch {} matmul ({}), one thread, GFLOP/s:",
+        env!("COURSE_CHECK_LIBTORCH_VERSION"),
+        gemm_library()
+    );
+    let _ =
+        writeln!(o, "    {:>5.0}  1024 x 1024 x 1024 ({:.0} on all cores)", peak_one / 1e9, peak_all / 1e9);
+    for ((name, (m, k, n)), f) in shapes.iter().zip(&shape_flops) {
+        let _ = writeln!(o, "    {:>5.0}  [{m} x {k}] x [{k} x {n}], {name}", f / 1e9);
+    }
+    let _ = writeln!(o, "    peak used for the training floor: {:.0} GFLOP/s (the best above)", peak / 1e9);
     let _ = writeln!(o, "run --seed 0 (default settings, torch threads {}):", cfg.torch_threads);
-    let _ = writeln!(o, "  {:<8} {:>8} {:>10}  floor", "stage", "seconds", "floor");
+    let _ = writeln!(o, "  {:<8} {:>8} {:>8} {:>7}  floor is", "stage", "seconds", "floor", "ratio");
     let rec_floor = (cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
     let eval_floor = (5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
-    let train_floor = flops / peak_one;
-    let _ = writeln!(
-        o,
-        "  {:<8} {:>8.2} {:>10.2}  {} physics steps x {:.2} us",
+    let train_floor = flops / peak;
+    let row = |o: &mut String, name: &str, secs: f64, floor: f64, why: String| {
+        let _ = writeln!(o, "  {name:<8} {secs:>8.2} {floor:>8.2} {:>6.2}x  {why}", secs / floor);
+    };
+    row(
+        &mut o,
         "record",
         s["record"],
         rec_floor,
-        cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION,
-        mj * 1e6
+        format!("{} physics steps x {:.2} us", cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION, mj * 1e6),
     );
-    let _ = writeln!(
-        o,
-        "  {:<8} {:>8.2} {:>10.2}  {:.2e} FLOPs / one-core GEMM peak ({:.2} s on all cores)",
+    row(
+        &mut o,
         "train",
         s["train"],
         train_floor,
-        flops,
-        flops / peak_all
+        format!("{flops:.2e} FLOPs / {:.0} GFLOP/s ({:.2} s on all cores)", peak / 1e9, flops / peak_all),
     );
-    let _ = writeln!(
-        o,
-        "  {:<8} {:>8.2} {:>10.2}  {} physics steps x {:.2} us",
+    row(
+        &mut o,
         "eval",
         s["eval"],
         eval_floor,
-        5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION,
-        mj * 1e6
+        format!(
+            "{} physics steps x {:.2} us",
+            5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION,
+            mj * 1e6
+        ),
     );
     let _ = writeln!(o, "  {:<8} {:>8.2}", "report", s["report"]);
-    let _ = writeln!(
-        o,
-        "  {:<8} {:>8.2} {:>10.2}  (wall {wall:.2} s; {steps} physics steps in all)",
+    row(
+        &mut o,
         "total",
         s["total"],
-        rec_floor + train_floor + eval_floor
+        rec_floor + train_floor + eval_floor,
+        format!("(wall {wall:.2} s; {steps} physics steps in all)"),
     );
     let _ = writeln!(
         o,
         "  rates: clone {:.3}, no-op {:.3}, random {:.3}; final loss {:.3e}",
         run.metrics.rates.clone, run.metrics.rates.noop, run.metrics.rates.random, run.metrics.final_loss
     );
+    let threads = cfg.torch_threads;
+    match python_training_seconds(&out.join("dataset"), threads) {
+        Ok((py, version)) => {
+            let _ = writeln!(
+                o,
+                "python side by side (torch {version} eager, {threads} thread; the training alone, {} epochs over {} frames, since the venv has no mujoco):",
+                cfg.epochs, run.metrics.frames
+            );
+            let _ = writeln!(
+                o,
+                "  python train {py:.2} s; course-check train {:.2} s = {:.2}x python's",
+                s["train"],
+                s["train"] / py
+            );
+        }
+        Err(why) => {
+            let _ = writeln!(o, "python side by side: skipped ({why})");
+        }
+    }
     Ok(o)
 }
 

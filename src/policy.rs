@@ -118,6 +118,12 @@ impl Policy {
 // ANCHOR_END: model
 
 impl Policy {
+    /// The (weight [out, in], bias [out]) pairs, first layer first; training copies them in
+    /// and out of its flat buffer.
+    pub(crate) fn layers(&self) -> &[(Tensor, Tensor)] {
+        &self.layers
+    }
+
     /// One file: the weights under their layer names, the statistics under `norm.*`.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();

@@ -1,10 +1,11 @@
 //! Behaviour cloning: fit the policy to the recorded (observation, action) pairs.
 
 use anyhow::{Result, bail};
-use tch::{Kind, Tensor, nn, nn::OptimizerConfig};
+use tch::{Kind, Tensor};
 
 use crate::config::LossSpace;
 use crate::dataset::LoadedDataset;
+use crate::mlp::Mlp;
 use crate::policy::{MinMax, Policy};
 use crate::rng::Rng;
 use crate::sim::{ACT_DIM, OBS_DIM};
@@ -25,6 +26,8 @@ pub struct Trained {
     pub final_loss: f64,
     /// Mean minibatch loss of each epoch.
     pub epoch_loss: Vec<f64>,
+    /// The loss of every minibatch step, in order (epochs x batches per epoch).
+    pub step_loss: Vec<f64>,
     pub frames: usize,
 }
 
@@ -44,6 +47,44 @@ fn to_tensor(values: &[f32], norm: &MinMax, dim: usize, clamp: bool) -> Tensor {
 /// Reads only the dataset (never the expert). Statistics come from the training data and
 /// travel inside the policy; minibatches are shuffled by an RNG seeded from the run seed.
 pub fn train(ds: &LoadedDataset, cfg: &TrainConfig) -> Result<Trained> {
+    check_widths(ds)?;
+    let n = ds.len();
+    let obs_norm = MinMax::fit(&ds.state, OBS_DIM);
+    let act_norm = MinMax::fit(&ds.action, ACT_DIM);
+    let x = to_tensor(&ds.state, &obs_norm, OBS_DIM, true);
+    let y = to_tensor(&ds.action, &act_norm, ACT_DIM, false);
+
+    let policy = Policy::new(cfg.hidden_dim, obs_norm, act_norm, cfg.seed);
+    // The same MLP, Adam (PyTorch's defaults) and MSE, with a flat parameter buffer and the
+    // backward pass written out (src/mlp.rs) so a step is a few GEMMs and nothing else.
+    let mut mlp = Mlp::from_policy(&policy, cfg.loss, &raw_scale(&policy.act_norm), cfg.lr);
+    let mut rng = Rng::new(cfg.seed ^ 0x5EED_5411_FF1E);
+    let mut order: Vec<i64> = (0..n as i64).collect();
+    let mut batches = Batches::new(&x, &y, cfg.batch_size);
+    let (mut epoch_loss, mut step_loss) = (Vec::new(), Vec::new());
+    for epoch in 1..=cfg.epochs {
+        rng.shuffle(&mut order);
+        batches.gather(&order); // this epoch's shuffled copy of the data
+        for (xb, yb, loss) in batches.iter() {
+            mlp.step(xb, yb, loss); // forward, MSE, backward, Adam
+        }
+        let losses = batches.losses(); // read back once per epoch
+        if losses.iter().any(|l| !l.is_finite()) {
+            bail!("training diverged at epoch {epoch} (loss is NaN/inf); lower --lr");
+        }
+        epoch_loss.push(losses.iter().sum::<f64>() / losses.len() as f64);
+        step_loss.extend(losses);
+    }
+    mlp.write_into(&policy);
+    let final_loss = dataset_loss(&policy, &x, &y, cfg.loss);
+    if !final_loss.is_finite() {
+        bail!("training diverged at epoch {} (loss is NaN/inf); lower --lr", cfg.epochs);
+    }
+    Ok(Trained { policy, final_loss, epoch_loss, step_loss, frames: n })
+}
+// ANCHOR_END: train
+
+fn check_widths(ds: &LoadedDataset) -> Result<()> {
     if ds.state_dim != OBS_DIM || ds.action_dim != ACT_DIM {
         bail!(
             "the dataset has state {} and action {} wide; the SO-101 reach needs {OBS_DIM} and {ACT_DIM}",
@@ -51,49 +92,69 @@ pub fn train(ds: &LoadedDataset, cfg: &TrainConfig) -> Result<Trained> {
             ds.action_dim
         );
     }
-    let n = ds.len();
-    let obs_norm = MinMax::fit(&ds.state, OBS_DIM);
-    let act_norm = MinMax::fit(&ds.action, ACT_DIM);
-    let x = to_tensor(&ds.state, &obs_norm, OBS_DIM, true);
-    let y = to_tensor(&ds.action, &act_norm, ACT_DIM, false);
-    // For the raw-space variant, map normalised outputs back to radians before the MSE.
-    let (scale, offset) = {
-        let s: Vec<f32> =
-            (0..ACT_DIM).map(|j| act_norm.denormalise(1.0, j) - act_norm.denormalise(0.0, j)).collect();
-        let o: Vec<f32> = (0..ACT_DIM).map(|j| act_norm.denormalise(0.0, j)).collect();
-        (Tensor::from_slice(&s), Tensor::from_slice(&o))
-    };
-    let loss_of = |pred: &Tensor, target: &Tensor| match cfg.loss {
-        LossSpace::Normalised => pred.mse_loss(target, tch::Reduction::Mean),
-        LossSpace::Raw => {
-            (pred * &scale + &offset).mse_loss(&(target * &scale + &offset), tch::Reduction::Mean)
-        }
-    };
-
-    let policy = Policy::new(cfg.hidden_dim, obs_norm, act_norm, cfg.seed);
-    let mut opt = nn::Adam::default().build(&policy.vs, cfg.lr)?;
-    let mut rng = Rng::new(cfg.seed ^ 0x5EED_5411_FF1E);
-    let mut order: Vec<i64> = (0..n as i64).collect();
-    let mut epoch_loss = Vec::with_capacity(cfg.epochs);
-    for _ in 0..cfg.epochs {
-        rng.shuffle(&mut order);
-        let perm = Tensor::from_slice(&order);
-        let (xe, ye) = (x.index_select(0, &perm), y.index_select(0, &perm));
-        let mut sum = 0.0;
-        let mut batches = 0;
-        for start in (0..n).step_by(cfg.batch_size) {
-            let len = cfg.batch_size.min(n - start) as i64;
-            let xb = xe.narrow(0, start as i64, len);
-            let yb = ye.narrow(0, start as i64, len);
-            let loss = loss_of(&policy.forward(&xb), &yb);
-            opt.backward_step(&loss);
-            sum += loss.double_value(&[]);
-            batches += 1;
-        }
-        epoch_loss.push(sum / batches as f64);
-    }
-    let final_loss =
-        tch::no_grad(|| loss_of(&policy.forward(&x), &y).to_kind(Kind::Double).double_value(&[]));
-    Ok(Trained { policy, final_loss, epoch_loss, frames: n })
+    Ok(())
 }
-// ANCHOR_END: train
+
+/// Radians per normalised unit of each action, for the raw-space loss.
+fn raw_scale(act_norm: &MinMax) -> Vec<f32> {
+    (0..ACT_DIM).map(|j| act_norm.denormalise(1.0, j) - act_norm.denormalise(0.0, j)).collect()
+}
+
+/// MSE of the policy over the whole training set, in the loss's own space.
+fn dataset_loss(policy: &Policy, x: &Tensor, y: &Tensor, space: LossSpace) -> f64 {
+    tch::no_grad(|| {
+        let mut d = policy.forward(x) - y;
+        if space == LossSpace::Raw {
+            d *= Tensor::from_slice(&raw_scale(&policy.act_norm));
+        }
+        d.square().mean(Kind::Float).to_kind(Kind::Double).double_value(&[])
+    })
+}
+
+/// The epoch's shuffled copy of the data, gathered into buffers allocated once, its
+/// minibatches as fixed views into them, and one slot per minibatch for its summed squared
+/// error, so a whole epoch runs without a host round trip.
+struct Batches {
+    x: Tensor,
+    y: Tensor,
+    xe: Tensor,
+    ye: Tensor,
+    views: Vec<(Tensor, Tensor, Tensor)>,
+    sq_err: Tensor,
+    /// Elements per minibatch (rows x action width): sum of squares / this = the MSE.
+    counts: Vec<f64>,
+}
+
+impl Batches {
+    fn new(x: &Tensor, y: &Tensor, batch_size: usize) -> Batches {
+        let (n, ydim) = (x.size()[0], y.size()[1]);
+        let (xe, ye) = (x.zeros_like(), y.zeros_like());
+        let starts: Vec<i64> = (0..n).step_by(batch_size).collect();
+        let sq_err = Tensor::zeros([starts.len() as i64], (Kind::Float, tch::Device::Cpu));
+        let mut views = Vec::new();
+        let mut counts = Vec::new();
+        for (k, &start) in starts.iter().enumerate() {
+            let len = (batch_size as i64).min(n - start);
+            views.push((xe.narrow(0, start, len), ye.narrow(0, start, len), sq_err.get(k as i64)));
+            counts.push((len * ydim) as f64);
+        }
+        Batches { x: x.shallow_clone(), y: y.shallow_clone(), xe, ye, views, sq_err, counts }
+    }
+
+    fn gather(&mut self, order: &[i64]) {
+        let perm = Tensor::from_slice(order);
+        let _ = self.x.index_select_out(&self.xe, 0, &perm);
+        let _ = self.y.index_select_out(&self.ye, 0, &perm);
+    }
+
+    fn iter(&self) -> impl Iterator<Item = (&Tensor, &Tensor, &Tensor)> {
+        self.views.iter().map(|(x, y, l)| (x, y, l))
+    }
+
+    /// Each minibatch's MSE of the epoch just run.
+    fn losses(&self) -> Vec<f64> {
+        let mut sq = vec![0f32; self.counts.len()];
+        self.sq_err.copy_data(&mut sq, self.counts.len());
+        sq.iter().zip(&self.counts).map(|(s, c)| *s as f64 / c).collect()
+    }
+}
