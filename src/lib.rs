@@ -14,6 +14,7 @@ pub mod expert;
 pub mod fetch;
 pub mod files;
 pub mod interval;
+pub mod mlp;
 pub mod page;
 pub mod pipeline;
 pub mod policy;

@@ -331,7 +331,10 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Bench { model, out, check_seeds } => {
             let out = course.out(&out, "bench")?;
             let (scene, _) = model.load(course)?;
-            print!("{}", course_check::bench::bench(&scene, &model.menagerie_ref, &out.join("run"))?);
+            print!(
+                "{}",
+                course_check::bench::bench(course.root()?, &scene, &model.menagerie_ref, &out.join("run"))?
+            );
             if !check_seeds.is_empty() {
                 print!(
                     "{}",

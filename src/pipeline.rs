@@ -17,7 +17,7 @@ use crate::policy::Policy;
 use crate::record::{Expert, record_parallel};
 use crate::report::{Intervals, Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
 use crate::sim::{JOINTS, OBS_NAMES};
-use crate::train::{TrainConfig, Trained, train};
+use crate::train::{TrainConfig, Trained, train_watched};
 
 /// Where a run writes, under its `--out` folder.
 pub struct RunPaths {
@@ -178,7 +178,11 @@ pub fn run_with_expert(
 
     progress(Event::Stage(Stage::Train));
     let t = Instant::now();
-    let Trained { policy, final_loss, frames, .. } = train(&ds, &train_config(cfg))?;
+    let epochs = cfg.epochs;
+    let Trained { policy, final_loss, frames, .. } =
+        train_watched(&ds, &train_config(cfg), &mut |epoch, loss| {
+            progress(Event::Epoch { epoch, epochs, loss })
+        })?;
     policy.save(&paths.policy)?;
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
