@@ -135,6 +135,25 @@ pub fn check_regions(root: &Path, write: bool) -> Result<RegionOutcome> {
     }
 }
 
+/// The first seed's clean run and its `--break obs_swap` run (absent in a report made by
+/// hand), from their metrics.json in the report folder.
+fn first_seed_runs(report_dir: &Path, seed: u64, hint: &str) -> Result<crate::figures::Runs> {
+    let load = |dir: &str| -> Result<Option<crate::figures::RunFigures>> {
+        let path = report_dir.join(dir).join("metrics.json");
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+        crate::figures::RunFigures::parse(&v, &path.display().to_string()).map(Some)
+    };
+    let clean = load(&format!("seed-{seed}"))?
+        .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", report_dir.display()))?;
+    Ok(crate::figures::Runs { seed: seed as i64, clean, broken: load(&format!("seed-{seed}-obs_swap"))? })
+}
+
 /// `course-check page ch5.8`: the page from the chapter source, the sources' regions, the
 /// latest report and wallclock.csv.
 pub fn render_page(root: &Path, name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf> {
@@ -156,6 +175,7 @@ pub fn render_page(root: &Path, name: &str, out: &Path, report_dir: &Path) -> Re
         std::fs::read_to_string(wallclock_path(root)).unwrap_or_else(|_| format!("{}\n", wallclock::HEADER));
     let chapter_md = read(&root.join(regions::CHAPTER_PATH), "")?;
     let found = regions::scan(&root.join("src"), root)?;
+    let runs = first_seed_runs(report_dir, first, run_first)?;
     let html = crate::page::render(&crate::page::PageInput {
         chapter_md: &chapter_md,
         chapter_path: regions::CHAPTER_PATH,
@@ -163,6 +183,7 @@ pub fn render_page(root: &Path, name: &str, out: &Path, report_dir: &Path) -> Re
         report: &report,
         rollouts: &rollouts,
         wallclock_csv: &wallclock_csv,
+        runs: Some(&runs),
     })?;
     let path = out.join("ch5.8.html");
     crate::files::write_atomic(&path, html.as_bytes())?;

@@ -12,6 +12,7 @@ pub mod eval;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;
+pub mod figures;
 pub mod files;
 pub mod interval;
 pub mod mlp;

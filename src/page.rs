@@ -32,6 +32,8 @@ pub struct PageInput<'a> {
     /// The rollouts of held-out episode 0 of seed 0: the clone and the obs_swap clone.
     pub rollouts: &'a Value,
     pub wallclock_csv: &'a str,
+    /// The first seed's clean and `--break obs_swap` runs, for the loss and distance figures.
+    pub runs: Option<&'a crate::figures::Runs>,
 }
 
 /// Hardware tiers the wall-clock table always lists, in order, with their display names.
@@ -52,6 +54,8 @@ pub enum FigureKind {
     Replay,
     Rates,
     Loop,
+    Losses,
+    Distances,
 }
 
 impl FigureKind {
@@ -60,6 +64,8 @@ impl FigureKind {
             FigureKind::Replay => "replay",
             FigureKind::Rates => "rates",
             FigureKind::Loop => "loop",
+            FigureKind::Losses => "losses",
+            FigureKind::Distances => "distances",
         }
     }
 }
@@ -93,8 +99,7 @@ pub struct Located {
     pub directive: Directive,
 }
 
-const KNOWN: &str =
-    "{{#region NAME}}, {{#claim ID}}, {{#figure replay|rates|loop}}, {{#wallclock}}, {{#colophon}}";
+const KNOWN: &str = "{{#region NAME}}, {{#claim ID}}, {{#figure replay|rates|loop|losses|distances}}, {{#wallclock}}, {{#colophon}}";
 
 fn parse_directive(src: &str) -> Result<Directive, String> {
     let inner = src
@@ -113,7 +118,11 @@ fn parse_directive(src: &str) -> Result<Directive, String> {
         ["figure", "replay"] => Ok(Directive::Figure(FigureKind::Replay)),
         ["figure", "rates"] => Ok(Directive::Figure(FigureKind::Rates)),
         ["figure", "loop"] => Ok(Directive::Figure(FigureKind::Loop)),
-        ["figure", ..] => Err(format!("unknown figure in '{src}' (known: replay, rates, loop)")),
+        ["figure", "losses"] => Ok(Directive::Figure(FigureKind::Losses)),
+        ["figure", "distances"] => Ok(Directive::Figure(FigureKind::Distances)),
+        ["figure", ..] => {
+            Err(format!("unknown figure in '{src}' (known: replay, rates, loop, losses, distances)"))
+        }
         ["wallclock"] => Ok(Directive::Wallclock),
         ["colophon"] => Ok(Directive::Colophon),
         _ => Err(format!("unknown directive '{src}' (known: {KNOWN})")),
@@ -1668,6 +1677,13 @@ pub fn render(input: &PageInput) -> Result<String> {
                     ),
                 )),
             },
+            Directive::Figure(FigureKind::Losses | FigureKind::Distances) if input.runs.is_none() => errors.push((
+                loc.line,
+                format!(
+                    "{} needs the first seed's metrics.json (seed-N/ in the report folder); run `course-check ch5.8` first",
+                    loc.directive.key()
+                ),
+            )),
             Directive::Claim(id) if report.claim(id).is_none() => errors.push((
                 loc.line,
                 format!(
@@ -1693,6 +1709,12 @@ pub fn render(input: &PageInput) -> Result<String> {
             Directive::Figure(FigureKind::Replay) => replay_figure(&rollouts, &report),
             Directive::Figure(FigureKind::Rates) => rates_figure(&report),
             Directive::Figure(FigureKind::Loop) => loop_figure(&shown_names),
+            Directive::Figure(FigureKind::Losses) => {
+                crate::figures::losses_figure(input.runs.expect("checked above"))
+            }
+            Directive::Figure(FigureKind::Distances) => {
+                crate::figures::distances_figure(input.runs.expect("checked above"))
+            }
             Directive::Wallclock => wallclock_table(&wall, &report),
             Directive::Colophon => colophon(input, &shown, &report, &rollouts, wall.len()),
         };
@@ -1700,12 +1722,23 @@ pub fn render(input: &PageInput) -> Result<String> {
     }
 
     let mut ids = Ids {
-        used: ["main", "toc", "poster", "rates", "replay", "loop", "wallclock", "run-status"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain(input.regions.iter().map(|r| format!("region-{}", r.name)))
-            .chain(report.claims.iter().map(|c| format!("claim-{}", c.id)))
-            .collect(),
+        used: [
+            "main",
+            "toc",
+            "poster",
+            "rates",
+            "replay",
+            "loop",
+            "losses",
+            "distances",
+            "wallclock",
+            "run-status",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(input.regions.iter().map(|r| format!("region-{}", r.name)))
+        .chain(report.claims.iter().map(|c| format!("claim-{}", c.id)))
+        .collect(),
     };
     let (body, toc, title) = markdown(md, &expansions, &status_strip(&report), &mut ids);
     Ok(document(&title.unwrap_or_else(|| path.to_string()), &toc, &body))
@@ -1992,6 +2025,20 @@ html.js #poster { display: none; }
 .rate-value { fill: var(--fg); font-size: 12px; font-variant-numeric: tabular-nums; }
 .rate-seed { fill: var(--bg); stroke: var(--fg); stroke-width: 1.2; }
 .rate-ci line { stroke: var(--fg); stroke-width: 1.6; }
+.losses-svg .grid { stroke: var(--border); }
+.loss-line { fill: none; stroke-width: 2.2; }
+.loss-line.clean { stroke: var(--clone); }
+.loss-line.broken { stroke: var(--broken); stroke-dasharray: 6 5; }
+.losses-legend, .dist-summary { list-style: none; padding: 0; margin: 0.4rem 0; font-size: 0.9rem; }
+.losses-legend .key { display: inline-block; width: 1.6rem; height: 0; border-top: 3px solid var(--clone); vertical-align: middle; }
+.losses-legend .key.broken { border-top: 3px dashed var(--broken); }
+.axis-label { fill: var(--muted); font-size: 12px; }
+.dist-track { stroke: var(--border); }
+.tol-line { stroke: var(--fg); stroke-width: 1.5; stroke-dasharray: 4 3; }
+.dist-dot { fill-opacity: 0.75; stroke: var(--bg); stroke-width: 0.6; }
+.dist-row.clone .dist-dot { fill: var(--clone); } .dist-row.noop .dist-dot { fill: var(--noop); }
+.dist-row.random .dist-dot { fill: var(--random); } .dist-row.broken .dist-dot { fill: var(--broken); }
+.dist-row.expert .dist-dot { fill: var(--expert); }
 .rate-row.clone .rate-bar { fill: var(--clone); } .rate-row.noop .rate-bar { fill: var(--noop); }
 .rate-row.random .rate-bar { fill: var(--random); } .rate-row.broken .rate-bar { fill: var(--broken); }
 .rate-row.expert .rate-bar { fill: var(--expert); }

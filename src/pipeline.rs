@@ -179,7 +179,7 @@ pub fn run_with_expert(
     progress(Event::Stage(Stage::Train));
     let t = Instant::now();
     let epochs = cfg.epochs;
-    let Trained { policy, final_loss, frames, .. } =
+    let Trained { policy, final_loss, frames, epoch_loss, .. } =
         train_watched(&ds, &train_config(cfg), &mut |epoch, loss| {
             progress(Event::Epoch { epoch, epochs, loss })
         })?;
@@ -238,6 +238,7 @@ pub fn run_with_expert(
         frames,
         config: cfg.clone(),
         final_distances,
+        epoch_loss,
         seconds,
         versions: versions(menagerie_ref),
     };

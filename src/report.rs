@@ -82,6 +82,8 @@ pub struct Metrics {
     pub frames: usize,
     pub config: RunConfig,
     pub final_distances: BTreeMap<String, Vec<f64>>,
+    /// Mean minibatch loss of every epoch, in the loss's own space (the page's loss curves).
+    pub epoch_loss: Vec<f64>,
     pub seconds: BTreeMap<String, f64>,
     pub versions: Versions,
 }

@@ -345,11 +345,11 @@ fn unknown_directive_is_an_error_naming_file_and_line() {
     assert_eq!(
         render_err("# T\n\nIntro.\n\n{{#picture replay}}\n"),
         "chapters/ch5.8_real_loop/chapter.md:5: unknown directive '{{#picture replay}}' (known: {{#region NAME}}, \
-{{#claim ID}}, {{#figure replay|rates|loop}}, {{#wallclock}}, {{#colophon}})"
+{{#claim ID}}, {{#figure replay|rates|loop|losses|distances}}, {{#wallclock}}, {{#colophon}})"
     );
     assert_eq!(
         render_err("{{#figure bars}}\n"),
-        "chapters/ch5.8_real_loop/chapter.md:1: unknown figure in '{{#figure bars}}' (known: replay, rates, loop)"
+        "chapters/ch5.8_real_loop/chapter.md:1: unknown figure in '{{#figure bars}}' (known: replay, rates, loop, losses, distances)"
     );
 }
 
@@ -541,4 +541,59 @@ fn the_chapter_pastes_no_code_and_prints_no_exercise_answers() {
     ] {
         assert!(lower.contains(gap), "reality-gap section names {gap}");
     }
+}
+
+#[test]
+fn the_loss_curves_coincide_and_the_distances_show_how_far_inside_or_outside() {
+    let html = render_fixture();
+    let els = elements(&html);
+    let losses = inner_html(&html, by_id(&els, "losses").unwrap());
+    // Two paths with the same points: the broken run's loss lies exactly on the clean one.
+    let paths: Vec<&str> = losses
+        .split("<path class=\"loss-line")
+        .skip(1)
+        .map(|p| p.split("\"><title").next().unwrap())
+        .collect();
+    assert_eq!(paths.len(), 2, "{losses}");
+    let d = |p: &str| p.split(" d=\"").nth(1).unwrap().to_string();
+    assert_eq!(d(paths[0]), d(paths[1]));
+    assert_eq!(d(paths[0]).matches(" L").count(), 39, "one point per epoch of the 40-epoch fixture");
+    let text = squash(&text_of(losses));
+    assert!(text.contains("same training loss at every one of the 40 epochs, to the bit"), "{text}");
+    assert!(
+        text.contains("clean run: clone success 1.00") && text.contains("run: clone success 0.23"),
+        "{text}"
+    );
+
+    // A break that did reach training is not drawn as one line.
+    let mut runs = runs();
+    runs.broken.as_mut().unwrap().epoch_loss[3] *= 1.5;
+    let fig = course_check::figures::losses_figure(&runs);
+    assert!(fig.contains("trained DIFFERENT losses"), "{fig}");
+
+    let dist = inner_html(&html, by_id(&els, "distances").unwrap());
+    for policy in ["clone", "obs_swap_clone", "noop", "random", "expert"] {
+        assert!(dist.contains(&format!("data-policy=\"{policy}\"")), "{policy}");
+    }
+    assert_eq!(dist.matches("class=\"dist-dot\"").count(), 5 * 30, "30 held-out episodes per policy");
+    assert!(dist.contains("class=\"tol-line\"") && dist.contains("tolerance 0.08 m"));
+    let text = squash(&text_of(dist));
+    assert!(text.contains("clone: 30 of 30 inside"), "{text}");
+    assert!(text.contains("no-op: 0 of 30 inside"), "{text}");
+}
+
+#[test]
+fn the_lesson_figures_need_the_runs_and_say_so() {
+    let e = course_check::page::render(&course_check::page::PageInput {
+        chapter_md: "# T\n\n{{#figure losses}}\n",
+        chapter_path: CHAPTER_PATH,
+        regions: &fixture_regions(),
+        report: &report(),
+        rollouts: &rollouts(),
+        wallclock_csv: &wallclock(),
+        runs: None,
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("chapter.md:3: {{#figure losses}} needs the first seed's metrics.json"), "{e}");
 }

@@ -148,6 +148,7 @@ mod tests {
             frames: 10,
             config: cfg.clone(),
             final_distances: Default::default(),
+            epoch_loss: vec![1e-3, 1e-5],
             seconds: Default::default(),
             versions: versions(),
         };

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use course_check::figures::{RunFigures, Runs};
 use course_check::page::{PageInput, render};
 use course_check::regions::{Region, scan};
 use serde_json::Value;
@@ -44,6 +45,12 @@ pub fn chapter() -> String {
     std::fs::read_to_string(manifest_dir().join(CHAPTER_PATH)).unwrap()
 }
 
+/// Seed 0's clean and `--break obs_swap` runs, as metrics.json files of real (small) runs.
+pub fn runs() -> Runs {
+    let parse = |name: &str| RunFigures::parse(&read_json(name), name).unwrap();
+    Runs { seed: 0, clean: parse("metrics-clean.json"), broken: Some(parse("metrics-obs_swap.json")) }
+}
+
 pub fn render_with(
     md: &str,
     regions: &[Region],
@@ -51,6 +58,7 @@ pub fn render_with(
     rollouts: &Value,
     csv: &str,
 ) -> anyhow::Result<String> {
+    let runs = runs();
     render(&PageInput {
         chapter_md: md,
         chapter_path: CHAPTER_PATH,
@@ -58,6 +66,7 @@ pub fn render_with(
         report,
         rollouts,
         wallclock_csv: csv,
+        runs: Some(&runs),
     })
 }
 
