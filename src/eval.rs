@@ -6,16 +6,28 @@ use anyhow::Result;
 use mujoco_rs::prelude::MjModel;
 use serde::Serialize;
 
-use crate::config::EVAL_SEED_BASE;
+use crate::config::{Break, EVAL_SEED_BASE, RunConfig};
 use crate::expert;
 use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::sim::{ACT_DIM, Action, HOME, Obs, ReachEnv};
 
+/// What deploy runs: raw observations in, raw joint targets out, one batch per step. The tch
+/// policy is one, and so is an ONNX file run by tract (`crate::onnx`).
+pub trait BatchPolicy {
+    fn act_batch(&self, obs: &[Obs]) -> Result<Vec<Action>>;
+}
+
+impl BatchPolicy for Policy {
+    fn act_batch(&self, obs: &[Obs]) -> Result<Vec<Action>> {
+        Ok(Policy::act_batch(self, obs))
+    }
+}
+
 /// Who drives the arm during evaluation.
 pub enum Controller<'a> {
     /// The trained clone; `obs_swap` feeds it box_x and box_y in swapped order.
-    Clone { policy: &'a Policy, obs_swap: bool },
+    Clone { policy: &'a dyn BatchPolicy, obs_swap: bool },
     /// Hold HOME: what "doing nothing" scores.
     NoOp,
     /// A fresh uniform target inside ctrlrange every step, RNG seeded by seed * 1000 + e.
@@ -76,7 +88,7 @@ pub fn evaluate(
                         o
                     })
                     .collect();
-                policy.act_batch(&seen)
+                policy.act_batch(&seen)?
             }
             Controller::NoOp => vec![HOME; episodes],
             Controller::Random { .. } => envs
@@ -118,3 +130,35 @@ pub fn evaluate(
     Ok(Evaluation { rate, episodes: outcomes })
 }
 // ANCHOR_END: deploy
+
+/// Everything a run measures about one deployed policy on the held-out placements.
+#[derive(Clone, Debug)]
+pub struct Evaluations {
+    /// The clone as deployed: swapped inputs when the run is `--break obs_swap`.
+    pub clone: Evaluation,
+    /// The clone fed the right inputs (what rollouts.json draws as "clone").
+    pub clean: Evaluation,
+    /// The clone fed box_x and box_y swapped.
+    pub obs_swap: Evaluation,
+    pub noop: Evaluation,
+    pub random: Evaluation,
+    pub expert: Evaluation,
+}
+
+/// The clone (clean and swapped) next to no-op, random and the expert, each once: the same
+/// evaluations `pipeline::run` makes, for any policy.
+pub fn evaluate_all(model: &Arc<MjModel>, policy: &dyn BatchPolicy, cfg: &RunConfig) -> Result<Evaluations> {
+    let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
+    let clone_with = |obs_swap| evaluate(model, &Controller::Clone { policy, obs_swap }, n, steps, tol);
+    let clean = clone_with(false)?;
+    let obs_swap = clone_with(true)?;
+    let clone = if cfg.break_ == Some(Break::ObsSwap) { obs_swap.clone() } else { clean.clone() };
+    Ok(Evaluations {
+        clone,
+        clean,
+        obs_swap,
+        noop: evaluate(model, &Controller::NoOp, n, steps, tol)?,
+        random: evaluate(model, &Controller::Random { seed: cfg.seed }, n, steps, tol)?,
+        expert: evaluate(model, &Controller::Expert, n, steps, tol)?,
+    })
+}

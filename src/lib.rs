@@ -12,6 +12,7 @@ pub mod eval;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;
+pub mod onnx;
 pub mod page;
 pub mod pipeline;
 pub mod policy;

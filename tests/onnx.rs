@@ -1,0 +1,258 @@
+//! The exported ONNX file is the tch policy: tract, onnxruntime and a plain torch.nn module
+//! (on bc_policy.safetensors) all give its actions, and deploying the file through tract gives
+//! the run's success rates.
+
+mod common;
+
+use std::path::Path;
+use std::sync::Arc;
+
+use course_check::config::{EVAL_SEED_BASE, RunConfig};
+use course_check::eval::{BatchPolicy, Evaluation};
+use course_check::fetch;
+use course_check::onnx;
+use course_check::pipeline::{self, RunOutput};
+use course_check::policy::{MinMax, Policy};
+use course_check::rng::Rng;
+use course_check::sim::{ACT_DIM, Action, OBS_DIM, Obs, ReachEnv};
+use mujoco_rs::prelude::MjModel;
+use prost::Message;
+
+fn max_abs_diff(a: &[Action], b: &[Action]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+/// Statistics like a recording's: six joints and box x/y spread out, box z constant (so its
+/// range counts as 1.0), actions over the joints' span.
+fn synthetic_policy(hidden: usize) -> Policy {
+    let mut rng = Rng::new(3);
+    let obs: Vec<f32> = (0..200 * OBS_DIM)
+        .map(|k| match k % OBS_DIM {
+            6 => rng.uniform(0.26, 0.31) as f32,
+            7 => rng.uniform(-0.14, 0.14) as f32,
+            8 => 0.03,
+            _ => rng.uniform(-1.6, 1.6) as f32,
+        })
+        .collect();
+    let act: Vec<f32> = (0..200 * ACT_DIM).map(|_| rng.uniform(-2.0, 2.0) as f32).collect();
+    Policy::new(hidden, MinMax::fit(&obs, OBS_DIM), MinMax::fit(&act, ACT_DIM), 11)
+}
+
+/// Observations from half a range below min to half a range above max in every feature, so
+/// about a third of the entries need the clamp.
+fn observations(norm: &MinMax, n: usize) -> Vec<Obs> {
+    let mut rng = Rng::new(5);
+    (0..n)
+        .map(|_| {
+            let mut o = [0f32; OBS_DIM];
+            for (j, x) in o.iter_mut().enumerate() {
+                let (lo, hi) = (norm.min[j] as f64, norm.max[j] as f64);
+                let span = (hi - lo).max(0.01);
+                *x = rng.uniform(lo - span / 2.0, hi + span / 2.0) as f32;
+            }
+            o
+        })
+        .collect()
+}
+
+#[test]
+fn tract_runs_the_exported_graph_like_tch_including_the_clamp() {
+    let policy = synthetic_policy(64);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(onnx::FILE_NAME);
+    onnx::export(&policy, &path).unwrap();
+    let deployed = onnx::load(&path).unwrap();
+
+    let obs = observations(&policy.obs_norm, 2000);
+    let outside = obs
+        .iter()
+        .flat_map(|o| o.iter().enumerate())
+        .filter(|(j, x)| policy.obs_norm.normalise(**x, *j).abs() > 1.0)
+        .count();
+    assert!(outside > 2000, "only {outside} entries outside the training range");
+    let tch = policy.act_batch(&obs);
+    let tract = BatchPolicy::act_batch(&deployed, &obs).unwrap();
+    let diff = max_abs_diff(&tch, &tract);
+    println!("max |tract - tch| over {} observations: {diff:.3e}", obs.len());
+    assert!(diff < 1e-5, "tract differs from tch by {diff}");
+
+    // The batch is dynamic: one observation alone gives its row of the big batch.
+    let one = BatchPolicy::act_batch(&deployed, &obs[7..8]).unwrap();
+    assert!(max_abs_diff(&one, &tract[7..8]) < 1e-6);
+    // Far outside the range the clamp holds the input at the edge, in both.
+    let mut far = obs[0];
+    let mut edge = obs[0];
+    far[0] = policy.obs_norm.max[0] + 50.0;
+    edge[0] = policy.obs_norm.max[0];
+    let got = BatchPolicy::act_batch(&deployed, &[far, edge]).unwrap();
+    assert!(max_abs_diff(&got[..1], &got[1..]) < 1e-6, "{got:?}");
+    assert!(max_abs_diff(&got, &policy.act_batch(&[far, edge])) < 1e-5);
+}
+
+#[test]
+fn the_graph_is_opset_17_with_the_normalisation_inside() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.onnx");
+    onnx::export(&synthetic_policy(8), &path).unwrap();
+    let m = tract_onnx::pb::ModelProto::decode(std::fs::read(&path).unwrap().as_slice()).unwrap();
+    assert_eq!(m.opset_import.iter().map(|o| (o.domain.as_str(), o.version)).collect::<Vec<_>>(), [("", 17)]);
+    let g = m.graph.unwrap();
+    let ops: Vec<&str> = g.node.iter().map(|n| n.op_type.as_str()).collect();
+    assert_eq!(
+        ops,
+        [
+            "Sub", "Mul", "Div", "Sub", "Clip", "Gemm", "Relu", "Gemm", "Relu", "Gemm", "Add", "Mul", "Mul",
+            "Add"
+        ]
+    );
+    for gemm in g.node.iter().filter(|n| n.op_type == "Gemm") {
+        assert!(gemm.attribute.iter().any(|a| a.name == "transB" && a.i == 1), "{gemm:?}");
+    }
+    assert_eq!((g.input[0].name.as_str(), g.output[0].name.as_str()), (onnx::INPUT, onnx::OUTPUT));
+    // Nothing but the file is left in the folder (written through a temp file and a rename).
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, ["p.onnx"]);
+}
+
+fn load_error(path: &Path) -> String {
+    let err = onnx::load(path).err().expect("load should fail");
+    let text = format!("{err:#}");
+    assert!(!text.contains('\n'), "not one line: {text}");
+    assert!(text.contains(&path.display().to_string()), "does not name the file: {text}");
+    text
+}
+
+/// Rewrites the exported file's declared input or output shape.
+fn with_shape(src: &Path, dest: &Path, output: bool, dims: [Option<i64>; 2]) {
+    use tract_onnx::pb::tensor_shape_proto::dimension::Value;
+    let mut m = tract_onnx::pb::ModelProto::decode(std::fs::read(src).unwrap().as_slice()).unwrap();
+    let g = m.graph.as_mut().unwrap();
+    let v = if output { &mut g.output[0] } else { &mut g.input[0] };
+    let Some(tract_onnx::pb::type_proto::Value::TensorType(t)) = v.r#type.as_mut().unwrap().value.as_mut()
+    else {
+        panic!()
+    };
+    for (d, want) in t.shape.as_mut().unwrap().dim.iter_mut().zip(dims) {
+        d.value = Some(want.map(Value::DimValue).unwrap_or(Value::DimParam("batch".into())));
+    }
+    std::fs::write(dest, m.encode_to_vec()).unwrap();
+}
+
+#[test]
+fn load_names_the_file_and_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.onnx");
+    onnx::export(&synthetic_policy(8), &good).unwrap();
+
+    let missing = dir.path().join("nope.onnx");
+    assert!(load_error(&missing).contains("cannot read the ONNX policy"));
+
+    let text = dir.path().join("notes.onnx");
+    std::fs::write(&text, "this is a README, not a model\n").unwrap();
+    assert!(load_error(&text).contains("is not an ONNX model"));
+    let st = dir.path().join("bc_policy.safetensors");
+    synthetic_policy(8).save(&st).unwrap();
+    assert!(load_error(&st).contains("is not an ONNX model"));
+
+    let narrow = dir.path().join("narrow.onnx");
+    with_shape(&good, &narrow, false, [None, Some(8)]);
+    let e = load_error(&narrow);
+    assert!(e.contains("input 'observation.state' has shape [batch, 8], expected [N, 9]"), "{e}");
+
+    let fixed = dir.path().join("fixed.onnx");
+    with_shape(&good, &fixed, false, [Some(1), Some(9)]);
+    assert!(load_error(&fixed).contains("has shape [1, 9], expected [N, 9] with a dynamic batch"));
+
+    let five = dir.path().join("five.onnx");
+    with_shape(&good, &five, true, [None, Some(5)]);
+    assert!(load_error(&five).contains("output 'action' has shape [batch, 5], expected [N, 6]"));
+
+    // The good file still loads: the checks do not reject what export writes.
+    onnx::load(&good).unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// On the real arm
+
+fn small_run(dir: &Path) -> (Arc<MjModel>, RunConfig, RunOutput) {
+    let (model, _) = fetch::fetch_and_load(
+        Some(&dir.join("cache")),
+        Some(common::mirror().to_str().unwrap()),
+        fetch::DEFAULT_REF,
+    )
+    .unwrap();
+    let cfg = RunConfig { demos: 16, epochs: 60, eval_episodes: 12, ..RunConfig::default() };
+    let out = pipeline::run(&cfg, &model, fetch::DEFAULT_REF, &dir.join("run"), &mut |_| {}).unwrap();
+    (model, cfg, out)
+}
+
+fn finals(e: &Evaluation) -> Vec<f64> {
+    e.episodes.iter().map(|o| o.final_distance).collect()
+}
+
+#[test]
+fn deploying_the_onnx_file_gives_the_runs_success_rates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (model, cfg, out) = small_run(dir.path());
+    let path = dir.path().join("run").join(onnx::FILE_NAME);
+    onnx::export(&out.policy, &path).unwrap();
+    let got = onnx::deploy_file(&model, &cfg, &path).unwrap();
+    println!(
+        "clone {} obs_swap {} (tch) vs clone {} obs_swap {} (onnx via tract)",
+        out.clone.rate, out.obs_swap.rate, got.clone.rate, got.obs_swap.rate
+    );
+    assert_eq!(got.clone.rate, out.clone.rate);
+    assert_eq!(got.obs_swap.rate, out.obs_swap.rate);
+    assert_eq!(
+        (got.noop.rate, got.random.rate, got.expert.rate),
+        (out.noop.rate, out.random.rate, out.expert.rate)
+    );
+    // Not just the counts: every episode ends where the tch clone's did, to float noise.
+    for (a, b) in [(&got.clone, &out.clone), (&got.obs_swap, &out.obs_swap)] {
+        for (x, y) in finals(a).iter().zip(finals(b)) {
+            assert!((x - y).abs() < 1e-4, "final distance {x} (onnx) vs {y} (tch)");
+        }
+    }
+    // The baselines are the very same rollouts.
+    assert_eq!(finals(&got.expert), finals(&out.expert));
+    assert_eq!(finals(&got.random), finals(&out.random));
+}
+
+/// onnxruntime on the exported file, and plain torch.nn on bc_policy.safetensors, against the
+/// tch policy on the 30 held-out first observations (tests/onnx_check.py does the Python side).
+#[test]
+fn onnxruntime_and_plain_torch_act_like_the_tch_policy() {
+    let Some(py) = common::lerobot_python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (model, _, out) = small_run(dir.path());
+    let run = dir.path().join("run");
+    let onnx_path = run.join(onnx::FILE_NAME);
+    onnx::export(&out.policy, &onnx_path).unwrap();
+    let obs: Vec<Obs> =
+        (0..30).map(|e| ReachEnv::new(model.clone()).unwrap().reset(EVAL_SEED_BASE + e)).collect();
+    let tch = out.policy.act_batch(&obs);
+    let tract = BatchPolicy::act_batch(&onnx::load(&onnx_path).unwrap(), &obs).unwrap();
+    println!("tract max abs diff {:.3e}", max_abs_diff(&tract, &tch));
+    assert!(max_abs_diff(&tract, &tch) < 1e-5);
+    let case = serde_json::json!({
+        "onnx": onnx_path,
+        "safetensors": run.join("bc_policy.safetensors"),
+        "obs": obs,
+        "tch": tch,
+    });
+    let case_path = dir.path().join("case.json");
+    std::fs::write(&case_path, serde_json::to_string(&case).unwrap()).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/onnx_check.py");
+    let res = std::process::Command::new(py).arg(script).arg(&case_path).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&res.stdout), String::from_utf8_lossy(&res.stderr));
+    println!("{text}");
+    assert!(res.status.success(), "{text}");
+    let diff = |key: &str| -> f64 {
+        let line =
+            text.lines().find(|l| l.starts_with(key)).unwrap_or_else(|| panic!("no '{key}' in {text}"));
+        line.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    assert!(diff("onnxruntime max abs diff") < 1e-5, "{text}");
+    assert!(diff("torch max abs diff") < 1e-6, "{text}");
+}
