@@ -45,7 +45,13 @@ $(LEROBOT_VENV)/.done:
 	$(LEROBOT_VENV)/bin/pip install --quiet lerobot==0.4.4
 	touch $@
 
-lerobot: $(LEROBOT_VENV)/.done
+# onnxruntime, for the exported policy's interop test. Its own stamp, so a venv made before
+# it was needed gets it too.
+$(LEROBOT_VENV)/.onnxruntime: $(LEROBOT_VENV)/.done
+	$(LEROBOT_VENV)/bin/pip install --quiet onnxruntime==1.31.1
+	touch $@
+
+lerobot: $(LEROBOT_VENV)/.done $(LEROBOT_VENV)/.onnxruntime
 
 # Debian's Chromium and its driver, for the page's browser test.
 chromium:
