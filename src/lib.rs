@@ -16,6 +16,7 @@ pub mod figures;
 pub mod files;
 pub mod interval;
 pub mod mlp;
+pub mod onnx;
 pub mod page;
 pub mod pipeline;
 pub mod policy;
