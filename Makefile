@@ -6,6 +6,9 @@ NATIVE     := $(CURDIR)/.native
 MUJOCO_LIB := $(NATIVE)/mujoco/lib
 TORCH_VENV := $(NATIVE)/torch-venv
 LEROBOT_VENV := $(NATIVE)/lerobot-venv
+RERUN_VENV := $(NATIVE)/rerun-venv
+# The rerun CLI that reads our .rrd files: the same version as the rerun crate in Cargo.toml.
+RERUN_VERSION := $(shell sed -n 's/^rerun = .*version = "=\([0-9.]*\)".*/\1/p' Cargo.toml)
 MIRROR     ?= $(if $(COURSE_CHECK_MIRROR),$(COURSE_CHECK_MIRROR),$(abspath ../shared/menagerie))
 BIN        := target/release/course-check
 CARGO      ?= cargo
@@ -13,7 +16,7 @@ CARGO      ?= cargo
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB)
 export LIBTORCH := $(TORCH_VENV)/lib/python3.11/site-packages/torch
 
-.PHONY: all native build run test lerobot chromium bench wallclock clean-native fmt lint
+.PHONY: all native build run test lerobot rerun chromium bench wallclock clean-native fmt lint
 
 all: build
 
@@ -47,6 +50,18 @@ $(LEROBOT_VENV)/.done:
 
 lerobot: $(LEROBOT_VENV)/.done
 
+# The rerun CLI (PyPI rerun-sdk), for the test that opens `run --rerun` recordings. Only the
+# wheel: its `rerun` script runs the bundled binary and needs no numpy/pyarrow. The stamp
+# names the version, so bumping the crate reinstalls the CLI.
+$(RERUN_VENV)/.done-$(RERUN_VERSION):
+	@test -n "$(RERUN_VERSION)" || { echo "no rerun version in Cargo.toml" >&2; exit 1; }
+	rm -rf $(RERUN_VENV)
+	$(PYTHON) -m venv $(RERUN_VENV)
+	$(RERUN_VENV)/bin/pip install --quiet --no-deps rerun-sdk==$(RERUN_VERSION)
+	touch $@
+
+rerun: $(RERUN_VENV)/.done-$(RERUN_VERSION)
+
 # Debian's Chromium and its driver, for the page's browser test.
 chromium:
 	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
@@ -62,8 +77,9 @@ run: build
 
 # The test suite, then what course CI runs: the region fingerprints, the chapter's claims
 # over five seeds, the page rendered from that report.
-test: build lerobot chromium
+test: build lerobot rerun chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
+	  COURSE_CHECK_RERUN=$(RERUN_VENV)/bin/rerun \
 	  $(CARGO) test --release --no-fail-fast -- --test-threads=2
 	$(BIN) regions
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8

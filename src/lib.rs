@@ -18,6 +18,7 @@ pub mod policy;
 pub mod record;
 pub mod regions;
 pub mod report;
+pub mod rerun_log;
 pub mod rng;
 pub mod sim;
 pub mod train;
