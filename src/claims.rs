@@ -43,19 +43,23 @@ impl Registry {
     pub fn load(path: &Path) -> Result<Registry> {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let reg: Registry = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not a claims registry", path.display()))?;
+        Registry::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses registry JSON text; `origin` (a path) only names the source in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Registry> {
+        let reg: Registry =
+            serde_json::from_str(text).with_context(|| format!("{origin} is not a claims registry"))?;
         for c in &reg.claims {
             if !KNOWN.contains(&c.id.as_str()) {
                 bail!(
-                    "{}: claim '{}' has no experiment in this checker (known: {})",
-                    path.display(),
+                    "{origin}: claim '{}' has no experiment in this checker (known: {})",
                     c.id,
                     KNOWN.join(", ")
                 );
             }
             // Reading every threshold now turns a typo into an error before minutes of work.
-            threshold_of(c).with_context(|| format!("{}: claim '{}'", path.display(), c.id))?;
+            threshold_of(c).with_context(|| format!("{origin}: claim '{}'", c.id))?;
         }
         Ok(reg)
     }

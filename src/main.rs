@@ -70,6 +70,18 @@ enum Command {
     Ex2(PredictArgs),
     /// Exercise 3, code completion: write the scripted expert, then close the loop with it.
     Ex3(Ex3Args),
+    /// Work with LeRobotDataset v3.0 folders.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Validate a dataset against the v3.0 format, one line per finding; exits 1 on errors.
+    Check {
+        /// The dataset root (holding meta/ and data/).
+        dir: PathBuf,
+    },
 }
 
 #[derive(Args, Clone)]
@@ -303,6 +315,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
+        Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
         Command::Ex1(args) => predict_exercise(args, exercises::predict::ex1),
         Command::Ex2(args) => predict_exercise(args, exercises::predict::ex2),
         Command::Ex3(args) => {
@@ -406,4 +419,22 @@ fn predict_exercise(args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> 
     let ctx = exercises::Context::from_project();
     let outcome = exercise(&ctx, &req, &mut std::io::stdout().lock())?;
     Ok(ExitCode::from(outcome.exit_code()))
+}
+
+/// `dataset check DIR`: findings on stdout, a summary line; exit 1 if any is an error.
+fn dataset_check(dir: &std::path::Path) -> Result<ExitCode> {
+    use course_check::dataset::check::{self, Severity};
+    let findings = check::check(dir);
+    for f in &findings {
+        println!("{f}");
+    }
+    let count = |s: Severity| findings.iter().filter(|f| f.severity == s).count();
+    let errors = count(Severity::Error);
+    println!(
+        "{}: {errors} errors, {} warnings, {} notes",
+        dir.display(),
+        count(Severity::Warning),
+        count(Severity::Note)
+    );
+    Ok(if errors > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }

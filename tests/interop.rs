@@ -63,3 +63,137 @@ fn lerobot_loads_uneven_datasets_from_our_writer() {
         assert!(text.contains("2 tasks") && text.contains("stats match lerobot"), "{text}");
     }
 }
+
+/// A console script of the lerobot venv (`bin/` next to its python), run offline with its
+/// caches in `home`; returns stdout+stderr, failing the test on a non-zero exit.
+fn lerobot_tool(py: &Path, tool: &str, args: &[&str], home: &Path) -> String {
+    let exe = py.parent().unwrap().join(tool);
+    let out = std::process::Command::new(&exe)
+        .args(args)
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_LEROBOT_HOME", home.join("lerobot"))
+        .env("HF_HOME", home.join("hf"))
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", exe.display()));
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{tool} {args:?}: {text}");
+    text
+}
+
+/// Episode `e`'s state rows, bit for bit.
+fn state_bits(ds: &dataset::LoadedDataset, e: usize) -> Vec<u32> {
+    let r = ds.episode_rows(e).unwrap();
+    ds.state[r.start * ds.state_dim..r.end * ds.state_dim].iter().map(|x| x.to_bits()).collect()
+}
+
+/// `dataset check` finds no error; the only warnings allowed are the bookkeeping stats
+/// (index, episode_index) lerobot-edit-dataset copies unchanged when it renumbers.
+fn checks_clean(root: &Path) {
+    use dataset::check::{Severity, check};
+    let findings = check(root);
+    let all: Vec<String> = findings.iter().map(|f| f.to_string()).collect();
+    for f in &findings {
+        match f.severity {
+            Severity::Error => panic!("{}: {all:#?}", root.display()),
+            Severity::Warning => assert!(
+                f.rule.starts_with("stats-")
+                    && (f.message.contains("index:") || f.message.contains("episode_index:")),
+                "{}: unexpected warning {f}",
+                root.display()
+            ),
+            Severity::Note => {}
+        }
+    }
+}
+
+/// lerobot's own tools on the chapter's recording: `lerobot-edit-dataset` deletes episodes and
+/// splits it, `lerobot-dataset-viz --save 1` renders an episode to a Rerun file; our reader
+/// reads what edit-dataset wrote (same rows as the source's episodes) and `dataset check`
+/// finds no error in any of them.
+#[test]
+fn lerobot_tools_accept_our_recording() {
+    let Some(py) = common::lerobot_python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (model, _) = fetch::fetch_and_load(
+        Some(&dir.path().join("cache")),
+        Some(common::mirror().to_str().unwrap()),
+        fetch::DEFAULT_REF,
+    )
+    .unwrap();
+    let cfg = RunConfig { demos: 6, steps: 30, ..RunConfig::default() };
+    let root = dir.path().join("so101_reach");
+    let src = pipeline::record_dataset(&model, &cfg, &root, &mut |x, y| Ok(expert::target(x, y))).unwrap();
+    assert_eq!((src.len(), src.episodes.len()), (6 * 30, 6));
+    checks_clean(&root);
+    let home = dir.path().join("home");
+    let r = root.to_str().unwrap();
+
+    // delete_episodes writes to <root>/<new_repo_id>.
+    lerobot_tool(
+        &py,
+        "lerobot-edit-dataset",
+        &[
+            "--repo_id=local/so101",
+            &format!("--root={r}"),
+            "--new_repo_id=course/edited",
+            "--operation.type=delete_episodes",
+            "--operation.episode_indices=[0, 3]",
+        ],
+        &home,
+    );
+    let edited_root = root.join("course/edited");
+    let edited = dataset::read_dataset(&edited_root).unwrap();
+    assert_eq!((edited.len(), edited.episodes.len()), (4 * 30, 4));
+    for (new, old) in [1, 2, 4, 5].into_iter().enumerate() {
+        assert_eq!(state_bits(&edited, new), state_bits(&src, old), "edited episode {new} = source {old}");
+    }
+    assert_eq!(edited.tasks, src.tasks);
+    checks_clean(&edited_root);
+
+    // split writes to $HF_LEROBOT_HOME/<repo_id>_<split>.
+    lerobot_tool(
+        &py,
+        "lerobot-edit-dataset",
+        &[
+            "--repo_id=local/so101",
+            &format!("--root={r}"),
+            "--operation.type=split",
+            r#"--operation.splits={"train": [0, 1, 2, 3], "val": [4, 5]}"#,
+        ],
+        &home,
+    );
+    for (split, episodes) in [("train", vec![0, 1, 2, 3]), ("val", vec![4, 5])] {
+        let split_root = home.join(format!("lerobot/local/so101_{split}"));
+        let ds = dataset::read_dataset(&split_root).unwrap();
+        assert_eq!((ds.len(), ds.episodes.len()), (episodes.len() * 30, episodes.len()), "{split}");
+        for (new, &old) in episodes.iter().enumerate() {
+            assert_eq!(state_bits(&ds, new), state_bits(&src, old), "{split} episode {new} = source {old}");
+        }
+        checks_clean(&split_root);
+    }
+
+    // The viewer's file, written without spawning a viewer; rerun (same venv) verifies it.
+    let rrd_dir = dir.path().join("rrd");
+    for (dataset_root, episode) in [(r, "1"), (edited_root.to_str().unwrap(), "3")] {
+        lerobot_tool(
+            &py,
+            "lerobot-dataset-viz",
+            &[
+                "--repo-id=local/so101",
+                &format!("--root={dataset_root}"),
+                &format!("--episode-index={episode}"),
+                "--save=1",
+                &format!("--output-dir={}", rrd_dir.display()),
+                "--num-workers=0",
+            ],
+            &home,
+        );
+        let rrd = rrd_dir.join(format!("local_so101_episode_{episode}.rrd"));
+        let rrd = rrd.to_str().unwrap();
+        lerobot_tool(&py, "rerun", &["rrd", "verify", rrd], &home);
+        let printed = lerobot_tool(&py, "rerun", &["rrd", "print", rrd], &home);
+        for entity in ["/state/8", "/action/5"] {
+            assert!(printed.contains(entity), "{rrd} lacks {entity}");
+        }
+    }
+}

@@ -37,13 +37,18 @@ use serde::de::{MapAccess, Visitor};
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+pub mod check;
+mod fit;
 mod read;
 pub mod stats;
 mod write;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_check;
 
+pub use fit::fits_env;
 pub use read::{read_dataset, read_info};
 pub use write::write_dataset;
 

@@ -21,7 +21,10 @@ use crate::dataset::{ACTION_KEY, DEFAULT_FEATURES, EpisodeMeta, Info, LoadedData
 /// Fails with a one-line error naming the file when something the real loader relies on is
 /// wrong: missing info.json, codebase_version major < 3, a missing or undeclared column, a
 /// vector of the wrong length, rows out of index order, counts that disagree with info.json,
-/// task indices out of range, episode ranges that do not match the rows, no data files.
+/// task indices out of range, episode ranges that do not match the rows, no data files, a
+/// non-finite (NaN/inf) state, action or timestamp value, a file that is not parquet.
+/// Counts in info.json are never trusted for allocation: a corrupt file gives an error,
+/// not a huge allocation or an overflow.
 pub fn read_dataset(root: &Path) -> Result<LoadedDataset> {
     let info_path = root.join("meta").join("info.json");
     let info = read_info(&info_path)?;
@@ -126,7 +129,7 @@ fn vector_dim(info: &Info, key: &str, info_path: &Path) -> Result<usize> {
 
 /// `<dir>/*/*.parquet`, sorted like Python's `sorted(Path.glob(...))` (by path components),
 /// which is the order lerobot concatenates them in.
-fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     let entries = match fs::read_dir(dir) {
         Ok(e) => e,
@@ -152,10 +155,11 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     let f = File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
-    ParquetRecordBatchReaderBuilder::try_new(f)
-        .map_err(|e| anyhow!("{}: not a readable parquet file: {e}", path.display()))
+    ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
+        anyhow!("{}: not a readable parquet file (truncated or corrupt?): {}", path.display(), one_line(e))
+    })
 }
 
 /// The schema metadata pyarrow (hence pandas) sees: that of the embedded `ARROW:schema`
@@ -179,7 +183,7 @@ pub(crate) fn pyarrow_visible_metadata(
 }
 
 /// Reads the named top-level columns (each must exist).
-fn read_columns(
+pub(crate) fn read_columns(
     path: &Path,
     builder: ParquetRecordBatchReaderBuilder<File>,
     names: &[&str],
@@ -190,8 +194,11 @@ fn read_columns(
         roots.push(schema.index_of(n).map_err(|_| anyhow!("{}: missing column '{n}'", path.display()))?);
     }
     let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
-    let reader = builder.with_projection(mask).build().map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    reader.map(|b| b.map_err(|e| anyhow!("{}: cannot decode: {e}", path.display()))).collect()
+    let reader =
+        builder.with_projection(mask).build().map_err(|e| anyhow!("{}: {}", path.display(), one_line(e)))?;
+    reader
+        .map(|b| b.map_err(|e| anyhow!("{}: cannot decode (corrupt data?): {}", path.display(), one_line(e))))
+        .collect()
 }
 
 fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a ArrayRef> {
@@ -259,7 +266,12 @@ fn push_vectors(
         }
         dt => bail!("{}: column '{name}' has type {dt}, expected a list of float32", path.display()),
     };
-    ensure!(child.len() >= start + n * dim, "{}: column '{name}' has too few values", path.display());
+    let end = n.checked_mul(dim).and_then(|v| v.checked_add(start));
+    ensure!(
+        end.is_some_and(|end| child.len() >= end),
+        "{}: column '{name}' has too few values for {n} rows of {dim}",
+        path.display()
+    );
     let child = child.slice(start, n * dim);
     push_f32(&child, name, path, out)
 }
@@ -442,8 +454,10 @@ fn read_data(root: &Path, info: &Info, state_dim: usize, action_dim: usize) -> R
     let declared: Vec<&str> =
         info.features.iter().filter(|(_, f)| f.dtype != "video").map(|(k, _)| k).collect();
     let mut d = Data {
-        state: Vec::with_capacity(info.total_frames * state_dim),
-        action: Vec::with_capacity(info.total_frames * action_dim),
+        // No capacity from total_frames or shapes: they are checked against the rows later,
+        // and a corrupt count must give that error, not a huge allocation.
+        state: Vec::new(),
+        action: Vec::new(),
         timestamp: Vec::new(),
         frame_index: Vec::new(),
         episode_index: Vec::new(),
@@ -472,9 +486,14 @@ fn read_data(root: &Path, info: &Info, state_dim: usize, action_dim: usize) -> R
         let start = d.index.len();
         for b in read_columns(&path, builder, &wanted)? {
             let row0 = d.index.len() - start;
+            let (s0, a0, t0) = (d.state.len(), d.action.len(), d.timestamp.len());
             push_vectors(column(&b, STATE_KEY, &path)?, STATE_KEY, state_dim, &path, row0, &mut d.state)?;
             push_vectors(column(&b, ACTION_KEY, &path)?, ACTION_KEY, action_dim, &path, row0, &mut d.action)?;
             push_f32(column(&b, "timestamp", &path)?, "timestamp", &path, &mut d.timestamp)?;
+            // NaN/inf would poison the normalisation stats and every loss after them.
+            all_finite(&d.state[s0..], state_dim, STATE_KEY, &path, row0)?;
+            all_finite(&d.action[a0..], action_dim, ACTION_KEY, &path, row0)?;
+            all_finite(&d.timestamp[t0..], 1, "timestamp", &path, row0)?;
             push_i64(column(&b, "frame_index", &path)?, "frame_index", &path, &mut d.frame_index)?;
             push_i64(column(&b, "episode_index", &path)?, "episode_index", &path, &mut d.episode_index)?;
             push_i64(column(&b, "task_index", &path)?, "task_index", &path, &mut d.task_index)?;
@@ -484,6 +503,25 @@ fn read_data(root: &Path, info: &Info, state_dim: usize, action_dim: usize) -> R
         d.files.push(DataFile { rows: start..d.index.len(), coords, path });
     }
     Ok(d)
+}
+
+/// Fails on the first non-finite value of row-major `dim`-wide rows (first row `first_row`).
+fn all_finite(values: &[f32], dim: usize, name: &str, path: &Path, first_row: usize) -> Result<()> {
+    if let Some(k) = values.iter().position(|x| !x.is_finite()) {
+        bail!(
+            "{}: row {} of column '{name}' holds {} at position {}; values must be finite",
+            path.display(),
+            first_row + k / dim,
+            values[k],
+            k % dim
+        );
+    }
+    Ok(())
+}
+
+/// Third-party error text on one line (our messages are one line each).
+pub(crate) fn one_line(e: impl std::fmt::Display) -> String {
+    e.to_string().split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// Locates a global row: (file, row within the file).

@@ -21,17 +21,17 @@ use crate::dataset::stats::{self, DatasetStats, FeatureStats, QUANTILE_KEYS, STA
 use crate::dataset::write::write_dataset_with_hook;
 use crate::dataset::*;
 
-const REACH_TASK: &str = "Reach the box with the SO-101 gripper.";
-const PUSH_TASK: &str = "Push the box.";
+pub(super) const REACH_TASK: &str = "Reach the box with the SO-101 gripper.";
+pub(super) const PUSH_TASK: &str = "Push the box.";
 
 /// Fixtures live in `shared/` next to the crate in the project; the scratch crate falls
 /// back to the absolute location.
-fn fixtures_root() -> PathBuf {
+pub(super) fn fixtures_root() -> PathBuf {
     let local = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/lerobot_v3");
     if local.is_dir() { local } else { PathBuf::from("/work/shared/fixtures/lerobot_v3") }
 }
 
-fn so101_meta() -> DatasetMeta {
+pub(super) fn so101_meta() -> DatasetMeta {
     let joints = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"];
     let mut state: Vec<String> = joints.iter().map(|s| s.to_string()).collect();
     state.extend(["box_x", "box_y", "box_z"].map(String::from));
@@ -57,7 +57,12 @@ impl Rng {
 }
 
 /// Smooth-ish trajectories with per-component scales, like joint angles in radians.
-fn synth_episodes(meta: &DatasetMeta, lengths: &[usize], tasks: &[&str], seed: u64) -> Vec<Episode> {
+pub(super) fn synth_episodes(
+    meta: &DatasetMeta,
+    lengths: &[usize],
+    tasks: &[&str],
+    seed: u64,
+) -> Vec<Episode> {
     let mut rng = Rng(seed | 1);
     lengths
         .iter()
@@ -79,7 +84,7 @@ fn synth_episodes(meta: &DatasetMeta, lengths: &[usize], tasks: &[&str], seed: u
         .collect()
 }
 
-fn parquet_in(dir: &Path) -> Vec<PathBuf> {
+pub(super) fn parquet_in(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     if let Ok(rd) = fs::read_dir(dir) {
         for sub in rd.flatten() {
@@ -137,13 +142,13 @@ fn row_groups(path: &Path) -> Vec<i64> {
     (0..r.metadata().num_row_groups()).map(|i| r.metadata().row_group(i).num_rows()).collect()
 }
 
-fn read_all(path: &Path) -> Vec<RecordBatch> {
+pub(super) fn read_all(path: &Path) -> Vec<RecordBatch> {
     let b = ParquetRecordBatchReaderBuilder::try_new(File::open(path).unwrap()).unwrap();
     b.build().unwrap().map(|b| b.unwrap()).collect()
 }
 
 /// Rewrites a parquet file through `f` (for breaking one rule at a time).
-fn rewrite(path: &Path, f: impl Fn(RecordBatch) -> RecordBatch) {
+pub(super) fn rewrite(path: &Path, f: impl Fn(RecordBatch) -> RecordBatch) {
     let batches: Vec<RecordBatch> = read_all(path).into_iter().map(f).collect();
     let schema = batches[0].schema();
     let mut w = ArrowWriter::try_new(File::create(path).unwrap(), schema, None).unwrap();
@@ -153,7 +158,7 @@ fn rewrite(path: &Path, f: impl Fn(RecordBatch) -> RecordBatch) {
     w.close().unwrap();
 }
 
-fn replace_column(b: RecordBatch, name: &str, col: Option<(Field, ArrayRef)>) -> RecordBatch {
+pub(super) fn replace_column(b: RecordBatch, name: &str, col: Option<(Field, ArrayRef)>) -> RecordBatch {
     let mut fields = Vec::new();
     let mut cols = Vec::new();
     for (f, c) in b.schema().fields().iter().zip(b.columns()) {
@@ -170,11 +175,15 @@ fn replace_column(b: RecordBatch, name: &str, col: Option<(Field, ArrayRef)>) ->
     RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap()
 }
 
-fn err_of<T: std::fmt::Debug>(r: Result<T>) -> String {
+pub(super) fn err_of<T: std::fmt::Debug>(r: Result<T>) -> String {
     format!("{:#}", r.expect_err("expected an error"))
 }
 
-fn write_sample(dir: &Path, lengths: &[usize], tasks: &[&str]) -> (PathBuf, DatasetMeta, Vec<Episode>) {
+pub(super) fn write_sample(
+    dir: &Path,
+    lengths: &[usize],
+    tasks: &[&str],
+) -> (PathBuf, DatasetMeta, Vec<Episode>) {
     let meta = so101_meta();
     let eps = synth_episodes(&meta, lengths, tasks, 42);
     let root = dir.join("ds");
@@ -715,14 +724,14 @@ fn broken(f: impl Fn(&Path)) -> (String, PathBuf, tempfile::TempDir) {
     (err_of(read_dataset(&root)), root, tmp)
 }
 
-fn edit_info(root: &Path, f: impl Fn(&mut serde_json::Value)) {
+pub(super) fn edit_info(root: &Path, f: impl Fn(&mut serde_json::Value)) {
     let p = root.join("meta/info.json");
     let mut v: serde_json::Value = serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
     f(&mut v);
     fs::write(&p, serde_json::to_string_pretty(&v).unwrap()).unwrap();
 }
 
-const DATA0: &str = "data/chunk-000/file-000.parquet";
+pub(super) const DATA0: &str = "data/chunk-000/file-000.parquet";
 
 fn assert_names(err: &str, file: &str, what: &str) {
     assert!(err.contains(file), "error should name {file}: {err}");
@@ -866,6 +875,70 @@ fn error_episode_range_mismatch() {
         "meta/episodes/chunk-000/file-000.parquet",
         "episode 0 has dataset_from_index 0, dataset_to_index 9",
     );
+}
+
+#[test]
+fn error_truncated_parquet() {
+    for rel in [DATA0, "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet"] {
+        for keep in [0.5, 0.99] {
+            let (e, _, _t) = broken(|r| {
+                let p = r.join(rel);
+                let bytes = fs::read(&p).unwrap();
+                fs::write(&p, &bytes[..(bytes.len() as f64 * keep) as usize]).unwrap();
+            });
+            assert_names(&e, rel, "not a readable parquet file (truncated or corrupt?)");
+        }
+    }
+}
+
+#[test]
+fn error_missing_tasks_file() {
+    let (e, _, _t) = broken(|r| fs::remove_file(r.join("meta/tasks.parquet")).unwrap());
+    assert_names(&e, "meta/tasks.parquet", "missing");
+}
+
+/// `observation.state` with one value replaced, in the fixed_size_list<float>[9] lerobot writes.
+pub(super) fn with_state_value(b: RecordBatch, row: usize, j: usize, v: f32) -> RecordBatch {
+    let col = b.column_by_name(STATE_KEY).unwrap().as_fixed_size_list();
+    let mut vals: Vec<f32> = col.values().as_primitive::<arrow_array::types::Float32Type>().values().to_vec();
+    vals[row * 9 + j] = v;
+    let item = Arc::new(Field::new("item", DataType::Float32, true));
+    let arr = FixedSizeListArray::try_new(item, 9, Arc::new(Float32Array::from(vals)), None).unwrap();
+    let f = Field::new(STATE_KEY, arr.data_type().clone(), true);
+    replace_column(b, STATE_KEY, Some((f, Arc::new(arr))))
+}
+
+#[test]
+fn error_non_finite_state() {
+    for (v, shown) in [(f32::NAN, "NaN"), (f32::INFINITY, "inf")] {
+        let (e, _, _t) = broken(|r| rewrite(&r.join(DATA0), |b| with_state_value(b, 3, 2, v)));
+        assert_names(
+            &e,
+            DATA0,
+            &format!(
+                "row 3 of column 'observation.state' holds {shown} at position 2; values must be finite"
+            ),
+        );
+    }
+}
+
+#[test]
+fn corrupt_counts_are_errors_not_allocations() {
+    // A count or a shape near usize::MAX must not be trusted before the rows are read.
+    let (e, _, _t) = broken(|r| edit_info(r, |v| v["total_frames"] = (1u64 << 62).into()));
+    assert_names(&e, "meta/info.json", "total_frames is 4611686018427387904 but the data files hold 20 rows");
+    let (e, _, _t) =
+        broken(|r| edit_info(r, |v| v["features"][STATE_KEY]["shape"] = vec![1u64 << 62].into()));
+    assert_names(&e, DATA0, "vectors of length 9, meta/info.json declares shape [4611686018427387904]");
+}
+
+#[test]
+fn error_not_json_info() {
+    let (e, _, _t) =
+        broken(|r| fs::write(r.join("meta/info.json"), b"{\"codebase_version\": \"v3.0\",").unwrap());
+    assert_names(&e, "meta/info.json", "invalid info.json");
+    let (e, _, _t) = broken(|r| fs::write(r.join("meta/info.json"), [0xff, 0xfe, 0x00]).unwrap());
+    assert_names(&e, "meta/info.json", "cannot read");
 }
 
 // ------------------------------------------------------------------ write safety

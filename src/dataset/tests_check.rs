@@ -1,0 +1,333 @@
+//! `dataset check` and `fits_env`: clean datasets give no errors, each broken rule one finding.
+
+use std::fs;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow_array::builder::{Float64Builder, ListBuilder};
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float64Type, Int64Type};
+use arrow_array::{Array, Float32Array, Int64Array};
+use arrow_schema::{DataType, Field};
+
+use super::check::{Finding, Severity, check, has_errors};
+use super::tests::*;
+use super::*;
+
+const EPISODES0: &str = "meta/episodes/chunk-000/file-000.parquet";
+
+fn errors_and_warnings(f: &[Finding]) -> Vec<String> {
+    f.iter().filter(|f| f.severity != Severity::Note).map(|f| f.to_string()).collect()
+}
+
+/// The one finding of `rule`; fails listing everything if there is not exactly one.
+fn only<'a>(f: &'a [Finding], rule: &str) -> &'a Finding {
+    let of: Vec<&Finding> = f.iter().filter(|x| x.rule == rule).collect();
+    let all: Vec<String> = f.iter().map(|x| x.to_string()).collect();
+    assert_eq!(of.len(), 1, "one '{rule}' finding expected: {all:#?}");
+    for x in f {
+        assert!(!x.to_string().contains('\n'), "one line: {x}");
+    }
+    of[0]
+}
+
+#[test]
+fn lerobot_fixtures_check_clean() {
+    for name in ["so101_reach", "chunked_two_tasks"] {
+        let f = check(&fixtures_root().join(name));
+        assert_eq!(errors_and_warnings(&f), Vec::<String>::new(), "{name}");
+    }
+}
+
+#[test]
+fn our_writer_checks_clean_and_constant_columns_are_noted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let meta = so101_meta();
+    let mut eps = synth_episodes(&meta, &[30, 1, 12], &[REACH_TASK, PUSH_TASK], 3);
+    for ep in &mut eps {
+        for row in ep.state.chunks_mut(9) {
+            row[8] = 0.03; // box_z: the box rests on the table
+        }
+    }
+    let root = tmp.path().join("ds");
+    write_dataset(&root, &meta, &eps).unwrap();
+    let f = check(&root);
+    assert_eq!(errors_and_warnings(&f), Vec::<String>::new());
+    assert!(!has_errors(&f));
+    let c = only(&f, "constant");
+    assert_eq!(c.severity, Severity::Note);
+    assert_eq!(
+        c.to_string(),
+        "note: meta/stats.json: [constant] observation.state[8] 'box_z' is constant (0.03) over all 43 frames: zero variance, nothing to learn or normalise there"
+    );
+}
+
+/// A fresh two-episode sample broken by `f`, checked.
+fn checked(f: impl Fn(&Path)) -> Vec<Finding> {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _, _) = write_sample(tmp.path(), &[10, 10], &[REACH_TASK]);
+    assert_eq!(errors_and_warnings(&check(&root)), Vec::<String>::new(), "clean before breaking");
+    f(&root);
+    check(&root)
+}
+
+fn assert_finding(f: &Finding, severity: Severity, file: &str, what: &str) {
+    assert_eq!((f.severity, f.file.as_str()), (severity, file), "{f}");
+    assert!(f.message.contains(what), "{f} should say {what:?}");
+}
+
+fn edit_stats(root: &Path, f: impl Fn(&mut serde_json::Value)) {
+    let p = root.join("meta/stats.json");
+    let mut v: serde_json::Value = serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut v);
+    fs::write(&p, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn missing_meta_files_are_errors() {
+    let f = checked(|r| fs::remove_file(r.join("meta/stats.json")).unwrap());
+    assert_finding(only(&f, "meta-files"), Severity::Error, "meta/stats.json", "missing");
+    assert!(has_errors(&f));
+
+    let f = checked(|r| fs::remove_file(r.join("meta/tasks.parquet")).unwrap());
+    assert_finding(only(&f, "meta-files"), Severity::Error, "meta/tasks.parquet", "missing");
+    assert!(f.iter().all(|x| x.rule != "read"), "reported once: {f:?}");
+
+    let f = checked(|r| fs::remove_file(r.join("meta/info.json")).unwrap());
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_finding(&f[0], Severity::Error, "meta/info.json", "missing");
+
+    let f = check(Path::new("/nonexistent/dataset"));
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_finding(&f[0], Severity::Error, ".", "/nonexistent/dataset: not a directory");
+}
+
+#[test]
+fn global_stats_are_recomputed() {
+    let f = checked(|r| {
+        edit_stats(r, |v| {
+            let m = v[STATE_KEY]["mean"][4].as_f64().unwrap();
+            v[STATE_KEY]["mean"][4] = (m + 0.01).into();
+        })
+    });
+    let x = only(&f, "stats-global");
+    assert_finding(
+        x,
+        Severity::Error,
+        "meta/stats.json",
+        "observation.state: mean differ (first: mean[4] is ",
+    );
+    assert!(x.message.contains(", the episodes aggregate to"), "{x}");
+
+    // Bookkeeping stats (never normalised) are a warning.
+    let f = checked(|r| edit_stats(r, |v| v["index"]["max"][0] = 99.into()));
+    let x = only(&f, "stats-global");
+    assert_finding(
+        x,
+        Severity::Warning,
+        "meta/stats.json",
+        "index: max differ (bookkeeping stats, never normalised;",
+    );
+    assert!(x.message.ends_with("(first: max[0] is 99.0, the episodes aggregate to 19.0)"), "{x}");
+    assert!(!has_errors(&f));
+
+    let f =
+        checked(|r| edit_stats(r, |v| v.as_object_mut().unwrap().remove(ACTION_KEY).map(|_| ()).unwrap()));
+    assert_finding(
+        only(&f, "stats-global"),
+        Severity::Error,
+        "meta/stats.json",
+        "no stats for feature 'action'",
+    );
+}
+
+/// Rewrites one `stats/...` list<double> column of the episodes file, changing episode `e`.
+fn edit_episode_stat(root: &Path, col: &str, e: usize, j: usize, delta: f64) {
+    rewrite(&root.join(EPISODES0), |b| {
+        let old = b.column_by_name(col).unwrap().as_list::<i32>().clone();
+        let mut lb = ListBuilder::new(Float64Builder::new());
+        for (row, v) in old.iter().enumerate() {
+            let mut vals = v.unwrap().as_primitive::<Float64Type>().values().to_vec();
+            if row == e {
+                vals[j] += delta;
+            }
+            lb.values().append_slice(&vals);
+            lb.append(true);
+        }
+        let arr = lb.finish();
+        let f = Field::new(col, arr.data_type().clone(), true);
+        replace_column(b, col, Some((f, Arc::new(arr))))
+    });
+}
+
+#[test]
+fn episode_stats_are_recomputed() {
+    let f = checked(|r| edit_episode_stat(r, "stats/action/std", 1, 3, 0.5));
+    assert_finding(
+        only(&f, "stats-episode"),
+        Severity::Error,
+        EPISODES0,
+        "episode 1 stats/action: std differ (first: std[3] is ",
+    );
+
+    let f = checked(|r| edit_episode_stat(r, "stats/timestamp/mean", 0, 0, 1.0));
+    let x = only(&f, "stats-episode");
+    assert_finding(x, Severity::Warning, EPISODES0, "episode 0 stats/timestamp: mean differ");
+    assert!(x.message.contains("lerobot-edit-dataset leaves them stale"), "{x}");
+
+    let f =
+        checked(|r| rewrite(&r.join(EPISODES0), |b| replace_column(b, "stats/observation.state/q50", None)));
+    assert_finding(
+        only(&f, "stats-episode"),
+        Severity::Warning,
+        EPISODES0,
+        "no column 'stats/observation.state/q50'",
+    );
+    let f =
+        checked(|r| rewrite(&r.join(EPISODES0), |b| replace_column(b, "stats/observation.state/mean", None)));
+    assert_finding(only(&f, "stats-episode"), Severity::Error, EPISODES0, "stats/observation.state/mean");
+}
+
+#[test]
+fn frame_index_and_timestamps_follow_the_episode() {
+    let f = checked(|r| {
+        rewrite(&r.join(DATA0), |b| {
+            let n = b.num_rows();
+            let fi = Field::new("frame_index", DataType::Int64, true);
+            replace_column(b, "frame_index", Some((fi, Arc::new(Int64Array::from(vec![0; n])))))
+        })
+    });
+    assert_finding(
+        only(&f, "frame-index"),
+        Severity::Error,
+        DATA0,
+        "global row 1 (frame 1 of episode 0) has frame_index 0",
+    );
+
+    let f = checked(|r| {
+        rewrite(&r.join(DATA0), |b| {
+            let ts = b.column_by_name("timestamp").unwrap().as_primitive::<arrow_array::types::Float32Type>();
+            let shifted: Float32Array =
+                ts.values().iter().enumerate().map(|(i, t)| t + (i == 13) as u8 as f32 * 0.05).collect();
+            let fi = Field::new("timestamp", DataType::Float32, true);
+            replace_column(b, "timestamp", Some((fi, Arc::new(shifted))))
+        })
+    });
+    let x = only(&f, "timestamp");
+    assert_finding(x, Severity::Warning, DATA0, "global row 13 (frame 3) has timestamp 0.35");
+    assert!(!has_errors(&f), "{f:?}");
+}
+
+#[test]
+fn features_are_checked() {
+    let f = checked(|r| {
+        edit_info(r, |v| {
+            v["features"][STATE_KEY]["names"].as_array_mut().unwrap().pop();
+        })
+    });
+    assert_finding(
+        only(&f, "features"),
+        Severity::Error,
+        "meta/info.json",
+        "'observation.state' has shape [9] but 8 names",
+    );
+
+    let f = checked(|r| edit_info(r, |v| v["features"]["index"]["dtype"] = "float32".into()));
+    assert!(has_errors(&f));
+    assert!(
+        f.iter().any(|x| x.rule == "features"
+            && x.message.contains("'index' has dtype \"float32\", lerobot writes \"int64\"")),
+        "{f:?}"
+    );
+
+    let f = checked(|r| edit_info(r, |v| v["splits"]["train"] = "0:5".into()));
+    assert_finding(
+        only(&f, "info"),
+        Severity::Warning,
+        "meta/info.json",
+        "splits.train is \"0:5\" but the dataset has 2 episodes",
+    );
+}
+
+#[test]
+fn reader_errors_become_one_finding_naming_the_file() {
+    let f = checked(|r| {
+        rewrite(&r.join(DATA0), |b| {
+            let idx = b.column_by_name("index").unwrap().as_primitive::<Int64Type>();
+            let shifted: Int64Array = idx.values().iter().map(|x| x + 1).collect::<Vec<_>>().into();
+            replace_column(b, "index", Some((Field::new("index", DataType::Int64, true), Arc::new(shifted))))
+        })
+    });
+    let x = only(&f, "read");
+    assert_finding(x, Severity::Error, DATA0, "row 0 has index 1 but is global row 0");
+    assert!(
+        x.to_string().starts_with("error: data/chunk-000/file-000.parquet: [read] data/chunk-000"),
+        "{x}"
+    );
+
+    let f = checked(|r| rewrite(&r.join(DATA0), |b| with_state_value(b, 2, 0, f32::NAN)));
+    assert_finding(only(&f, "read"), Severity::Error, DATA0, "holds NaN at position 0");
+}
+
+// ------------------------------------------------------------------ fits_env
+
+fn loaded_with(state: Vec<&str>, action: Vec<&str>) -> (LoadedDataset, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut meta = so101_meta();
+    meta.state_names = state.iter().map(|s| s.to_string()).collect();
+    meta.action_names = action.iter().map(|s| s.to_string()).collect();
+    let eps = synth_episodes(&meta, &[5], &[REACH_TASK], 1);
+    let root = tmp.path().join("ds");
+    write_dataset(&root, &meta, &eps).unwrap();
+    (read_dataset(&root).unwrap(), tmp)
+}
+
+#[test]
+fn env_datasets_fit() {
+    let (ds, _t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), crate::sim::JOINTS.to_vec());
+    fits_env(&ds).unwrap();
+    fits_env(&read_dataset(&fixtures_root().join("so101_reach")).unwrap()).unwrap();
+    // lerobot-record's names for motor readings.
+    let pos: Vec<String> = crate::sim::JOINTS.iter().map(|j| format!("{j}.pos")).collect();
+    let action: Vec<&str> = pos.iter().map(String::as_str).collect();
+    let (ds, _t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), action);
+    fits_env(&ds).unwrap();
+}
+
+#[test]
+fn mismatched_datasets_do_not_fit() {
+    let mut swapped = crate::sim::OBS_NAMES.to_vec();
+    swapped.swap(6, 7);
+    let (ds, t) = loaded_with(swapped, crate::sim::JOINTS.to_vec());
+    let e = err_of(fits_env(&ds));
+    let info = t.path().join("ds/meta/info.json");
+    assert_eq!(
+        e,
+        format!(
+            "{}: observation.state names [shoulder_pan, shoulder_lift, elbow_flex, wrist_flex, wrist_roll, gripper, box_y, box_x, box_z] differ from the environment's [shoulder_pan, shoulder_lift, elbow_flex, wrist_flex, wrist_roll, gripper, box_x, box_y, box_z] at position 6: 'box_y' vs 'box_x'",
+            info.display()
+        )
+    );
+
+    // A real arm's state: the six joints, no box.
+    let (ds, _t) = loaded_with(crate::sim::JOINTS.to_vec(), crate::sim::JOINTS.to_vec());
+    let e = err_of(fits_env(&ds));
+    assert!(e.contains("observation.state is 6 wide but the environment's is 9 wide (shoulder_pan,"), "{e}");
+    assert!(!e.contains('\n'));
+
+    let mut action = crate::sim::JOINTS.to_vec();
+    action[5] = "jaw";
+    let (ds, _t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), action);
+    let e = err_of(fits_env(&ds));
+    assert!(e.contains("action names [") && e.contains("at position 5: 'jaw' vs 'gripper'"), "{e}");
+
+    // No names at all: nothing says what the columns are.
+    let (mut ds, _t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), crate::sim::JOINTS.to_vec());
+    for (k, f) in ds.info.features.0.iter_mut() {
+        if k == STATE_KEY {
+            f.names = None;
+        }
+    }
+    let e = err_of(fits_env(&ds));
+    assert!(e.contains("observation.state declares no component names"), "{e}");
+}
