@@ -1,0 +1,69 @@
+//! `course-check dataset check DIR`: one line per finding, a summary, exit 0 / 1 / 2.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/lerobot_v3").join(name)
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(common::bin()).args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
+}
+
+#[test]
+fn clean_fixture_exits_0() {
+    let dir = fixture("so101_reach");
+    let (code, out, err) = run(&["dataset", "check", dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert_eq!(out, format!("{}: 0 errors, 0 warnings, 0 notes\n", dir.display()));
+}
+
+#[test]
+fn broken_dataset_exits_1_with_one_line_per_finding() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    copy_dir(&fixture("chunked_two_tasks"), &root);
+    std::fs::remove_file(root.join("meta/stats.json")).unwrap();
+    let info = root.join("meta/info.json");
+    let text = std::fs::read_to_string(&info).unwrap().replace("\"0:5\"", "\"0:4\"");
+    std::fs::write(&info, text).unwrap();
+    let (code, out, err) = run(&["dataset", "check", root.to_str().unwrap()]);
+    assert_eq!(code, 1, "{out}{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(
+        lines,
+        [
+            "error: meta/stats.json: [meta-files] missing (the normalisation stats training uses)",
+            "warning: meta/info.json: [info] splits.train is \"0:4\" but the dataset has 5 episodes (\"0:5\")",
+            &format!("{}: 1 errors, 1 warnings, 0 notes", root.display()),
+        ]
+    );
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let (code, _, err) = run(&["dataset", "check"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("<DIR>"), "{err}");
+}
