@@ -125,6 +125,27 @@ fn lerobot_tools_accept_our_recording() {
     let src = pipeline::record_dataset(&model, &cfg, &root, &mut |x, y| Ok(expert::target(x, y))).unwrap();
     assert_eq!((src.len(), src.episodes.len()), (6 * 30, 6));
     checks_clean(&root);
+    // The expert holds a fixed reach pose and only pans: check notes exactly the components
+    // that never change in the rows (here the five non-pan joint targets).
+    let noted: Vec<String> = dataset::check::check(&root)
+        .iter()
+        .filter(|f| f.rule == "constant")
+        .map(|f| f.message.split(" is constant").next().unwrap().to_string())
+        .collect();
+    let mut constant = Vec::new();
+    for (key, values, dim, names) in [
+        ("observation.state", &src.state, src.state_dim, &course_check::sim::OBS_NAMES[..]),
+        ("action", &src.action, src.action_dim, &course_check::sim::JOINTS[..]),
+    ] {
+        for j in 0..dim {
+            if values.iter().skip(j).step_by(dim).all(|&x| x == values[j]) {
+                constant.push(format!("{key}[{j}] '{}'", names[j]));
+            }
+        }
+    }
+    assert!(constant.contains(&"action[1] 'shoulder_lift'".to_string()), "{constant:?}");
+    assert!(!constant.contains(&"action[0] 'shoulder_pan'".to_string()), "{constant:?}");
+    assert_eq!(noted, constant);
     let home = dir.path().join("home");
     let r = root.to_str().unwrap();
 
