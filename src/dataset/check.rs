@@ -343,10 +343,14 @@ fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= REL_TOL * a.abs().max(b.abs()) + ABS_TOL
 }
 
-/// First mismatch between ours and theirs, as (component, ours, theirs).
+/// Component index [`Diff`] uses for "the lengths differ".
+const LENGTH: usize = usize::MAX;
+
+/// First mismatch between ours and theirs, as (component, ours, theirs); different lengths
+/// come back as ([`LENGTH`], our length, their length).
 fn first_mismatch(ours: &[f64], theirs: &[f64]) -> Option<(usize, f64, f64)> {
     if ours.len() != theirs.len() {
-        return Some((ours.len().min(theirs.len()), f64::NAN, f64::NAN));
+        return Some((LENGTH, ours.len() as f64, theirs.len() as f64));
     }
     ours.iter().zip(theirs).enumerate().find(|(_, (a, b))| !close(**a, **b)).map(|(j, (a, b))| (j, *a, *b))
 }
@@ -377,6 +381,10 @@ fn check_stats(root: &Path, ds: &LoadedDataset, out: &mut Out) {
             return;
         }
     };
+    if recomputed.is_empty() {
+        out.push(Severity::Error, "meta/episodes", "stats", "no episodes: nothing to train on");
+        return;
+    }
     check_episode_stats(root, ds, &recomputed, out);
     let Some(json) = &ds.stats else { return };
     let Ok(agg) = stats::aggregate_dataset(&recomputed) else { return };
@@ -425,11 +433,12 @@ impl Diff {
     /// `{label}: min, max, mean differ (first: min[0] is 60, {source} 0)`; None when all agree.
     fn describe(&self, label: &str, feat: &str, source: &str) -> Option<String> {
         let (key, j, a, b) = self.first?;
-        Some(format!(
-            "{label}: {} differ{} (first: {key}[{j}] is {b:?}, {source} {a:?})",
-            self.keys.join(", "),
-            stale_hint(feat)
-        ))
+        let first = if j == LENGTH {
+            format!("{key} has {b} values, {source} {a}")
+        } else {
+            format!("{key}[{j}] is {b:?}, {source} {a:?}")
+        };
+        Some(format!("{label}: {} differ{} (first: {first})", self.keys.join(", "), stale_hint(feat)))
     }
 }
 

@@ -131,6 +131,14 @@ fn global_stats_are_recomputed() {
     assert!(x.message.ends_with("(first: max[0] is 99.0, the episodes aggregate to 19.0)"), "{x}");
     assert!(!has_errors(&f));
 
+    let f = checked(|r| edit_stats(r, |v| v[ACTION_KEY]["min"].as_array_mut().unwrap().truncate(5)));
+    assert_finding(
+        only(&f, "stats-global"),
+        Severity::Error,
+        "meta/stats.json",
+        "action: min differ (first: min has 5 values, the episodes aggregate to 6)",
+    );
+
     let f =
         checked(|r| edit_stats(r, |v| v.as_object_mut().unwrap().remove(ACTION_KEY).map(|_| ()).unwrap()));
     assert_finding(
