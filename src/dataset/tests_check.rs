@@ -339,3 +339,48 @@ fn mismatched_datasets_do_not_fit() {
     let e = err_of(fits_env(&ds));
     assert!(e.contains("observation.state declares no component names"), "{e}");
 }
+
+/// A deterministic sweep of the fuzz target's corruptions (tests/fuzz/ explores further):
+/// every file truncated at many lengths and patched at many offsets. Reading and checking
+/// must give errors, never a panic; read errors are one line naming a file of the dataset.
+#[test]
+fn corrupt_bytes_never_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _, _) = write_sample(tmp.path(), &[6, 3], &[REACH_TASK, PUSH_TASK]);
+    let files = [
+        "data/chunk-000/file-000.parquet",
+        "meta/info.json",
+        "meta/tasks.parquet",
+        EPISODES0,
+        "meta/stats.json",
+    ];
+    let pristine: Vec<Vec<u8>> = files.iter().map(|f| fs::read(root.join(f)).unwrap()).collect();
+    let mut tried = 0;
+    for (which, file) in files.iter().enumerate() {
+        let orig = &pristine[which];
+        let mut variants: Vec<Vec<u8>> = Vec::new();
+        for k in 0..40 {
+            variants.push(orig[..orig.len() * k / 40].to_vec());
+            let mut patched = orig.clone();
+            let at = (k * 7919 + 13) % orig.len();
+            patched[at] ^= 0x5a;
+            let at2 = orig.len() - 1 - (k * 31) % orig.len();
+            patched[at2] = 0xff;
+            variants.push(patched);
+        }
+        for bytes in variants {
+            fs::write(root.join(file), &bytes).unwrap();
+            if let Err(e) = read_dataset(&root) {
+                let msg = format!("{e:#}");
+                assert!(!msg.contains('\n') && msg.contains(root.to_str().unwrap()), "{file}: {msg}");
+            }
+            for f in check(&root) {
+                assert!(!f.to_string().contains('\n'), "{f}");
+            }
+            tried += 1;
+        }
+        fs::write(root.join(file), orig).unwrap();
+    }
+    assert_eq!(tried, 5 * 80);
+    assert_eq!(errors_and_warnings(&check(&root)), Vec::<String>::new(), "restored");
+}
