@@ -69,7 +69,8 @@ fi
 before=$(find "$here/artifacts/$target" -type f | wc -l)
 log="$here/logs/$target.log"
 set +e
-"$bin" "$corpus" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 -timeout=20 \
+# -len_control=0: long inputs from the start (several patches per dataset input, whole files).
+"$bin" "$corpus" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 -timeout=20 -len_control=0 \
   -artifact_prefix="$here/artifacts/$target/" >"$log" 2>&1
 rc=$?
 set -e
