@@ -66,6 +66,8 @@ enum Command {
         out: Option<PathBuf>,
         #[command(flatten)]
         output: OutputArgs,
+        #[command(flatten)]
+        sources: SourceArgs,
     },
     /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
     #[command(name = "ch5.8")]
@@ -192,6 +194,21 @@ struct Ch58Args {
     /// Another claims registry (for testing the checker itself).
     #[arg(long, hide = true)]
     registry: Option<PathBuf>,
+}
+
+#[derive(Args, Clone, Default)]
+struct SourceArgs {
+    /// Train on this LeRobotDataset v3.0 instead of recording one (e.g. a real SO-101 recorded
+    /// with lerobot-record, state only); its state and action must fit the environment.
+    #[arg(long, value_name = "DIR", conflicts_with = "policy")]
+    dataset: Option<PathBuf>,
+    /// Skip recording and training: deploy this exported policy (bc_policy.onnx) through tract.
+    #[arg(long, value_name = "FILE.onnx")]
+    policy: Option<PathBuf>,
+    /// Also write a Rerun recording: the training loss per step (policy/loss/train) and every
+    /// evaluated rollout of the clone and the obs_swap clone.
+    #[arg(long, value_name = "FILE.rrd", conflicts_with = "policy")]
+    rerun: Option<PathBuf>,
 }
 
 #[derive(Args, Clone, Copy)]
@@ -378,7 +395,9 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| root.join("site"));
             page(root, &chapter, &out, &course.out(&report, "ch5.8")?)
         }
-        Command::Run { model, config, out, output } => run(course, &model, &config, &out, output),
+        Command::Run { model, config, out, output, sources } => {
+            run(course, &model, &config, &out, output, &sources)
+        }
         Command::Ex1(args) => predict_exercise(course, args, exercises::predict::ex1),
         Command::Ex2(args) => predict_exercise(course, args, exercises::predict::ex2),
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
@@ -410,6 +429,7 @@ fn run(
     config: &ConfigArgs,
     out: &Option<PathBuf>,
     output: OutputArgs,
+    sources: &SourceArgs,
 ) -> Result<ExitCode> {
     let cfg = config.to_config();
     cfg.validate()?;
@@ -419,9 +439,22 @@ fn run(
     let t = std::time::Instant::now();
     let (scene, _) = model.load(course)?;
     let fetch_s = t.elapsed().as_secs_f64();
-    let run = pipeline::run(&cfg, &scene, &model.menagerie_ref, &out, &mut |e| shown.event(e));
+    let on_event = &mut |e| shown.event(e);
+    let (r, menagerie) = (&model.menagerie_ref, &scene);
+    let metrics = match (&sources.policy, &sources.dataset) {
+        (Some(file), _) => pipeline::run_policy_file(&cfg, menagerie, r, &out, file, on_event),
+        (None, data) => {
+            let mut expert = |x: f64, y: f64| Ok(course_check::expert::target(x, y));
+            let data = match data {
+                Some(dir) => pipeline::Data::Dataset(dir),
+                None => pipeline::Data::Record(&mut expert),
+            };
+            let extras = pipeline::Extras { rerun: sources.rerun.as_deref() };
+            pipeline::run_from(&cfg, menagerie, r, &out, data, extras, on_event).map(|o| o.metrics)
+        }
+    };
     shown.finish();
-    let m = &run?.metrics;
+    let m = &metrics?;
     if output.json {
         println!("{}", serde_json::to_string_pretty(m)?);
         return Ok(ExitCode::SUCCESS);
@@ -438,20 +471,28 @@ fn run(
         ci(m.ci95.random_success_ci95),
         m.eval_episodes
     );
-    println!(
-        "  obs_swap clone {:.3}, expert {:.3}; final training loss {:.3e} (bits {})",
-        m.rates.obs_swap_clone, m.rates.expert, m.final_loss, m.final_loss_bits
-    );
-    let s = &m.seconds;
+    let loss = if m.final_loss.is_nan() {
+        "no training".to_string()
+    } else {
+        format!("final training loss {:.3e} (bits {})", m.final_loss, m.final_loss_bits)
+    };
+    println!("  obs_swap clone {:.3}, expert {:.3}; {loss}", m.rates.obs_swap_clone, m.rates.expert);
+    let s = |k: &str| m.seconds.get(k).copied().unwrap_or(0.0);
     println!(
         "seconds: fetch {fetch_s:.2}  record {:.2}  train {:.2}  eval {:.2}  total {:.2}; wrote {}",
-        s["record"],
-        s["train"],
-        s["eval"],
-        s["total"],
+        s("record"),
+        s("train"),
+        s("eval"),
+        s("total"),
         out.join("metrics.json").display()
     );
-    if cfg.break_.is_some() {
+    if let Some(file) = &m.policy_file {
+        println!("deployed {file} as it is: nothing was recorded or trained");
+    }
+    if let Some(rrd) = &sources.rerun {
+        println!("wrote {} (open it with: rerun {})", rrd.display(), rrd.display());
+    }
+    if cfg.break_.is_some() && m.policy_file.is_none() && m.trained_on.is_none() {
         compare_with_clean(course, model, &cfg, m, output)?;
     }
     Ok(ExitCode::SUCCESS)

@@ -10,7 +10,7 @@ use mujoco_rs::prelude::MjModel;
 
 use crate::config::{Break, FPS, REPO_ID, ROBOT_TYPE, RunConfig};
 use crate::dataset::{self, DatasetMeta, LoadedDataset};
-use crate::eval::{Controller, Evaluation, evaluate};
+use crate::eval::{BatchPolicy, Controller, Evaluation, Evaluations, evaluate};
 use crate::expert;
 use crate::files::StagedDir;
 use crate::policy::Policy;
@@ -26,6 +26,7 @@ pub struct RunPaths {
     pub policy: PathBuf,
     pub metrics: PathBuf,
     pub rollouts: PathBuf,
+    pub onnx: PathBuf,
 }
 
 impl RunPaths {
@@ -36,6 +37,7 @@ impl RunPaths {
             policy: out.join("bc_policy.safetensors"),
             metrics: out.join("metrics.json"),
             rollouts: out.join("rollouts.json"),
+            onnx: out.join(crate::onnx::FILE_NAME),
         }
     }
 }
@@ -153,15 +155,44 @@ pub fn is_run_dir(dir: &Path) -> bool {
     dir.join("metrics.json").is_file()
 }
 
-/// The loop with any expert (ex3 passes the learner's). Everything is written into a hidden
-/// sibling of `out` and moved into place at the end, so `out` holds the previous complete run
-/// or this one, whenever the process is killed.
+/// Where a run's training data comes from.
+pub enum Data<'a> {
+    /// Record demonstrations with this expert into the run's `dataset/` (the chapter's loop).
+    Record(&'a mut Expert<'a>),
+    /// Train on a LeRobotDataset v3.0 someone else recorded (`--dataset DIR`), after checking
+    /// that its state and action fit the environment.
+    Dataset(&'a Path),
+}
+
+/// Optional outputs a run writes besides its folder.
+#[derive(Default, Clone, Copy)]
+pub struct Extras<'a> {
+    /// A Rerun recording of the training loss per step and the clone's rollouts.
+    pub rerun: Option<&'a Path>,
+}
+
+/// The loop with any expert (ex3 passes the learner's).
 pub fn run_with_expert(
     cfg: &RunConfig,
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &Path,
     expert: &mut Expert,
+    progress: &mut dyn FnMut(Event),
+) -> Result<RunOutput> {
+    run_from(cfg, model, menagerie_ref, out, Data::Record(expert), Extras::default(), progress)
+}
+
+/// The loop from `data`. Everything is written into a hidden sibling of `out` and moved into
+/// place at the end, so `out` holds the previous complete run or this one, whenever the
+/// process is killed.
+pub fn run_from(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &Path,
+    data: Data,
+    extras: Extras,
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     cfg.validate()?;
@@ -173,19 +204,111 @@ pub fn run_with_expert(
 
     progress(Event::Stage(Stage::Record));
     let t = Instant::now();
-    let ds = record_dataset(model, cfg, &paths.dataset, expert)?;
+    let (ds, trained_on) = match data {
+        Data::Record(expert) => (record_dataset(model, cfg, &paths.dataset, expert)?, None),
+        Data::Dataset(dir) => {
+            let ds = dataset::read_dataset(dir)?;
+            dataset::fits_env(&ds)?;
+            (ds, Some(dir.display().to_string()))
+        }
+    };
     seconds.insert("record".to_string(), t.elapsed().as_secs_f64());
 
     progress(Event::Stage(Stage::Train));
     let t = Instant::now();
     let epochs = cfg.epochs;
-    let Trained { policy, final_loss, frames, epoch_loss, .. } =
+    let Trained { policy, final_loss, frames, epoch_loss, step_loss } =
         train_watched(&ds, &train_config(cfg), &mut |epoch, loss| {
             progress(Event::Epoch { epoch, epochs, loss })
         })?;
     policy.save(&paths.policy)?;
+    crate::onnx::export(&policy, &paths.onnx)?;
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
+    let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
+    let (metrics, ev) = deploy_and_report(
+        cfg,
+        model,
+        menagerie_ref,
+        &policy,
+        &paths,
+        trained,
+        extras,
+        seconds,
+        total,
+        progress,
+    )?;
+    staged.commit()?;
+    progress(Event::Stage(Stage::Done));
+    let Evaluations { clone, noop, random, expert, obs_swap, .. } = ev;
+    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap })
+}
+
+/// What training left for the report (nothing much when a policy file was deployed).
+struct Training {
+    final_loss: f64,
+    frames: usize,
+    epoch_loss: Vec<f64>,
+    step_loss: Vec<f64>,
+    trained_on: Option<String>,
+    policy_file: Option<String>,
+}
+
+/// `course-check run --policy FILE.onnx`: no recording, no training; the file deployed through
+/// tract on the same held-out placements, next to the same baselines, reported the same way
+/// (with no training loss).
+pub fn run_policy_file(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &Path,
+    policy_file: &Path,
+    progress: &mut dyn FnMut(Event),
+) -> Result<Metrics> {
+    cfg.validate()?;
+    let started = Instant::now();
+    let policy = crate::onnx::load(policy_file)?;
+    let staged = StagedDir::new(out, "run folder", is_run_dir)?;
+    let paths = RunPaths::new(staged.path());
+    let none = Training {
+        final_loss: f64::NAN,
+        frames: 0,
+        epoch_loss: Vec::new(),
+        step_loss: Vec::new(),
+        trained_on: None,
+        policy_file: Some(policy_file.display().to_string()),
+    };
+    let (metrics, _) = deploy_and_report(
+        cfg,
+        model,
+        menagerie_ref,
+        &policy,
+        &paths,
+        none,
+        Extras::default(),
+        BTreeMap::new(),
+        started,
+        progress,
+    )?;
+    staged.commit()?;
+    progress(Event::Stage(Stage::Done));
+    Ok(metrics)
+}
+
+/// Deploy and eval, then metrics.json, rollouts.json and any extras: the end of every run.
+#[allow(clippy::too_many_arguments)]
+fn deploy_and_report(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    policy: &dyn BatchPolicy,
+    paths: &RunPaths,
+    training: Training,
+    extras: Extras,
+    mut seconds: BTreeMap<String, f64>,
+    started: Instant,
+    progress: &mut dyn FnMut(Event),
+) -> Result<(Metrics, Evaluations)> {
     progress(Event::Stage(Stage::Eval));
     let t = Instant::now();
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
@@ -199,8 +322,8 @@ pub fn run_with_expert(
         Ok(e)
     };
     // The clone as this run deploys it, and the other way round: same weights, same boxes.
-    let clone = eval(&Controller::Clone { policy: &policy, obs_swap: deployed_swapped })?;
-    let other = eval(&Controller::Clone { policy: &policy, obs_swap: !deployed_swapped })?;
+    let clone = eval(&Controller::Clone { policy, obs_swap: deployed_swapped })?;
+    let other = eval(&Controller::Clone { policy, obs_swap: !deployed_swapped })?;
     let (clean, obs_swap) = if deployed_swapped { (other, clone.clone()) } else { (clone.clone(), other) };
     let noop = eval(&Controller::NoOp)?;
     let random = eval(&Controller::Random { seed: cfg.seed })?;
@@ -217,8 +340,11 @@ pub fn run_with_expert(
     final_distances.insert("expert".to_string(), finals(&expert_eval));
     final_distances.insert("obs_swap_clone".to_string(), finals(&obs_swap));
     write_rollouts(&paths.rollouts, tol, &clean, &obs_swap)?;
+    if let Some(rrd) = extras.rerun {
+        crate::rerun_log::write_run(rrd, &training.step_loss, &clean, &obs_swap, tol)?;
+    }
     seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
-    seconds.insert("total".to_string(), total.elapsed().as_secs_f64());
+    seconds.insert("total".to_string(), started.elapsed().as_secs_f64());
     let rates = Rates {
         clone: clone.rate,
         noop: noop.rate,
@@ -229,21 +355,25 @@ pub fn run_with_expert(
     let metrics = Metrics {
         ci95: Intervals::of(&rates, n),
         rates,
-        final_loss,
-        final_loss_bits: loss_bits(final_loss),
+        final_loss: training.final_loss,
+        final_loss_bits: if training.final_loss.is_nan() {
+            "none".to_string()
+        } else {
+            loss_bits(training.final_loss)
+        },
         break_: cfg.break_,
         seed: cfg.seed,
         eval_episodes: n,
         success_tol: tol,
-        frames,
+        frames: training.frames,
         config: cfg.clone(),
         final_distances,
-        epoch_loss,
+        epoch_loss: training.epoch_loss,
+        trained_on: training.trained_on,
+        policy_file: training.policy_file,
         seconds,
         versions: versions(menagerie_ref),
     };
     write_json(&paths.metrics, &metrics)?;
-    staged.commit()?;
-    progress(Event::Stage(Stage::Done));
-    Ok(RunOutput { metrics, policy, clone, noop, random, expert: expert_eval, obs_swap })
+    Ok((metrics, Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval }))
 }

@@ -67,7 +67,8 @@ pub struct Versions {
 pub struct Metrics {
     #[serde(flatten)]
     pub rates: Rates,
-    #[serde(rename = "final_train_loss")]
+    /// NaN (`null` in the file) for a run that deployed a policy file and trained nothing.
+    #[serde(rename = "final_train_loss", deserialize_with = "null_as_nan")]
     pub final_loss: f64,
     /// The loss's exact bits, so "identical to the bit" can be checked from the file.
     #[serde(rename = "final_train_loss_bits")]
@@ -84,6 +85,12 @@ pub struct Metrics {
     pub final_distances: BTreeMap<String, Vec<f64>>,
     /// Mean minibatch loss of every epoch, in the loss's own space (the page's loss curves).
     pub epoch_loss: Vec<f64>,
+    /// The dataset trained on, when it was not recorded by this run (`--dataset DIR`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_on: Option<String>,
+    /// The policy file deployed, when this run trained nothing (`--policy FILE.onnx`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_file: Option<String>,
     pub seconds: BTreeMap<String, f64>,
     pub versions: Versions,
 }
@@ -127,6 +134,10 @@ pub fn break_comparison(clean: &Metrics, broken: &Metrics) -> String {
         "final_train_loss_bits", clean.final_loss_bits, broken.final_loss_bits
     );
     out
+}
+
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 pub fn loss_bits(loss: f64) -> String {

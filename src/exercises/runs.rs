@@ -149,6 +149,8 @@ mod tests {
             config: cfg.clone(),
             final_distances: Default::default(),
             epoch_loss: vec![1e-3, 1e-5],
+            trained_on: None,
+            policy_file: None,
             seconds: Default::default(),
             versions: versions(),
         };
