@@ -16,7 +16,7 @@ CARGO      ?= cargo
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB)
 export LIBTORCH := $(TORCH_VENV)/lib/python3.11/site-packages/torch
 
-.PHONY: all native build run test lerobot rerun chromium bench wallclock clean-native fmt lint
+.PHONY: all native build run test fuzz lerobot rerun chromium bench wallclock clean-native fmt lint
 
 all: build
 
@@ -82,14 +82,22 @@ run: build
 	$(BIN) ch5.8 --mirror "$(MIRROR)"
 
 # The test suite, then what course CI runs: the region fingerprints, the chapter's claims
-# over five seeds, the page rendered from that report.
-test: build lerobot rerun chromium
+# over five seeds, the page rendered from that report, and a short fuzz of every parser of
+# untrusted input. `cargo test` builds the binary too (with the tests' feature set), so the
+# steps after it reuse that build instead of compiling every crate a second time.
+test: native lerobot rerun chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
 	  COURSE_CHECK_RERUN=$(RERUN_VENV)/bin/rerun \
 	  $(CARGO) test --release --no-fail-fast -- --test-threads=2
 	$(BIN) regions
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8
 	$(BIN) page ch5.8 --report out/ch5.8 --out site
+	tests/fuzz/run.sh all $(FUZZ_SECONDS)
+
+# Longer fuzzing: `make fuzz FUZZ_SECONDS=600`.
+FUZZ_SECONDS ?= 15
+fuzz: native
+	tests/fuzz/run.sh all $(FUZZ_SECONDS)
 
 # Measure this machine's tier and update chapters/ch5.8_real_loop/wallclock.csv.
 wallclock: build

@@ -24,6 +24,7 @@ pub mod progress;
 pub mod record;
 pub mod regions;
 pub mod report;
+#[cfg(feature = "rerun")]
 pub mod rerun_log;
 pub mod rng;
 pub mod root;

@@ -244,6 +244,16 @@ pub fn run_from(
     Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap })
 }
 
+#[cfg(feature = "rerun")]
+fn write_rerun(rrd: &Path, steps: &[f64], clean: &Evaluation, swapped: &Evaluation, tol: f64) -> Result<()> {
+    crate::rerun_log::write_run(rrd, steps, clean, swapped, tol)
+}
+
+#[cfg(not(feature = "rerun"))]
+fn write_rerun(rrd: &Path, _: &[f64], _: &Evaluation, _: &Evaluation, _: f64) -> Result<()> {
+    anyhow::bail!("cannot write {}: this course-check was built without Rerun (build it with `make build`)", rrd.display())
+}
+
 /// What training left for the report (nothing much when a policy file was deployed).
 struct Training {
     final_loss: f64,
@@ -341,7 +351,7 @@ fn deploy_and_report(
     final_distances.insert("obs_swap_clone".to_string(), finals(&obs_swap));
     write_rollouts(&paths.rollouts, tol, &clean, &obs_swap)?;
     if let Some(rrd) = extras.rerun {
-        crate::rerun_log::write_run(rrd, &training.step_loss, &clean, &obs_swap, tol)?;
+        write_rerun(rrd, &training.step_loss, &clean, &obs_swap, tol)?;
     }
     seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
     seconds.insert("total".to_string(), started.elapsed().as_secs_f64());

@@ -107,3 +107,86 @@ fn an_unknown_break_is_a_usage_error_listing_the_choice() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("possible values: obs_swap"));
 }
+
+fn small_run(dir: &std::path::Path, out: &str, extra: &[&str]) -> std::process::Output {
+    std::process::Command::new(common::bin())
+        .args(["run", "--quiet", "--demos", "6", "--epochs", "30", "--eval-episodes", "6", "--mirror"])
+        .arg(common::mirror())
+        .arg("--cache")
+        .arg(dir.join("cache"))
+        .arg("--out")
+        .arg(dir.join(out))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn metrics_of(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn a_run_exports_onnx_and_deploying_that_file_gives_the_same_rates() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("run.rrd");
+    let first = small_run(dir.path(), "trained", &["--rerun", rrd.to_str().unwrap()]);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    assert!(rrd.is_file() && std::fs::metadata(&rrd).unwrap().len() > 1000, "the .rrd is written");
+    let onnx = dir.path().join("trained/bc_policy.onnx");
+    assert!(onnx.is_file());
+
+    let deployed = small_run(dir.path(), "deployed", &["--policy", onnx.to_str().unwrap()]);
+    assert!(deployed.status.success(), "{}", String::from_utf8_lossy(&deployed.stderr));
+    let (a, b) = (metrics_of(&dir.path().join("trained")), metrics_of(&dir.path().join("deployed")));
+    for key in
+        ["clone_success_rate", "obs_swap_clone_success_rate", "noop_success_rate", "random_success_rate"]
+    {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+    assert_eq!(b["final_train_loss"], serde_json::Value::Null, "nothing was trained");
+    assert_eq!(b["policy_file"], onnx.to_str().unwrap());
+    assert!(!dir.path().join("deployed/dataset").exists());
+    let stdout = String::from_utf8_lossy(&deployed.stdout);
+    assert!(stdout.contains("nothing was recorded or trained"), "{stdout}");
+
+    // A file that is not ONNX is named, in one line.
+    let bad = small_run(
+        dir.path(),
+        "bad",
+        &["--policy", dir.path().join("trained/metrics.json").to_str().unwrap()],
+    );
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(err.contains("metrics.json is not an ONNX model") && err.lines().count() == 1, "{err}");
+}
+
+#[test]
+fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorded = small_run(dir.path(), "recorded", &[]);
+    assert!(recorded.status.success());
+    // Training on the recording read back from another place repeats the run's training exactly.
+    let copy = dir.path().join("recording");
+    let ds = dir.path().join("recorded/dataset");
+    assert!(std::process::Command::new("cp").arg("-r").arg(&ds).arg(&copy).status().unwrap().success());
+    let again = small_run(dir.path(), "again", &["--dataset", copy.to_str().unwrap()]);
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    let (a, b) = (metrics_of(&dir.path().join("recorded")), metrics_of(&dir.path().join("again")));
+    assert_eq!(a["final_train_loss_bits"], b["final_train_loss_bits"]);
+    assert_eq!(b["trained_on"], copy.to_str().unwrap());
+
+    // Columns in another order than the environment's: refused, naming the mismatch.
+    let info = copy.join("meta/info.json");
+    let text = std::fs::read_to_string(&info).unwrap();
+    let swapped = text.replacen("\"box_x\"", "\"tmp\"", 1).replacen("\"box_y\"", "\"box_x\"", 1).replacen(
+        "\"tmp\"",
+        "\"box_y\"",
+        1,
+    );
+    std::fs::write(&info, swapped).unwrap();
+    let refused = small_run(dir.path(), "refused", &["--dataset", copy.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert!(err.contains("observation.state names") && err.contains("'box_y' vs 'box_x'"), "{err}");
+    assert!(!dir.path().join("refused").exists(), "nothing is written for a dataset that does not fit");
+}

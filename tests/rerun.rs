@@ -1,4 +1,5 @@
 //! The Rerun recording of a real small run, opened by the rerun CLI from PyPI's rerun-sdk.
+#![cfg(feature = "rerun")]
 
 mod common;
 
