@@ -214,13 +214,25 @@ pub struct FetchReport {
 /// Makes `<cache>/<ref>/robotstudio_so101/` hold exactly the pinned files, fetching only
 /// what is missing or wrong, then writes `manifest.json` beside it.
 pub fn fetch(cache: &Path, source: &Source, menagerie_ref: &str, retry: &Retry) -> Result<FetchReport> {
+    fetch_watched(cache, source, menagerie_ref, retry, &mut |_, _, _| {})
+}
+
+/// [`fetch`], telling `on_file(done, total, path)` as each file is verified or fetched.
+pub fn fetch_watched(
+    cache: &Path,
+    source: &Source,
+    menagerie_ref: &str,
+    retry: &Retry,
+    on_file: &mut dyn FnMut(usize, usize, &str),
+) -> Result<FetchReport> {
     let root = cache.join(menagerie_ref);
     let model_dir = root.join(MODEL_DIR);
     fs::create_dir_all(model_dir.join("assets"))
         .with_context(|| format!("cannot create the cache folder {}", model_dir.display()))?;
     let mut report =
         FetchReport { scene: model_dir.join(SCENE), model_dir: model_dir.clone(), ..Default::default() };
-    for pin in &FILES {
+    for (done, pin) in FILES.iter().enumerate() {
+        on_file(done, FILES.len(), pin.path);
         let dest = model_dir.join(pin.path);
         // A fetch killed mid-write leaves only a hidden `.part` file; drop it, never trust it.
         crate::files::sweep_stale(&dest);
@@ -263,12 +275,22 @@ pub fn fetch_and_load(
     mirror: Option<&str>,
     menagerie_ref: &str,
 ) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
+    fetch_and_load_watched(cache, mirror, menagerie_ref, &mut |_, _, _| {})
+}
+
+/// [`fetch_and_load`] with per-file progress (see [`fetch_watched`]).
+pub fn fetch_and_load_watched(
+    cache: Option<&Path>,
+    mirror: Option<&str>,
+    menagerie_ref: &str,
+    on_file: &mut dyn FnMut(usize, usize, &str),
+) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
     let cache = match cache {
         Some(c) => c.to_path_buf(),
         None => default_cache(&crate::root::find(None)?),
     };
     let source = Source::from_mirror(mirror)?;
-    let report = fetch(&cache, &source, menagerie_ref, &Retry::default())?;
+    let report = fetch_watched(&cache, &source, menagerie_ref, &Retry::default(), on_file)?;
     let model = crate::sim::load_scene(&report.scene)?;
     Ok((model, report))
 }

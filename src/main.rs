@@ -324,7 +324,16 @@ impl ModelArgs {
     }
 
     fn load(&self, course: &Course) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
-        fetch::fetch_and_load(Some(&self.cache(course)?), self.mirror.as_deref(), &self.menagerie_ref)
+        self.load_watched(course, &mut |_, _, _| {})
+    }
+
+    fn load_watched(
+        &self,
+        course: &Course,
+        on_file: &mut dyn FnMut(usize, usize, &str),
+    ) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
+        let cache = self.cache(course)?;
+        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.menagerie_ref, on_file)
     }
 }
 
@@ -437,7 +446,7 @@ fn run(
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
     shown.begin("Fetch");
     let t = std::time::Instant::now();
-    let (scene, _) = model.load(course)?;
+    let (scene, _) = model.load_watched(course, &mut |done, total, path| shown.file(done, total, path))?;
     let fetch_s = t.elapsed().as_secs_f64();
     let on_event = &mut |e| shown.event(e);
     let (r, menagerie) = (&model.menagerie_ref, &scene);

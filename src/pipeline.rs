@@ -251,7 +251,10 @@ fn write_rerun(rrd: &Path, steps: &[f64], clean: &Evaluation, swapped: &Evaluati
 
 #[cfg(not(feature = "rerun"))]
 fn write_rerun(rrd: &Path, _: &[f64], _: &Evaluation, _: &Evaluation, _: f64) -> Result<()> {
-    anyhow::bail!("cannot write {}: this course-check was built without Rerun (build it with `make build`)", rrd.display())
+    anyhow::bail!(
+        "cannot write {}: this course-check was built without Rerun (build it with `make build`)",
+        rrd.display()
+    )
 }
 
 /// What training left for the report (nothing much when a policy file was deployed).

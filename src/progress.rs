@@ -65,6 +65,13 @@ impl RunProgress {
         }
     }
 
+    /// A model file being verified or fetched (live mode only: a line per file would drown logs).
+    pub fn file(&mut self, done: usize, total: usize, path: &str) {
+        if self.mode == Mode::Live {
+            self.draw(done as f64 / total.max(1) as f64, &format!("{done}/{total} {path}"));
+        }
+    }
+
     /// Clears the live line, so the summary that follows starts on a clean line.
     pub fn finish(&mut self) {
         if self.mode == Mode::Live && self.drawn {

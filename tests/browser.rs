@@ -242,6 +242,9 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
         assert!(s.displayed("#replay-interactive"), "interactive replay shown with JS on");
         assert!(!s.displayed("#poster"), "the poster gives way to the interactive replay");
         assert!(s.displayed("#rates"));
+        assert!(s.displayed("#losses") && s.displayed("#distances"));
+        assert_eq!(s.exec("return document.querySelectorAll('#rates .rate-ci').length;"), json!(4));
+        assert_eq!(s.exec("return document.querySelectorAll('#distances .dist-dot').length;"), json!(150));
 
         // Toggle: the drawn path switches to the other rollout and back.
         let clone_d = s.attr("#replay-path", "d").unwrap();
@@ -276,6 +279,10 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
         );
         s.screenshot(Some("#replay"), &out.join("replay-broken.png"));
         s.screenshot(Some("#rates"), &out.join("rates.png"));
+        s.exec("document.getElementById('distances').scrollIntoView();");
+        s.screenshot(Some("#distances"), &out.join("distances.png"));
+        s.exec("document.getElementById('losses').scrollIntoView();");
+        s.screenshot(Some("#losses"), &out.join("losses.png"));
         let height =
             s.exec("return document.documentElement.scrollHeight;").as_u64().unwrap_or(900).min(16000);
         s.cmd("POST", "/window/rect", Some(json!({"width": 1280, "height": height})));
@@ -298,6 +305,17 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
         for want in ["Clone", "No-op", "Random", "1.00", "0.03", "0.33"] {
             assert!(rates.contains(want), "#rates shows {want}: {rates}");
         }
+        // The lesson figures are drawn at build time: they read with script off.
+        assert!(s.displayed("#losses") && s.displayed("#distances"));
+        let losses = s.text("#losses");
+        assert!(losses.contains("clean run: clone success 1.00"), "{losses}");
+        assert!(losses.contains("same training loss at every one of the 40 epochs, to the bit"), "{losses}");
+        let distances = s.text("#distances");
+        assert!(
+            distances.contains("clone: 30 of 30 inside") && distances.contains("tolerance 0.08 m"),
+            "{distances}"
+        );
+        assert!(rates.contains("95% interval, all 150 episodes"), "{rates}");
         s.screenshot(Some("#poster"), &out.join("poster-nojs.png"));
     }
 }
