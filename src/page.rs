@@ -352,10 +352,13 @@ struct Report {
     seeds: Vec<i64>,
     per_seed: Vec<SeedRow>,
     claims: Vec<Claim>,
-    /// Held-out episodes over all seeds and each rate's 95% interval over them, keyed like
-    /// report.json's `pooled` (`clone_success_ci95`...); absent in reports from before intervals.
-    pooled: Option<(i64, Vec<(String, [f64; 2])>)>,
+    /// Absent in reports from before intervals.
+    pooled: Option<PooledIntervals>,
 }
+
+/// Held-out episodes over all seeds and each rate's 95% interval over them, keyed like
+/// report.json's `pooled` (`clone_success_ci95`...).
+type PooledIntervals = (i64, Vec<(String, [f64; 2])>);
 
 impl Report {
     fn parse(v: &Value) -> Result<Report> {

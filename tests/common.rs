@@ -32,6 +32,33 @@ pub fn lerobot_python() -> Option<PathBuf> {
     Some(py)
 }
 
+/// The SO-101 scene fetched from the offline mirror into `dir/cache`, compiled.
+pub fn model(dir: &std::path::Path) -> Arc<mujoco_rs::prelude::MjModel> {
+    let mirror = mirror();
+    let cache = dir.join("cache");
+    course_check::fetch::fetch_and_load(
+        Some(&cache),
+        Some(mirror.to_str().unwrap()),
+        course_check::fetch::DEFAULT_REF,
+    )
+    .unwrap()
+    .0
+}
+
+/// A recursive copy of a folder of plain files.
+pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let dest = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &dest);
+        } else {
+            std::fs::copy(entry.path(), dest).unwrap();
+        }
+    }
+}
+
 pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_course-check"))
 }

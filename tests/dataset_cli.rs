@@ -18,19 +18,6 @@ fn run(args: &[&str]) -> (i32, String, String) {
     )
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let dest = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &dest);
-        } else {
-            std::fs::copy(e.path(), dest).unwrap();
-        }
-    }
-}
-
 #[test]
 fn clean_fixture_exits_0() {
     let dir = fixture("so101_reach");
@@ -43,7 +30,7 @@ fn clean_fixture_exits_0() {
 fn broken_dataset_exits_1_with_one_line_per_finding() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    copy_dir(&fixture("chunked_two_tasks"), &root);
+    common::copy_dir(&fixture("chunked_two_tasks"), &root);
     std::fs::remove_file(root.join("meta/stats.json")).unwrap();
     let info = root.join("meta/info.json");
     let text = std::fs::read_to_string(&info).unwrap().replace("\"0:5\"", "\"0:4\"");

@@ -55,7 +55,7 @@ fn a_template_url_keyed_by_ref_is_what_the_cdn_path_uses() {
     // The CDN path: the same code with a {ref}/{path} template, pointed at loopback.
     let root = tempfile::tempdir().unwrap();
     let served = root.path().join("gh/mujoco_menagerie@myref/robotstudio_so101");
-    copy_dir(&common::mirror().join("robotstudio_so101"), &served);
+    common::copy_dir(&common::mirror().join("robotstudio_so101"), &served);
     let server = common::serve(root.path().to_path_buf(), 0, 100);
     let template = format!("{}/gh/mujoco_menagerie@{{ref}}/robotstudio_so101/{{path}}", server.url);
     let cache = tempfile::tempdir().unwrap();
@@ -83,7 +83,7 @@ fn a_corrupt_cached_mesh_is_detected_and_fetched_again() {
 #[test]
 fn a_changed_xml_stops_the_run_naming_file_hashes_and_ref() {
     let mirror = tempfile::tempdir().unwrap();
-    copy_dir(&common::mirror().join("robotstudio_so101"), &mirror.path().join("robotstudio_so101"));
+    common::copy_dir(&common::mirror().join("robotstudio_so101"), &mirror.path().join("robotstudio_so101"));
     let xml = mirror.path().join("robotstudio_so101/so101.xml");
     let text = fs::read_to_string(&xml).unwrap().replace("998.22", "998.23");
     fs::write(&xml, text).unwrap();
@@ -186,17 +186,4 @@ fn a_mirror_without_the_model_is_named() {
     let empty = tempfile::tempdir().unwrap();
     let err = Source::from_mirror(Some(empty.path().to_str().unwrap())).unwrap_err();
     assert!(err.to_string().contains("scene_box.xml"), "{err}");
-}
-
-fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
-    fs::create_dir_all(to).unwrap();
-    for entry in fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let dest = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &dest);
-        } else {
-            fs::copy(entry.path(), &dest).unwrap();
-        }
-    }
 }

@@ -8,18 +8,13 @@ use std::path::Path;
 
 use course_check::config::RunConfig;
 use course_check::dataset::{self, Episode};
-use course_check::{expert, fetch, pipeline};
+use course_check::{expert, pipeline};
 
 #[test]
 fn lerobot_loads_the_chapters_recording() {
     let Some(py) = common::lerobot_python() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let (model, _) = fetch::fetch_and_load(
-        Some(&dir.path().join("cache")),
-        Some(common::mirror().to_str().unwrap()),
-        fetch::DEFAULT_REF,
-    )
-    .unwrap();
+    let model = common::model(dir.path());
     let root = dir.path().join("so101_reach");
     let ds =
         pipeline::record_dataset(&model, &RunConfig::default(), &root, &mut |x, y| Ok(expert::target(x, y)))
@@ -114,12 +109,7 @@ fn checks_clean(root: &Path) {
 fn lerobot_tools_accept_our_recording() {
     let Some(py) = common::lerobot_python() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let (model, _) = fetch::fetch_and_load(
-        Some(&dir.path().join("cache")),
-        Some(common::mirror().to_str().unwrap()),
-        fetch::DEFAULT_REF,
-    )
-    .unwrap();
+    let model = common::model(dir.path());
     let cfg = RunConfig { demos: 6, steps: 30, ..RunConfig::default() };
     let root = dir.path().join("so101_reach");
     let src = pipeline::record_dataset(&model, &cfg, &root, &mut |x, y| Ok(expert::target(x, y))).unwrap();

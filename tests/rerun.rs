@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 
 use course_check::config::RunConfig;
 use course_check::eval::{Controller, EpisodeOutcome, Evaluation, evaluate};
-use course_check::{expert, fetch, pipeline, rerun_log, train};
+use course_check::{expert, pipeline, rerun_log, train};
 
 /// The venv's `rerun` (`COURSE_CHECK_RERUN`, set by `make test`). A missing CLI fails the test;
 /// `COURSE_CHECK_SKIP_INTEROP=1` skips it on a machine without one.
@@ -72,12 +72,7 @@ fn a_small_runs_recording_opens_in_the_rerun_cli_with_its_entities() {
     );
 
     let dir = tempfile::tempdir().unwrap();
-    let (model, _) = fetch::fetch_and_load(
-        Some(&dir.path().join("cache")),
-        Some(common::mirror().to_str().unwrap()),
-        fetch::DEFAULT_REF,
-    )
-    .unwrap();
+    let model = common::model(dir.path());
     let cfg = RunConfig { demos: 4, epochs: 5, eval_episodes: 3, ..RunConfig::default() };
     let ds = pipeline::record_dataset(&model, &cfg, &dir.path().join("dataset"), &mut |x, y| {
         Ok(expert::target(x, y))

@@ -21,22 +21,9 @@ fn course_check(cwd: &Path) -> Command {
 fn copy_checkout(to: &Path) {
     let from = Path::new(env!("CARGO_MANIFEST_DIR"));
     for dir in ["src", "chapters", "checks"] {
-        copy_dir(&from.join(dir), &to.join(dir));
+        common::copy_dir(&from.join(dir), &to.join(dir));
     }
     std::fs::copy(from.join("course.toml"), to.join("course.toml")).unwrap();
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
 }
 
 #[test]
