@@ -67,18 +67,23 @@ fn run_takes_break_obs_swap_as_the_chapter_spells_it() {
     assert!(bits.contains("identical to the bit"), "{bits}");
 }
 
+/// The smallest run there is, into `dir/run`, with one output flag.
+fn tiny_run(dir: &std::path::Path, flag: &str) -> std::process::Output {
+    std::process::Command::new(common::bin())
+        .args(["run", flag, "--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--mirror"])
+        .arg(common::mirror())
+        .arg("--cache")
+        .arg(dir.join("cache"))
+        .arg("--out")
+        .arg(dir.join("run"))
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn json_prints_the_metrics_alone_and_quiet_prints_no_progress() {
     let dir = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(common::bin())
-        .args(["run", "--json", "--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--mirror"])
-        .arg(common::mirror())
-        .arg("--cache")
-        .arg(dir.path().join("cache"))
-        .arg("--out")
-        .arg(dir.path().join("run"))
-        .output()
-        .unwrap();
+    let out = tiny_run(dir.path(), "--json");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("stdout is one JSON document");
@@ -88,15 +93,7 @@ fn json_prints_the_metrics_alone_and_quiet_prints_no_progress() {
     assert!(printed["clone_success_rate"].is_number());
     assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    let quiet = std::process::Command::new(common::bin())
-        .args(["run", "--quiet", "--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--mirror"])
-        .arg(common::mirror())
-        .arg("--cache")
-        .arg(dir.path().join("cache"))
-        .arg("--out")
-        .arg(dir.path().join("run"))
-        .output()
-        .unwrap();
+    let quiet = tiny_run(dir.path(), "--quiet");
     assert!(quiet.status.success() && quiet.stderr.is_empty(), "{}", String::from_utf8_lossy(&quiet.stderr));
     assert!(String::from_utf8_lossy(&quiet.stdout).starts_with("seed 0: clone"));
 }
