@@ -1,7 +1,7 @@
 //! Training on a small recorded dataset: a pure function of its config, the loss falls, and a
 //! learning rate that blows up stops with a one-line error instead of a NaN policy.
 
-mod common;
+use crate::common;
 
 use course_check::config::{LossSpace, RunConfig};
 use course_check::dataset::LoadedDataset;

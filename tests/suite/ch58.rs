@@ -1,7 +1,7 @@
 //! `course-check ch5.8`: claims judged from real runs; failures exit non-zero with the claim,
 //! the seed, the figure and the threshold; report.json's shape is pinned.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 
@@ -80,8 +80,8 @@ fn the_default_check_passes_and_a_planted_threshold_fails_it() {
             || verdict("normalised-loss-matters") == "not-reproduced"
     );
     assert!(dir.path().join("report/seed-0/rollouts.json").is_file());
-    insta::with_settings!({ snapshot_path => "../golden", prepend_module_to_snapshot => true }, {
-        insta::assert_json_snapshot!("report_shape", shape(&report));
+    insta::with_settings!({ snapshot_path => "../../golden", prepend_module_to_snapshot => false }, {
+        insta::assert_json_snapshot!("ch58__report_shape", shape(&report));
     });
 
     // The same measurements against a registry whose threshold cannot be met.

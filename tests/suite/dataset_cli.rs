@@ -1,6 +1,6 @@
 //! `course-check dataset check DIR`: one line per finding, a summary, exit 0 / 1 / 2.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

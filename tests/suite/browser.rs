@@ -4,7 +4,7 @@
 //! Fails, rather than skips, when Chromium or chromedriver is missing, unless
 //! COURSE_CHECK_SKIP_BROWSER=1. Install them with `apt-get install -y chromium chromium-driver`.
 
-mod pagekit;
+use crate::pagekit;
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
 //! The command line as the chapter spells it.
 
-mod common;
+use crate::common;
 
 #[test]
 fn run_takes_break_obs_swap_as_the_chapter_spells_it() {

@@ -2,7 +2,7 @@
 //! (on bc_policy.safetensors) all give its actions, and deploying the file through tract gives
 //! the run's success rates.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::sync::Arc;

@@ -1,7 +1,7 @@
 //! What makes the checker believable: it checks the checkout it is run in, a run killed at any
 //! moment never leaves a mix of two runs, and a diverged training is an error, not a result.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
 //! Region scanning, the lock, and drift detection.
 
-mod pagekit;
+use crate::pagekit;
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,7 @@
 //! The Rerun recording of a real small run, opened by the rerun CLI from PyPI's rerun-sdk.
-#![cfg(feature = "rerun")]
 
-mod common;
+
+use crate::common;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! Fetching the model: from a directory, over loopback HTTP, repairing a corrupt cache, and
 //! stopping on a changed robot definition.
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::sync::atomic::Ordering;

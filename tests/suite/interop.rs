@@ -2,7 +2,7 @@
 //! `delta_timestamps` padding at an episode's end, `episodes=[1]`, a DataLoader batch, and
 //! stats equal to what lerobot itself computes (all asserted by tests/lerobot_check.py).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

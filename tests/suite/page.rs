@@ -1,6 +1,6 @@
 //! The rendered page: structure (snapshot), errors, honesty of verdicts, self-containment.
 
-mod pagekit;
+use crate::pagekit;
 
 use std::collections::BTreeSet;
 
@@ -124,8 +124,8 @@ fn page_structure() {
     // Kept for eyeballing: target/tmp/page/ch5.8.html.
     let out = write_page(&std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("page"), &html);
     println!("rendered page: {}", out.display());
-    insta::with_settings!({ snapshot_path => "../golden", prepend_module_to_snapshot => true }, {
-        insta::assert_json_snapshot!("page_structure", structure(&html));
+    insta::with_settings!({ snapshot_path => "../../golden", prepend_module_to_snapshot => false }, {
+        insta::assert_json_snapshot!("page__page_structure", structure(&html));
     });
 }
 

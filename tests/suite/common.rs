@@ -1,5 +1,5 @@
 //! Shared by the integration tests: where the offline model copy is, and a loopback server.
-#![allow(dead_code)]
+
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpListener;

@@ -1,6 +1,6 @@
 //! The chapter's loop end to end, on the real arm, with the chapter's default settings.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
