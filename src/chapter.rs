@@ -1,17 +1,314 @@
-//! Chapter 5.8's files and the glue the CLI needs: where things live, the claims table, the
-//! region check and the page render.
+//! A chapter is a folder of data: `chapters/<id>_<slug>/chapter.toml` says what it is (id,
+//! title, the model it fetches, its seeds, tiers and loop stages, its run settings), and beside
+//! it live `chapter.md`, `regions.lock`, `wallclock.csv`, `exercises/` and `solutions/`. Its
+//! claims are `checks/<id>.json`. Nothing in the code is keyed by a chapter's id.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use serde::Deserialize;
 
-use crate::claims::Verdict;
 use crate::config::RunConfig;
+
+/// One hardware tier of the wall-clock table.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Tier {
+    pub id: String,
+    pub label: String,
+}
+
+/// One stage of the page's loop figure, linked to the region that implements it.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LoopStage {
+    pub name: String,
+    pub what: String,
+    pub region: String,
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelRef {
+    /// The MuJoCo Menagerie folder, e.g. `robotstudio_so101`.
+    pub name: String,
+    /// The Menagerie commit it is pinned at.
+    pub menagerie_ref: String,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LoopSpec {
+    fps: u32,
+    stages: Vec<LoopStage>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegionSpec {
+    sources: Vec<PathBuf>,
+}
+
+/// `chapter.toml` as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Spec {
+    id: String,
+    title: String,
+    seeds: Vec<u64>,
+    model: ModelRef,
+    #[serde(rename = "loop")]
+    loop_: LoopSpec,
+    regions: RegionSpec,
+    tiers: Vec<Tier>,
+    #[serde(default)]
+    run: serde_json::Map<String, serde_json::Value>,
+}
+
+/// A chapter, loaded and validated.
+#[derive(Clone, Debug)]
+pub struct Chapter {
+    pub id: String,
+    pub title: String,
+    /// The course root the chapter belongs to.
+    pub root: PathBuf,
+    /// `<root>/chapters/<id>_<slug>`.
+    pub dir: PathBuf,
+    pub seeds: Vec<u64>,
+    pub model: ModelRef,
+    pub fps: u32,
+    pub stages: Vec<LoopStage>,
+    /// Folders, relative to the root, whose regions the page may show.
+    pub sources: Vec<PathBuf>,
+    pub tiers: Vec<Tier>,
+    /// RunConfig's defaults with the chapter's `[run]` settings applied.
+    pub run: RunConfig,
+}
+
+pub const FILE: &str = "chapter.toml";
+
+impl Chapter {
+    /// Reads `<dir>/chapter.toml`; every error names the file.
+    pub fn load(root: &Path, dir: &Path) -> Result<Chapter> {
+        let path = dir.join(FILE);
+        let origin = show(root, &path);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
+        Chapter::parse(root, dir, &text, &origin)
+    }
+
+    /// Parses chapter.toml text; `origin` names it in errors.
+    pub fn parse(root: &Path, dir: &Path, text: &str, origin: &str) -> Result<Chapter> {
+        let spec: Spec = toml::from_str(text).map_err(|e| toml_error(&e, text, origin))?;
+        if !valid_id(&spec.id) {
+            bail!("{origin}: id '{}' is not a chapter id like ch5.8 (letters, digits, '.', '-')", spec.id);
+        }
+        let folder = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if folder != spec.id && !folder.starts_with(&format!("{}_", spec.id)) {
+            bail!("{origin}: id '{}' does not match its folder '{folder}' (name it {}_<slug>)", spec.id, spec.id);
+        }
+        if spec.seeds.is_empty() {
+            bail!("{origin}: seeds is empty; list at least one seed");
+        }
+        if spec.loop_.fps != crate::config::FPS {
+            bail!(
+                "{origin}: loop.fps = {} but this checker's environment runs at {} frames per second",
+                spec.loop_.fps,
+                crate::config::FPS
+            );
+        }
+        if spec.model.name != crate::fetch::MODEL_DIR {
+            bail!(
+                "{origin}: model '{}' is not one this checker pins (it pins {})",
+                spec.model.name,
+                crate::fetch::MODEL_DIR
+            );
+        }
+        for s in &spec.loop_.stages {
+            if !crate::regions::valid_name(&s.region) {
+                bail!("{origin}: loop stage '{}' links to '{}', which is not a region name", s.name, s.region);
+            }
+        }
+        if spec.regions.sources.iter().any(|s| s.is_absolute() || s.components().any(|c| c.as_os_str() == "..")) {
+            bail!("{origin}: regions.sources are folders inside the course root (no absolute paths, no '..')");
+        }
+        if spec.tiers.is_empty() {
+            bail!("{origin}: tiers is empty; list at least one hardware tier");
+        }
+        let run = RunConfig::DEFAULT.with_overrides(&spec.run).with_context(|| format!("{origin}: [run]"))?;
+        Ok(Chapter {
+            id: spec.id,
+            title: spec.title,
+            root: root.to_path_buf(),
+            dir: dir.to_path_buf(),
+            seeds: spec.seeds,
+            model: spec.model,
+            fps: spec.loop_.fps,
+            stages: spec.loop_.stages,
+            sources: spec.regions.sources,
+            tiers: spec.tiers,
+            run,
+        })
+    }
+
+    pub fn md_path(&self) -> PathBuf {
+        self.dir.join("chapter.md")
+    }
+    pub fn lock_path(&self) -> PathBuf {
+        self.dir.join("regions.lock")
+    }
+    pub fn wallclock_path(&self) -> PathBuf {
+        self.dir.join("wallclock.csv")
+    }
+    pub fn exercises_dir(&self) -> PathBuf {
+        self.dir.join("exercises")
+    }
+    pub fn solutions_dir(&self) -> PathBuf {
+        self.dir.join("solutions")
+    }
+    /// `checks/<id>.json`.
+    pub fn registry_path(&self) -> PathBuf {
+        self.root.join("checks").join(format!("{}.json", self.id))
+    }
+    /// Where `check <id>` writes report.json and its runs by default.
+    pub fn report_dir(&self) -> PathBuf {
+        self.root.join("out").join(&self.id)
+    }
+    /// The page's file name in the site folder.
+    pub fn page_file(&self) -> String {
+        format!("{}.html", self.id)
+    }
+    /// A path as messages show it: relative to the course root when inside it.
+    pub fn show(&self, path: &Path) -> String {
+        show(&self.root, path)
+    }
+    pub fn tier_ids(&self) -> Vec<&str> {
+        self.tiers.iter().map(|t| t.id.as_str()).collect()
+    }
+}
+
+fn show(root: &Path, path: &Path) -> String {
+    path.strip_prefix(root).unwrap_or(path).display().to_string()
+}
+
+/// One line, `file:LINE: message`: toml's own Display spans several lines with a caret.
+fn toml_error(e: &toml::de::Error, text: &str, origin: &str) -> anyhow::Error {
+    let msg = e.message().trim_end().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            anyhow::anyhow!("{origin}:{line}: {msg}")
+        }
+        None => anyhow::anyhow!("{origin}: {msg}"),
+    }
+}
+
+fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 40
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-')
+        && id.bytes().next().is_some_and(|b| b.is_ascii_alphabetic())
+}
+
+/// Every chapter of the course, sorted by folder name. A folder without chapter.toml is not a
+/// chapter; a broken chapter.toml is an error.
+pub fn all(root: &Path) -> Result<Vec<Chapter>> {
+    let dir = root.join("chapters");
+    let entries = std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))?;
+    let mut folders: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.join(FILE).is_file())
+        .collect();
+    folders.sort();
+    let chapters = folders.iter().map(|f| Chapter::load(root, f)).collect::<Result<Vec<_>>>()?;
+    for (i, a) in chapters.iter().enumerate() {
+        if let Some(b) = chapters[i + 1..].iter().find(|b| b.id == a.id) {
+            bail!("chapter id '{}' is used by both {} and {}", a.id, show(root, &a.dir), show(root, &b.dir));
+        }
+    }
+    Ok(chapters)
+}
+
+/// The chapter with this id; the error lists the ones there are.
+pub fn find(root: &Path, id: &str) -> Result<Chapter> {
+    let chapters = all(root)?;
+    let known: Vec<String> = chapters.iter().map(|c| c.id.clone()).collect();
+    chapters.into_iter().find(|c| c.id == id).with_context(|| {
+        if known.is_empty() {
+            format!("unknown chapter '{id}': {} has no chapter folders with a chapter.toml", root.join("chapters").display())
+        } else {
+            format!("unknown chapter '{id}' (chapters here: {})", known.join(", "))
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+id = "ch0.1"
+title = "Mini"
+seeds = [0, 1]
+[model]
+name = "robotstudio_so101"
+menagerie_ref = "abc"
+[loop]
+fps = 10
+stages = [{ name = "Train", what = "fit", region = "train" }]
+[regions]
+sources = ["src"]
+[[tiers]]
+id = "cpu-laptop"
+label = "CPU laptop"
+[run]
+epochs = 40
+demos = 16
+"#;
+
+    fn parse(text: &str) -> Result<Chapter> {
+        Chapter::parse(Path::new("/c"), Path::new("/c/chapters/ch0.1_mini"), text, "chapter.toml")
+    }
+
+    #[test]
+    fn a_chapter_file_sets_its_run_over_the_defaults() {
+        let c = parse(GOOD).unwrap();
+        assert_eq!((c.run.epochs, c.run.demos, c.run.steps), (40, 16, RunConfig::DEFAULT.steps));
+        assert_eq!(c.registry_path(), Path::new("/c/checks/ch0.1.json"));
+        assert_eq!(c.lock_path(), Path::new("/c/chapters/ch0.1_mini/regions.lock"));
+        assert_eq!(c.tier_ids(), ["cpu-laptop"]);
+    }
+
+    #[test]
+    fn mistakes_name_the_file_and_the_key() {
+        let e = |t: &str| format!("{:#}", parse(t).unwrap_err());
+        assert!(e(&GOOD.replace("epochs = 40", "epocs = 40")).contains("[run]: unknown setting 'epocs'"));
+        assert!(e(&GOOD.replace("epochs = 40", "epochs = \"many\"")).contains("[run]"));
+        assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
+        assert!(e(&GOOD.replace("id = \"ch0.1\"", "id = \"ch9\"")).contains("does not match its folder"));
+        assert!(e(&GOOD.replace("title = \"Mini\"", "titel = \"Mini\"")).starts_with("chapter.toml:3: "));
+        assert!(e(&GOOD.replace("sources = [\"src\"]", "sources = [\"../x\"]")).contains("inside the course root"));
+        assert!(e(&GOOD.replace("epochs = 40", "epochs = 0")).contains("--epochs must be at least 1"));
+    }
+
+    #[test]
+    fn the_shipped_chapter_loads() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let c = find(root, "ch5.8").unwrap();
+        assert_eq!(c.run, RunConfig::DEFAULT);
+        assert_eq!(c.seeds, [0, 1, 2, 3, 4]);
+        assert_eq!(c.model.menagerie_ref, crate::fetch::DEFAULT_REF);
+        assert!(format!("{:#}", find(root, "ch9.9").unwrap_err()).contains("chapters here: ch5.8"));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Transitional: the CLI glue of the single-chapter layout, moved out piece by piece.
+use crate::claims::Verdict;
 use crate::regions;
 use crate::verify::Report;
 use crate::wallclock;
-
+use std::fmt::Write as _;
 pub fn chapter_dir(root: &Path) -> PathBuf {
     root.join("chapters/ch5.8_real_loop")
 }

@@ -101,3 +101,59 @@ impl RunConfig {
         Ok(())
     }
 }
+
+impl RunConfig {
+    /// This config with some settings replaced by name, as chapter.toml's `[run]` and the
+    /// registry's named runs write them (`{"break": "obs_swap"}`, `{"epochs": 40}`). Unknown
+    /// names and ill-typed values are errors that name the setting; the result is validated.
+    pub fn with_overrides(&self, overrides: &serde_json::Map<String, serde_json::Value>) -> anyhow::Result<RunConfig> {
+        let serde_json::Value::Object(mut merged) = serde_json::to_value(self)? else {
+            unreachable!("a RunConfig serializes to an object")
+        };
+        for (key, value) in overrides {
+            if key == "seed" {
+                anyhow::bail!("'seed' cannot be set here: the check chooses the seeds");
+            }
+            if !merged.contains_key(key) {
+                let known: Vec<&str> = merged.keys().map(String::as_str).filter(|k| *k != "seed").collect();
+                anyhow::bail!("unknown setting '{key}' (known: {})", known.join(", "));
+            }
+            merged.insert(key.clone(), value.clone());
+        }
+        let cfg: RunConfig = serde_json::from_value(serde_json::Value::Object(merged.clone())).map_err(|e| {
+            let bad = overrides.keys().find(|k| {
+                let mut one = serde_json::to_value(self).unwrap();
+                one[k.as_str()] = overrides[k.as_str()].clone();
+                serde_json::from_value::<RunConfig>(one).is_err()
+            });
+            match bad {
+                Some(k) => anyhow::anyhow!("setting '{k}' = {} is not valid ({e})", overrides[k.as_str()]),
+                None => anyhow::anyhow!("{e}"),
+            }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map(v: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
+        v.as_object().unwrap().clone()
+    }
+
+    #[test]
+    fn overrides_replace_named_settings_and_refuse_the_rest() {
+        let d = RunConfig::DEFAULT;
+        let c = d.with_overrides(&map(serde_json::json!({"break": "obs_swap", "loss": "raw"}))).unwrap();
+        assert_eq!((c.break_, c.loss, c.epochs), (Some(Break::ObsSwap), LossSpace::Raw, d.epochs));
+        assert_eq!(d.with_overrides(&serde_json::Map::new()).unwrap(), d);
+        let err = |v| d.with_overrides(&map(v)).unwrap_err().to_string();
+        assert!(err(serde_json::json!({"epocs": 3})).starts_with("unknown setting 'epocs' (known: demos,"));
+        assert!(err(serde_json::json!({"break": "wires"})).starts_with("setting 'break' = \"wires\" is not valid"));
+        assert!(err(serde_json::json!({"seed": 3})).contains("the check chooses the seeds"));
+        assert_eq!(err(serde_json::json!({"lr": -1.0})), "--lr must be a positive number, got -1");
+    }
+}
