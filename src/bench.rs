@@ -233,15 +233,16 @@ pub fn bench_check(
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &std::path::Path,
-    registry: &std::path::Path,
+    chapter: &crate::chapter::Chapter,
     seeds: &[u64],
 ) -> Result<String> {
+    let registry = crate::claims::Registry::load(&chapter.registry_path())?;
     let opts = crate::verify::VerifyOptions {
         seeds: seeds.to_vec(),
         jobs: crate::wallclock::cores(),
-        base: RunConfig::default(),
-        out: out.join("ch5.8"),
-        registry: registry.to_path_buf(),
+        base: chapter.run.clone(),
+        out: out.join(&chapter.id),
+        registry: chapter.registry_path(),
         tier: crate::wallclock::detect_tier(),
         menagerie_ref: menagerie_ref.to_string(),
         progress: false,
@@ -250,7 +251,8 @@ pub fn bench_check(
     let report = crate::verify::verify(model, &opts)?;
     let wall = report.seconds["wall"];
     let one = report.seconds["one_run_alone"];
-    let runs = seeds.len() + 3;
+    let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
+    let names: Vec<&String> = registry.runs.keys().collect();
     let mut stage: std::collections::BTreeMap<&str, f64> = Default::default();
     for s in &report.per_seed {
         for k in ["record", "train", "eval", "report"] {
@@ -260,9 +262,10 @@ pub fn bench_check(
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "ch5.8 over {} seeds ({} runs: one per seed + repeat, obs_swap run and raw-loss run on the first) with {} jobs:",
+        "{} over {} seeds ({} runs: one per seed + {extra} of the registry's runs {names:?}) with {} jobs:",
+        chapter.id,
         seeds.len(),
-        runs,
+        seeds.len() + extra,
         opts.jobs
     );
     let _ = writeln!(
@@ -275,7 +278,7 @@ pub fn bench_check(
         "  summed over the per-seed runs: record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
         stage["record"], stage["train"], stage["eval"], stage["report"]
     );
-    let _ = writeln!(o, "  one default run alone (the repeat, timed after the pool): {one:.1} s");
+    let _ = writeln!(o, "  one default run alone (the timed_alone run, after the pool): {one:.1} s");
     let _ = writeln!(
         o,
         "  naive (2 full runs per seed, serial): about {:.1} s = 2 x {} x {one:.1} s, and it still would not test determinism or the raw loss",

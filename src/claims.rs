@@ -1,8 +1,12 @@
-//! The chapter's claims registry (`checks/<chapter>.json`) and the verdicts over measurements.
+//! A chapter's claims registry (`checks/<chapter>.json`) and the verdicts over measurements.
 //!
-//! Each claim has an id, a one-line statement, the experiment that tests it and the
-//! threshold that decides it. Verdicts are computed here from measured figures only.
+//! Each claim has an id, a one-line statement, the experiment that tests it, a `test` (one of
+//! the measurement kinds this checker knows, [`Test`]) and the threshold that decides it. The
+//! extra runs a claim compares against (`--break obs_swap`, `--loss raw`, a repeat) are named
+//! in the registry's `runs` as overrides of the chapter's settings: nothing here is keyed by a
+//! claim's id. Verdicts are computed from measured figures only.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -13,10 +17,16 @@ use crate::report::{Intervals, Rates};
 
 /// One claim as the registry states it.
 #[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct ClaimSpec {
     pub id: String,
     pub statement: String,
     pub experiment: String,
+    /// Which measurement decides the claim.
+    pub test: Test,
+    /// The registry run the test compares the clean run with (tests that compare two runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub against: Option<String>,
     pub threshold: serde_json::Value,
     /// A gating claim fails the check when it does not hold; a non-gating one is a
     /// measurement reported as "not-reproduced" when it does not hold.
@@ -25,22 +35,66 @@ pub struct ClaimSpec {
     pub note: Option<String>,
 }
 
+/// The measurements a claim can be decided by. Each reads the clean run of every seed, and
+/// those comparing two runs also read the registry run named by `against`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Test {
+    /// `clone_min`, `margin_min`: the clone's rate, and its margin over the better baseline.
+    BeatsBaselines,
+    /// `rate`, `min`: one rate at least this high.
+    MinRate,
+    /// `from`, `to`, `min_drop`: one rate at least this far below another.
+    RateDrop,
+    /// The final training loss identical to the bit in both runs.
+    SameLossBits,
+    /// Metrics (without timings) and the dataset's data files identical in both runs.
+    IdenticalRuns,
+    /// `min_advantage`: the clean clone's rate minus the other run's clone rate.
+    CloneAdvantage,
+}
+
+impl Test {
+    fn compares_runs(self) -> bool {
+        matches!(self, Test::SameLossBits | Test::IdenticalRuns | Test::CloneAdvantage)
+    }
+}
+
+/// Which seeds a registry run is made on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnSeeds {
+    FirstSeed,
+    EverySeed,
+}
+
+/// An extra run a claim needs: the chapter's settings with `settings` replaced.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    pub on: OnSeeds,
+    /// Settings by name, as `course-check run` flags spell them in metrics.json's config
+    /// (`{"break": "obs_swap"}`, `{"loss": "raw"}`); empty for a repeat.
+    #[serde(default)]
+    pub settings: serde_json::Map<String, serde_json::Value>,
+    /// Run after every other run, alone on the machine: its seconds are one run's wall time
+    /// (what `--record-wallclock` records). At most one run may ask for it.
+    #[serde(default)]
+    pub timed_alone: bool,
+}
+
 #[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct Registry {
     pub chapter: String,
     pub title: String,
+    #[serde(default)]
+    pub runs: BTreeMap<String, RunSpec>,
     pub claims: Vec<ClaimSpec>,
 }
 
-/// The claim ids this checker knows how to test.
-pub const KNOWN: [&str; 6] = [
-    "direction",
-    "obs-swap-loss-unchanged",
-    "obs-swap-collapses",
-    "expert-reaches",
-    "deterministic",
-    "normalised-loss-matters",
-];
+/// The rates a threshold may name.
+pub const RATES: [&str; 5] = ["clone", "noop", "random", "expert", "obs_swap_clone"];
 
 impl Registry {
     pub fn load(path: &Path) -> Result<Registry> {
@@ -53,19 +107,47 @@ impl Registry {
     pub fn parse(text: &str, origin: &str) -> Result<Registry> {
         let reg: Registry =
             serde_json::from_str(text).with_context(|| format!("{origin} is not a claims registry"))?;
+        for (name, run) in &reg.runs {
+            if !crate::regions::valid_name(name) {
+                bail!("{origin}: run name '{name}' must use a-z, 0-9, '_' and '-' (it names a folder)");
+            }
+            crate::config::RunConfig::DEFAULT
+                .with_overrides(&run.settings)
+                .with_context(|| format!("{origin}: run '{name}'"))?;
+        }
+        if reg.runs.values().filter(|r| r.timed_alone).count() > 1 {
+            bail!("{origin}: only one run may be timed_alone");
+        }
+        let mut seen = std::collections::BTreeSet::new();
         for c in &reg.claims {
-            if !KNOWN.contains(&c.id.as_str()) {
-                bail!(
-                    "{origin}: claim '{}' has no experiment in this checker (known: {})",
+            if !seen.insert(c.id.as_str()) {
+                bail!("{origin}: claim '{}' is listed twice", c.id);
+            }
+            match (&c.against, c.test.compares_runs()) {
+                (None, true) => bail!(
+                    "{origin}: claim '{}' ({}) needs \"against\": the name of a run in \"runs\"",
                     c.id,
-                    KNOWN.join(", ")
-                );
+                    test_name(c.test)
+                ),
+                (Some(run), true) if !reg.runs.contains_key(run) => bail!(
+                    "{origin}: claim '{}' is against run '{run}', which \"runs\" does not define (runs: {})",
+                    c.id,
+                    if reg.runs.is_empty() { "none".to_string() } else { reg.runs.keys().cloned().collect::<Vec<_>>().join(", ") }
+                ),
+                (Some(_), false) => {
+                    bail!("{origin}: claim '{}' ({}) reads the clean runs only; drop \"against\"", c.id, test_name(c.test))
+                }
+                _ => {}
             }
             // Reading every threshold now turns a typo into an error before minutes of work.
             threshold_of(c).with_context(|| format!("{origin}: claim '{}'", c.id))?;
         }
         Ok(reg)
     }
+}
+
+fn test_name(t: Test) -> String {
+    serde_json::to_value(t).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
 }
 
 /// The figures measured for one seed (what report.json's `per_seed` holds).
@@ -76,13 +158,9 @@ pub struct SeedFigures {
     pub obs_swap: SwapRates,
     pub final_loss: f64,
     pub final_loss_bits: String,
-    /// From the second full run with --break obs_swap (first seed only).
-    pub final_loss_obs_swap: Option<f64>,
-    pub final_loss_obs_swap_bits: Option<String>,
-    /// From the --loss raw run (first seed only).
-    pub raw_loss: Option<RawLoss>,
-    /// From the repeated clean run (first seed only).
-    pub repeat: Option<Repeat>,
+    /// The registry's extra runs made on this seed, by name, each compared with the clean run.
+    #[serde(default)]
+    pub runs: BTreeMap<String, RunFigures>,
     /// Held-out episodes each rate was measured on, and the rates' 95% intervals.
     pub episodes: usize,
     pub ci95: Intervals,
@@ -160,15 +238,16 @@ pub struct SwapRates {
     pub clone: f64,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct RawLoss {
+/// One registry run of a seed, next to that seed's clean run.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct RunFigures {
+    /// The run's clone success rate.
     pub clone: f64,
     pub final_loss: f64,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct Repeat {
+    pub final_loss_bits: String,
+    /// Its metrics.json equal to the clean run's, timings aside.
     pub metrics_identical: bool,
+    /// Its dataset's data files equal to the clean run's, byte for byte.
     pub data_files_identical: bool,
     /// The first difference found, if any.
     pub difference: Option<String>,
@@ -200,61 +279,93 @@ pub struct ClaimResult {
     pub figures: Vec<Figure>,
     /// For a claim that did not hold: which seed, which figure, against what.
     pub detail: String,
-    /// The direction claim only: the seeds pooled, with intervals.
+    /// A `beats_baselines` claim only: the seeds pooled, with intervals.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pooled: Option<Separation>,
 }
 
 enum Threshold {
-    Direction { clone_min: f64, margin_min: f64 },
-    BitsEqual,
-    MinDrop(f64),
-    MinRate(f64),
-    Identical,
-    MinAdvantage(f64),
+    BeatsBaselines { clone_min: f64, margin_min: f64 },
+    MinRate { rate: &'static str, min: f64 },
+    RateDrop { from: &'static str, to: &'static str, min_drop: f64 },
+    SameLossBits,
+    IdenticalRuns,
+    CloneAdvantage { min_advantage: f64 },
 }
 
 fn num(t: &serde_json::Value, key: &str) -> Result<f64> {
     t.get(key).and_then(|v| v.as_f64()).with_context(|| format!("threshold needs a number '{key}'"))
 }
 
-fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
-    let t = &c.threshold;
-    Ok(match c.id.as_str() {
-        "direction" => {
-            Threshold::Direction { clone_min: num(t, "clone_min")?, margin_min: num(t, "margin_min")? }
-        }
-        "obs-swap-loss-unchanged" => Threshold::BitsEqual,
-        "obs-swap-collapses" => Threshold::MinDrop(num(t, "min_drop")?),
-        "expert-reaches" => Threshold::MinRate(num(t, "min_rate")?),
-        "deterministic" => Threshold::Identical,
-        "normalised-loss-matters" => Threshold::MinAdvantage(num(t, "min_advantage")?),
-        other => bail!("unknown claim '{other}'"),
+fn rate_name(t: &serde_json::Value, key: &str) -> Result<&'static str> {
+    let name = t.get(key).and_then(|v| v.as_str()).with_context(|| {
+        format!("threshold needs '{key}': the name of a rate ({})", RATES.join(", "))
+    })?;
+    RATES.iter().copied().find(|r| *r == name).with_context(|| {
+        format!("threshold '{key}' = '{name}' is not a rate (rates: {})", RATES.join(", "))
     })
 }
 
-fn describe(t: &Threshold) -> String {
+fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
+    let t = &c.threshold;
+    if !t.is_object() {
+        bail!("threshold must be an object");
+    }
+    Ok(match c.test {
+        Test::BeatsBaselines => {
+            Threshold::BeatsBaselines { clone_min: num(t, "clone_min")?, margin_min: num(t, "margin_min")? }
+        }
+        Test::MinRate => Threshold::MinRate { rate: rate_name(t, "rate")?, min: num(t, "min")? },
+        Test::RateDrop => Threshold::RateDrop {
+            from: rate_name(t, "from")?,
+            to: rate_name(t, "to")?,
+            min_drop: num(t, "min_drop")?,
+        },
+        Test::SameLossBits => Threshold::SameLossBits,
+        Test::IdenticalRuns => Threshold::IdenticalRuns,
+        Test::CloneAdvantage => Threshold::CloneAdvantage { min_advantage: num(t, "min_advantage")? },
+    })
+}
+
+/// A rate of one seed's clean run (and its deployments), by the name thresholds use.
+pub fn rate_of(s: &SeedFigures, name: &str) -> f64 {
+    match name {
+        "clone" => s.clean.clone,
+        "noop" => s.clean.noop,
+        "random" => s.clean.random,
+        "expert" => s.clean.expert,
+        "obs_swap_clone" => s.obs_swap.clone,
+        _ => f64::NAN,
+    }
+}
+
+fn describe(t: &Threshold, against: &str) -> String {
     match t {
-        Threshold::Direction { clone_min, margin_min } => {
+        Threshold::BeatsBaselines { clone_min, margin_min } => {
             format!("clone >= {clone_min} and clone - max(no-op, random) >= {margin_min}, on every seed")
         }
-        Threshold::BitsEqual => "final training loss bits equal (clean vs --break obs_swap run)".to_string(),
-        Threshold::MinDrop(d) => format!("clean clone - obs_swap clone >= {d}, on every seed"),
-        Threshold::MinRate(r) => format!("expert >= {r}, on every seed"),
-        Threshold::Identical => "metrics (without timings) and dataset data files identical".to_string(),
-        Threshold::MinAdvantage(a) => format!("normalised-loss clone - raw-loss clone >= {a}"),
+        Threshold::SameLossBits => format!("final training loss bits equal (clean run vs '{against}' run)"),
+        Threshold::RateDrop { from, to, min_drop } => format!("{from} - {to} >= {min_drop}, on every seed"),
+        Threshold::MinRate { rate, min } => format!("{rate} >= {min}, on every seed"),
+        Threshold::IdenticalRuns => {
+            format!("metrics (without timings) and dataset data files identical (clean run vs '{against}' run)")
+        }
+        Threshold::CloneAdvantage { min_advantage } => {
+            format!("clean clone - '{against}' run's clone >= {min_advantage}")
+        }
     }
 }
 
 /// Judges one claim against the figures of every seed.
 pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
     let t = threshold_of(spec)?;
+    let against = spec.against.as_deref().unwrap_or("");
     let mut figures = Vec::new();
     let mut failures = Vec::new();
-    let mut missing = false;
     for s in seeds {
+        let other = s.runs.get(against);
         let (text, ok, why) = match &t {
-            Threshold::Direction { clone_min, margin_min } => {
+            Threshold::BeatsBaselines { clone_min, margin_min } => {
                 let c = &s.clean;
                 let margin = c.clone - c.noop.max(c.random);
                 let ok = c.clone >= *clone_min && margin >= *margin_min;
@@ -265,63 +376,51 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
                 };
                 (format!("clone {:.2}, no-op {:.2}, random {:.2}", c.clone, c.noop, c.random), ok, why)
             }
-            Threshold::MinDrop(d) => {
-                let drop = s.clean.clone - s.obs_swap.clone;
+            Threshold::RateDrop { from, to, min_drop } => {
+                let (a, b) = (rate_of(s, from), rate_of(s, to));
+                let drop = a - b;
+                let text = format!("{from} {a:.2} -> {to} {b:.2} (drop {drop:.2})");
+                (text, drop >= *min_drop, format!("drop {drop:.3} < {min_drop}"))
+            }
+            Threshold::MinRate { rate, min } => {
+                let v = rate_of(s, rate);
+                (format!("{rate} {v:.2}"), v >= *min, format!("{rate} {v:.3} < {min}"))
+            }
+            Threshold::SameLossBits => {
+                let Some(o) = other else { continue };
+                let ok = o.final_loss_bits == s.final_loss_bits;
                 let text = format!(
-                    "clone {:.2} -> obs_swap {:.2} (drop {:.2})",
-                    s.clean.clone, s.obs_swap.clone, drop
+                    "clean {:.6e} (0x{}), {against} run {:.6e} (0x{})",
+                    s.final_loss, s.final_loss_bits, o.final_loss, o.final_loss_bits
                 );
-                (text, drop >= *d, format!("drop {drop:.3} < {d}"))
+                (text, ok, format!("loss bits 0x{} != 0x{}", s.final_loss_bits, o.final_loss_bits))
             }
-            Threshold::MinRate(r) => {
-                let e = s.clean.expert;
-                (format!("expert {e:.2}"), e >= *r, format!("expert {e:.3} < {r}"))
+            Threshold::IdenticalRuns => {
+                let Some(o) = other else { continue };
+                let ok = o.metrics_identical && o.data_files_identical;
+                let text = format!(
+                    "metrics {}, data files {}",
+                    if o.metrics_identical { "identical" } else { "differ" },
+                    if o.data_files_identical { "identical" } else { "differ" }
+                );
+                (text, ok, o.difference.clone().unwrap_or_else(|| "runs differ".to_string()))
             }
-            Threshold::BitsEqual => match &s.final_loss_obs_swap_bits {
-                None => continue,
-                Some(bits) => {
-                    let ok = *bits == s.final_loss_bits;
-                    let text = format!(
-                        "clean {:.6e} (0x{}), obs_swap run {:.6e} (0x{bits})",
-                        s.final_loss,
-                        s.final_loss_bits,
-                        s.final_loss_obs_swap.unwrap_or(f64::NAN)
-                    );
-                    (text, ok, format!("loss bits 0x{} != 0x{bits}", s.final_loss_bits))
-                }
-            },
-            Threshold::Identical => match &s.repeat {
-                None => continue,
-                Some(r) => {
-                    let ok = r.metrics_identical && r.data_files_identical;
-                    let text = format!(
-                        "metrics {}, data files {}",
-                        if r.metrics_identical { "identical" } else { "differ" },
-                        if r.data_files_identical { "identical" } else { "differ" }
-                    );
-                    (text, ok, r.difference.clone().unwrap_or_else(|| "runs differ".to_string()))
-                }
-            },
-            Threshold::MinAdvantage(a) => match &s.raw_loss {
-                None => continue,
-                Some(raw) => {
-                    let adv = s.clean.clone - raw.clone;
-                    let text = format!(
-                        "normalised loss: clone {:.2} (final loss {:.2e}); raw loss: clone {:.2} (final loss {:.2e})",
-                        s.clean.clone, s.final_loss, raw.clone, raw.final_loss
-                    );
-                    (text, adv >= *a, format!("advantage {adv:.3} < {a}"))
-                }
-            },
+            Threshold::CloneAdvantage { min_advantage } => {
+                let Some(o) = other else { continue };
+                let adv = s.clean.clone - o.clone;
+                let text = format!(
+                    "clean: clone {:.2} (final loss {:.2e}); {against} run: clone {:.2} (final loss {:.2e})",
+                    s.clean.clone, s.final_loss, o.clone, o.final_loss
+                );
+                (text, adv >= *min_advantage, format!("advantage {adv:.3} < {min_advantage}"))
+            }
         };
         if !ok {
             failures.push(format!("seed {}: {why}", s.seed));
         }
         figures.push(Figure { seed: s.seed, text, ok });
     }
-    if figures.is_empty() {
-        missing = true;
-    }
+    let missing = figures.is_empty();
     let held = !missing && failures.is_empty();
     let verdict = match (held, spec.gate) {
         (true, _) => Verdict::Held,
@@ -330,14 +429,14 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
     };
     let detail = if missing { "no seed measured this claim".to_string() } else { failures.join("; ") };
     let pooled = match t {
-        Threshold::Direction { .. } if !seeds.is_empty() => Some(separation(seeds)),
+        Threshold::BeatsBaselines { .. } if !seeds.is_empty() => Some(separation(seeds)),
         _ => None,
     };
     Ok(ClaimResult {
         id: spec.id.clone(),
         statement: spec.statement.clone(),
         experiment: spec.experiment.clone(),
-        threshold: describe(&t),
+        threshold: describe(&t, against),
         gate: spec.gate,
         verdict,
         figures,
@@ -358,20 +457,27 @@ mod tests {
         }
     }
 
-    fn spec(id: &str, threshold: serde_json::Value, gate: bool) -> ClaimSpec {
+    fn spec(test: Test, against: Option<&str>, threshold: serde_json::Value, gate: bool) -> ClaimSpec {
         ClaimSpec {
-            id: id.into(),
+            id: "c".into(),
             statement: "s".into(),
             experiment: "e".into(),
+            test,
+            against: against.map(str::to_string),
             threshold,
             gate,
             note: None,
         }
     }
 
+    fn with_run(mut f: SeedFigures, name: &str, run: RunFigures) -> SeedFigures {
+        f.runs.insert(name.to_string(), run);
+        f
+    }
+
     #[test]
-    fn direction_fails_on_the_seed_that_misses_and_says_why() {
-        let s = spec("direction", serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
+    fn beats_baselines_fails_on_the_seed_that_misses_and_says_why() {
+        let s = spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
         let mut bad = seed(0.5, 0.0, 0.1, 0.1);
         bad.seed = 3;
         let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3), bad]).unwrap();
@@ -385,15 +491,14 @@ mod tests {
     }
 
     #[test]
-    fn direction_reports_whether_the_pooled_intervals_separate() {
-        let s = spec("direction", serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
+    fn beats_baselines_reports_whether_the_pooled_intervals_separate() {
+        let s = spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
         let with_n = |mut f: SeedFigures, n| {
             f.episodes = n;
             f
         };
         // 5 seeds x 30 episodes: 150 clone successes against 1 no-op success.
-        let seeds: Vec<_> = (0..5).map(|_| with_n(seed(1.0, 0.0, 0.0, 0.3), 30)).collect();
-        let mut seeds = seeds;
+        let mut seeds: Vec<_> = (0..5).map(|_| with_n(seed(1.0, 0.0, 0.0, 0.3), 30)).collect();
         seeds[0].clean.noop = 1.0 / 30.0;
         let p = judge(&s, &seeds).unwrap().pooled.unwrap();
         assert_eq!(p.episodes, 150);
@@ -408,34 +513,72 @@ mod tests {
     }
 
     #[test]
-    fn a_non_gating_claim_that_does_not_hold_is_not_reproduced_never_held() {
-        let s = spec("normalised-loss-matters", serde_json::json!({"min_advantage": 0.1}), false);
-        let mut f = seed(1.0, 0.0, 0.0, 0.3);
-        f.raw_loss = Some(RawLoss { clone: 1.0, final_loss: 1e-5 });
-        assert_eq!(judge(&s, &[f.clone()]).unwrap().verdict, Verdict::NotReproduced);
-        f.raw_loss = Some(RawLoss { clone: 0.5, final_loss: 1e-2 });
-        assert_eq!(judge(&s, &[f]).unwrap().verdict, Verdict::Held);
+    fn rate_tests_read_the_rates_the_threshold_names() {
+        let drop = spec(Test::RateDrop, None, serde_json::json!({"from": "clone", "to": "obs_swap_clone", "min_drop": 0.4}), true);
+        assert_eq!(judge(&drop, &[seed(1.0, 0.0, 0.0, 0.3)]).unwrap().verdict, Verdict::Held);
+        let r = judge(&drop, &[seed(1.0, 0.0, 0.0, 0.7)]).unwrap();
+        assert_eq!((r.verdict, r.detail.as_str()), (Verdict::Failed, "seed 0: drop 0.300 < 0.4"));
+        let min = spec(Test::MinRate, None, serde_json::json!({"rate": "random", "min": 0.2}), true);
+        assert_eq!(judge(&min, &[seed(1.0, 0.0, 0.1, 0.3)]).unwrap().detail, "seed 0: random 0.100 < 0.2");
     }
 
     #[test]
-    fn loss_bits_must_match_exactly() {
-        let s = spec("obs-swap-loss-unchanged", serde_json::json!({"bits_equal": true}), true);
+    fn a_non_gating_claim_that_does_not_hold_is_not_reproduced_never_held() {
+        let s = spec(Test::CloneAdvantage, Some("raw"), serde_json::json!({"min_advantage": 0.1}), false);
+        let f = seed(1.0, 0.0, 0.0, 0.3);
+        let same = with_run(f.clone(), "raw", RunFigures { clone: 1.0, ..Default::default() });
+        assert_eq!(judge(&s, &[same]).unwrap().verdict, Verdict::NotReproduced);
+        let worse = with_run(f, "raw", RunFigures { clone: 0.5, ..Default::default() });
+        assert_eq!(judge(&s, &[worse]).unwrap().verdict, Verdict::Held);
+    }
+
+    #[test]
+    fn loss_bits_must_match_exactly_and_only_the_named_run_counts() {
+        let s = spec(Test::SameLossBits, Some("obs_swap"), serde_json::json!({}), true);
         let mut f = seed(1.0, 0.0, 0.0, 0.3);
         f.final_loss_bits = "3ed0000000000000".into();
-        f.final_loss_obs_swap_bits = Some("3ed0000000000001".into());
-        assert_eq!(judge(&s, &[f.clone()]).unwrap().verdict, Verdict::Failed);
-        f.final_loss_obs_swap_bits = Some("3ed0000000000000".into());
-        assert_eq!(judge(&s, &[f]).unwrap().verdict, Verdict::Held);
+        let run = |bits: &str| RunFigures { final_loss_bits: bits.into(), ..Default::default() };
+        assert_eq!(judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000001"))]).unwrap().verdict, Verdict::Failed);
+        assert_eq!(judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000000"))]).unwrap().verdict, Verdict::Held);
+        // Equal bits in another run prove nothing about this one.
+        assert_eq!(judge(&s, &[with_run(f.clone(), "repeat", run("3ed0000000000000"))]).unwrap().verdict, Verdict::Failed);
         // No seed measured it: that is a failure, not a pass.
-        assert_eq!(judge(&s, &[seed(1.0, 0.0, 0.0, 0.3)]).unwrap().verdict, Verdict::Failed);
+        assert_eq!(judge(&s, &[f]).unwrap().verdict, Verdict::Failed);
+    }
+
+    fn registry(claims: &str, runs: &str) -> Result<Registry> {
+        let text = format!(r#"{{"chapter": "x", "title": "t", "runs": {{{runs}}}, "claims": [{claims}]}}"#);
+        Registry::parse(&text, "checks/x.json")
     }
 
     #[test]
-    fn the_shipped_registry_loads_and_names_every_known_claim() {
+    fn registry_mistakes_are_one_line_errors_naming_the_claim() {
+        let claim = |test: &str, extra: &str| {
+            format!(r#"{{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "{test}", "threshold": {{}}{extra}}}"#)
+        };
+        let err = |c: &str, r: &str| format!("{:#}", registry(c, r).unwrap_err());
+        let runs = r#""swap": {"on": "first_seed", "settings": {"break": "obs_swap"}}"#;
+        assert!(registry(&claim("same_loss_bits", r#", "against": "swap""#), runs).is_ok());
+        assert!(err(&claim("same_loss_bits", ""), runs).contains("claim 'k' (same_loss_bits) needs \"against\""));
+        assert!(err(&claim("same_loss_bits", r#", "against": "swop""#), runs).contains("which \"runs\" does not define (runs: swap)"));
+        assert!(err(&claim("min_rate", r#", "against": "swap""#), runs).contains("drop \"against\""));
+        assert!(err(&claim("min_rate", ""), runs).contains("claim 'k': threshold needs 'rate'"));
+        assert!(err(&claim("guess", ""), runs).contains("is not a claims registry"));
+        let bad_run = r#""swap": {"on": "first_seed", "settings": {"brake": "obs_swap"}}"#;
+        assert!(err(&claim("min_rate", ""), bad_run).contains("run 'swap': unknown setting 'brake'"));
+    }
+
+    #[test]
+    fn the_shipped_registry_loads_with_its_runs() {
         let reg = Registry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json"))
             .unwrap();
         let ids: Vec<&str> = reg.claims.iter().map(|c| c.id.as_str()).collect();
-        assert_eq!(ids, KNOWN);
+        assert_eq!(
+            ids,
+            ["direction", "obs-swap-loss-unchanged", "obs-swap-collapses", "expert-reaches", "deterministic", "normalised-loss-matters"]
+        );
+        assert_eq!(reg.runs.keys().collect::<Vec<_>>(), ["obs_swap", "raw", "repeat"]);
+        assert!(reg.runs["repeat"].timed_alone && reg.runs["repeat"].settings.is_empty());
         assert!(!reg.claims.iter().find(|c| c.id == "normalised-loss-matters").unwrap().gate);
     }
 }

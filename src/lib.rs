@@ -8,6 +8,7 @@ pub mod chapter;
 pub mod claims;
 pub mod config;
 pub mod dataset;
+pub mod drift;
 pub mod eval;
 pub mod exercises;
 pub mod expert;

@@ -1,9 +1,10 @@
 //! The `course-check` command: a thin layer of flags over the library.
 
+use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use course_check::config::{Break, LossSpace, RunConfig};
@@ -11,7 +12,8 @@ use std::sync::Arc;
 
 use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
 use course_check::progress::{self, RunProgress};
-use course_check::{chapter, fetch, pipeline, verify, wallclock};
+use course_check::chapter::{self, Chapter};
+use course_check::{fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
 
 #[derive(Parser)]
@@ -39,6 +41,23 @@ impl Course {
         }
         let r = course_check::root::find(self.flag.as_deref())?;
         Ok(self.found.get_or_init(|| r))
+    }
+
+    fn chapter(&self, id: &str) -> Result<Chapter> {
+        chapter::find(self.root()?, id)
+    }
+
+    /// The chapter, when the course has exactly one.
+    fn only_chapter(&self) -> Result<Chapter> {
+        let mut all = chapter::all(self.root()?)?;
+        match all.len() {
+            1 => Ok(all.remove(0)),
+            0 => bail!("{} has no chapters", self.root()?.display()),
+            _ => bail!(
+                "the course has several chapters ({}); choose one with --chapter",
+                all.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
+            ),
+        }
     }
 
     /// `flag`, or `<root>/out/<name>`.
@@ -69,23 +88,32 @@ enum Command {
         #[command(flatten)]
         sources: SourceArgs,
     },
-    /// Verify every claim of chapter 5.8 over seeds; exits non-zero if a claim fails.
-    #[command(name = "ch5.8")]
-    Ch58(Ch58Args),
-    /// Join the folders of `ch5.8 --shard I/N` runs into one report, judged over every seed.
+    /// Verify every claim of a chapter over seeds; exits non-zero if a claim fails.
+    /// `course-check <chapter>` (e.g. `course-check ch5.8`) is the same.
+    Check {
+        /// The chapter's id (its chapter.toml's `id`, e.g. ch5.8).
+        chapter: String,
+        #[command(flatten)]
+        args: CheckArgs,
+    },
+    /// Join the folders of `check <chapter> --shard I/N` runs into one report, judged over
+    /// every seed.
     Merge {
         /// The shards' --out folders.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
-        /// Where the joined report goes [default: <course root>/out/ch5.8].
+        /// Where the joined report goes [default: <course root>/out/<chapter>].
         #[arg(long)]
         out: Option<PathBuf>,
         #[arg(long, hide = true)]
         registry: Option<PathBuf>,
     },
-    /// Check the code regions the chapter shows against their fingerprints.
+    /// Check the code regions a chapter's page shows against its regions.lock (every
+    /// chapter's when no chapter is given).
     Regions {
-        /// Regenerate the lock file from the sources.
+        /// The chapter's id [default: every chapter of the course].
+        chapter: Option<String>,
+        /// Regenerate the lock file(s) from the sources.
         #[arg(long)]
         write: bool,
     },
@@ -96,31 +124,46 @@ enum Command {
         /// [default: <course root>/out/bench]
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Also time `course-check ch5.8` over these seeds (e.g. 0,1,2,3,4).
+        /// Also time `course-check check <chapter>` over these seeds (e.g. 0,1,2,3,4).
         #[arg(long, value_delimiter = ',')]
         check_seeds: Vec<u64>,
+        /// The chapter whose check --check-seeds times [default: the course's only chapter].
+        #[arg(long)]
+        chapter: Option<String>,
     },
-    /// Render the chapter page to one self-contained HTML file.
+    /// Render a chapter's page to one self-contained HTML file.
     Page {
-        /// The chapter (only ch5.8 exists).
+        /// The chapter's id.
         chapter: String,
         /// Folder to write the page into [default: <course root>/site].
         #[arg(long)]
         out: Option<PathBuf>,
-        /// The folder `course-check ch5.8 --out` wrote (report.json, seed-N/rollouts.json)
-        /// [default: <course root>/out/ch5.8].
+        /// The folder `course-check check <chapter> --out` wrote (report.json, seed-N/)
+        /// [default: <course root>/out/<chapter>].
         #[arg(long)]
         report: Option<PathBuf>,
     },
-    /// Exercise 1, predict then run: how do the clone, no-op and random rates order?
-    Ex1(PredictArgs),
-    /// Exercise 2, predict then run: what does --break obs_swap do to success and loss?
-    Ex2(PredictArgs),
-    /// Exercise 3, code completion: write the scripted expert, then close the loop with it.
-    Ex3(Ex3Args),
+    /// Do one of a chapter's exercises. `course-check <exercise>` (e.g. `course-check ex3`)
+    /// is the same when one chapter has an exercise of that name.
+    Exercise {
+        /// The chapter's id.
+        chapter: String,
+        /// The exercise's name (see `course-check exercises <chapter>`).
+        name: String,
+        #[command(flatten)]
+        args: ExerciseArgs,
+    },
+    /// List a chapter's exercises with their status.
+    Exercises {
+        /// The chapter's id.
+        chapter: String,
+    },
     /// Work with LeRobotDataset v3.0 folders.
     #[command(subcommand)]
     Dataset(DatasetCommand),
+    /// `course-check <chapter> ...` and `course-check <exercise> ...`, the short forms.
+    #[command(external_subcommand)]
+    Alias(Vec<OsString>),
 }
 
 #[derive(Subcommand)]
@@ -133,33 +176,26 @@ enum DatasetCommand {
 }
 
 #[derive(Args, Clone)]
-struct PredictArgs {
-    /// Commit to an answer (A, B or C); the run and the answer are revealed only then.
-    #[arg(long, value_name = "LETTER")]
+struct ExerciseArgs {
+    /// Predict-then-run: commit to an answer (A, B or C); the run and the answer are revealed
+    /// only then.
+    #[arg(long, value_name = "LETTER", conflicts_with_all = ["reset", "solution", "file", "watch"])]
     predict: Option<String>,
-    /// Show a hint with the question (reveals nothing).
-    #[arg(long)]
-    hint: bool,
-    #[command(flatten)]
-    model: ModelArgs,
-    #[command(flatten)]
-    config: ConfigArgs,
-}
-
-#[derive(Args, Clone)]
-struct Ex3Args {
-    /// Print the hint.
+    /// Show the hint.
     #[arg(long, conflicts_with_all = ["reset", "solution"])]
     hint: bool,
-    /// Check this file instead of chapters/ch5.8_real_loop/exercises/ex3_expert.rs.
+    /// Code completion: check this file instead of your working copy.
     #[arg(long, value_name = "PATH")]
     file: Option<PathBuf>,
-    /// Restore the stub, after keeping a backup under out/exercises/backup/.
+    /// Code completion: restore your working copy from the chapter's stub (after a backup).
     #[arg(long, conflicts_with = "solution")]
     reset: bool,
-    /// Run every check on the reference solution (for CI and authors).
+    /// Code completion: run every check on the reference solution (for CI and authors).
     #[arg(long, conflicts_with = "file")]
     solution: bool,
+    /// Code completion: re-check on every save of your file until it passes.
+    #[arg(long, conflicts_with_all = ["reset", "solution", "hint"])]
+    watch: bool,
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
@@ -167,24 +203,24 @@ struct Ex3Args {
 }
 
 #[derive(Args)]
-struct Ch58Args {
+struct CheckArgs {
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
     config: ConfigArgs,
-    /// Seeds to verify the claims on, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    /// Seeds to verify the claims on, comma separated [default: the chapter's `seeds`].
+    #[arg(long, value_delimiter = ',')]
     seeds: Vec<u64>,
     /// Hardware tier for wallclock.csv (default: detected).
     #[arg(long)]
     tier: Option<String>,
-    /// Output folder for report.json and each run [default: <course root>/out/ch5.8].
+    /// Output folder for report.json and each run [default: <course root>/out/<chapter>].
     #[arg(long)]
     out: Option<PathBuf>,
     /// Runs in parallel (default: one per core).
     #[arg(long)]
     jobs: Option<usize>,
-    /// After the check, write this tier's row of chapters/ch5.8_real_loop/wallclock.csv.
+    /// After the check, write this tier's row of the chapter's wallclock.csv.
     #[arg(long)]
     record_wallclock: bool,
     /// Run only this machine's share of the seeds (e.g. 2/3, for a CI matrix) and write
@@ -229,9 +265,10 @@ struct ModelArgs {
     /// A local copy of the Menagerie, or an http(s) mirror of it, instead of the CDN.
     #[arg(long, env = "COURSE_CHECK_MIRROR")]
     mirror: Option<String>,
-    /// Git ref of google-deepmind/mujoco_menagerie to fetch.
-    #[arg(long, default_value = fetch::DEFAULT_REF)]
-    menagerie_ref: String,
+    /// Git ref of google-deepmind/mujoco_menagerie to fetch [default: the chapter's
+    /// model.menagerie_ref, or the pinned one].
+    #[arg(long)]
+    menagerie_ref: Option<String>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -247,67 +284,88 @@ enum LossArg {
     Raw,
 }
 
-const DEFAULTS: RunConfig = RunConfig::DEFAULT;
-
 #[derive(Args, Clone)]
-/// The chapter's numbers as flags; their defaults are `RunConfig::default()`, stated once.
+/// The chapter's numbers as flags. Each one given replaces that setting; the rest come from
+/// the chapter's `[run]` in chapter.toml (for `run`: `RunConfig::default()`, the brief's).
 struct ConfigArgs {
-    #[arg(long, default_value_t = DEFAULTS.seed)]
-    seed: u64,
-    /// Demonstrations to record.
-    #[arg(long, default_value_t = DEFAULTS.demos)]
-    demos: usize,
-    /// Control steps per episode (recorded and evaluated).
-    #[arg(long, default_value_t = DEFAULTS.steps)]
-    steps: usize,
-    #[arg(long, default_value_t = DEFAULTS.epochs)]
-    epochs: usize,
-    #[arg(long, default_value_t = DEFAULTS.batch_size)]
-    batch_size: usize,
-    #[arg(long, default_value_t = DEFAULTS.lr)]
-    lr: f64,
-    #[arg(long, default_value_t = DEFAULTS.hidden_dim)]
-    hidden_dim: usize,
-    /// Held-out placements to evaluate on.
-    #[arg(long, default_value_t = DEFAULTS.eval_episodes)]
-    eval_episodes: usize,
-    /// Success: final tip-to-box distance below this, in metres.
-    #[arg(long, default_value_t = DEFAULTS.success_tol)]
-    success_tol: f64,
-    /// Space of the behaviour-cloning MSE.
-    #[arg(long, value_enum, default_value = "normalised")]
-    loss: LossArg,
+    /// [default: 0]
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Demonstrations to record [default: 64].
+    #[arg(long)]
+    demos: Option<usize>,
+    /// Control steps per episode, recorded and evaluated [default: 60].
+    #[arg(long)]
+    steps: Option<usize>,
+    /// [default: 300]
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// [default: 256]
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// [default: 0.001]
+    #[arg(long)]
+    lr: Option<f64>,
+    /// [default: 256]
+    #[arg(long)]
+    hidden_dim: Option<usize>,
+    /// Held-out placements to evaluate on [default: 30].
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Success: final tip-to-box distance below this, in metres [default: 0.08].
+    #[arg(long)]
+    success_tol: Option<f64>,
+    /// Space of the behaviour-cloning MSE [default: normalised].
+    #[arg(long, value_enum)]
+    loss: Option<LossArg>,
     /// Break the loop the way hardware does.
     #[arg(long = "break", value_enum)]
     break_: Option<BreakArg>,
-    /// libtorch threads for training. Results repeat bit for bit at a fixed count.
-    #[arg(long, default_value_t = DEFAULTS.torch_threads)]
-    torch_threads: usize,
+    /// libtorch threads for training; results repeat bit for bit at a fixed count [default: 1].
+    #[arg(long)]
+    torch_threads: Option<usize>,
 }
 
 impl ConfigArgs {
-    fn to_config(&self) -> RunConfig {
+    /// `base` with every given flag applied.
+    fn over(&self, base: &RunConfig) -> RunConfig {
+        let b = base.clone();
         RunConfig {
-            seed: self.seed,
-            demos: self.demos,
-            steps: self.steps,
-            epochs: self.epochs,
-            batch_size: self.batch_size,
-            lr: self.lr,
-            hidden_dim: self.hidden_dim,
-            eval_episodes: self.eval_episodes,
-            success_tol: self.success_tol,
+            seed: self.seed.unwrap_or(b.seed),
+            demos: self.demos.unwrap_or(b.demos),
+            steps: self.steps.unwrap_or(b.steps),
+            epochs: self.epochs.unwrap_or(b.epochs),
+            batch_size: self.batch_size.unwrap_or(b.batch_size),
+            lr: self.lr.unwrap_or(b.lr),
+            hidden_dim: self.hidden_dim.unwrap_or(b.hidden_dim),
+            eval_episodes: self.eval_episodes.unwrap_or(b.eval_episodes),
+            success_tol: self.success_tol.unwrap_or(b.success_tol),
             loss: match self.loss {
-                LossArg::Normalised => LossSpace::Normalised,
-                LossArg::Raw => LossSpace::Raw,
+                None => b.loss,
+                Some(LossArg::Normalised) => LossSpace::Normalised,
+                Some(LossArg::Raw) => LossSpace::Raw,
             },
-            break_: self.break_.map(|BreakArg::ObsSwap| Break::ObsSwap),
-            torch_threads: self.torch_threads,
+            break_: self.break_.map(|BreakArg::ObsSwap| Break::ObsSwap).or(b.break_),
+            torch_threads: self.torch_threads.unwrap_or(b.torch_threads),
         }
     }
 }
 
 impl ModelArgs {
+    /// The Menagerie ref: the flag, else the chapter's, else the pinned default.
+    fn reference(&self, chapter: Option<&Chapter>) -> String {
+        match (&self.menagerie_ref, chapter) {
+            (Some(r), _) => r.clone(),
+            (None, Some(c)) => c.model.menagerie_ref.clone(),
+            (None, None) => fetch::DEFAULT_REF.to_string(),
+        }
+    }
+
+    /// These flags with the chapter's ref filled in where none was given.
+    fn for_chapter(&self, chapter: &Chapter) -> ModelArgs {
+        ModelArgs { menagerie_ref: Some(self.reference(Some(chapter))), ..self.clone() }
+    }
+
     fn cache(&self, course: &Course) -> Result<PathBuf> {
         match &self.cache {
             Some(c) => Ok(c.clone()),
@@ -319,7 +377,7 @@ impl ModelArgs {
         Ok(exercises::ModelSpec {
             cache: Some(self.cache(course)?),
             mirror: self.mirror.clone(),
-            menagerie_ref: self.menagerie_ref.clone(),
+            menagerie_ref: self.reference(None),
         })
     }
 
@@ -333,7 +391,7 @@ impl ModelArgs {
         on_file: &mut dyn FnMut(usize, usize, &str),
     ) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
         let cache = self.cache(course)?;
-        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.menagerie_ref, on_file)
+        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.reference(None), on_file)
     }
 }
 
@@ -365,71 +423,101 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Ch58(args) => ch58(course, args),
-        Command::Bench { model, out, check_seeds } => {
+        Command::Check { chapter, args } => check(course, &course.chapter(&chapter)?, args),
+        Command::Bench { model, out, check_seeds, chapter } => {
             let out = course.out(&out, "bench")?;
             let (scene, _) = model.load(course)?;
-            print!(
-                "{}",
-                course_check::bench::bench(course.root()?, &scene, &model.menagerie_ref, &out.join("run"))?
-            );
+            let reference = model.reference(None);
+            print!("{}", course_check::bench::bench(course.root()?, &scene, &reference, &out.join("run"))?);
             if !check_seeds.is_empty() {
+                let chapter = match chapter {
+                    Some(id) => course.chapter(&id)?,
+                    None => course.only_chapter()?,
+                };
                 print!(
                     "{}",
-                    course_check::bench::bench_check(
-                        &scene,
-                        &model.menagerie_ref,
-                        &out,
-                        &chapter::registry_path(course.root()?),
-                        &check_seeds
-                    )?
+                    course_check::bench::bench_check(&scene, &reference, &out, &chapter, &check_seeds)?
                 );
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Regions { write } => regions(course.root()?, write),
-        Command::Merge { shards, out, registry } => {
-            let out = course.out(&out, "ch5.8")?;
-            let registry = match registry {
-                Some(r) => r,
-                None => chapter::registry_path(course.root()?),
+        Command::Regions { chapter, write } => {
+            let chapters = match chapter {
+                Some(id) => vec![course.chapter(&id)?],
+                None => chapter::all(course.root()?)?,
             };
+            regions(&chapters, write)
+        }
+        Command::Merge { shards, out, registry } => {
+            let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
+            let chapter = course.chapter(&id)?;
+            let out = out.unwrap_or_else(|| chapter.report_dir());
+            let registry = registry.unwrap_or_else(|| chapter.registry_path());
             let report = verify::merge(&shards, &registry, &out)?;
-            print!("{}", chapter::table(&report));
+            print!("{}", report.table());
             println!("wrote {} from {} shards", out.join("report.json").display(), shards.len());
             Ok(verdict(&report))
         }
         Command::Page { chapter, out, report } => {
-            let root = course.root()?;
-            let out = out.unwrap_or_else(|| root.join("site"));
-            page(root, &chapter, &out, &course.out(&report, "ch5.8")?)
+            let chapter = course.chapter(&chapter)?;
+            let out = out.unwrap_or_else(|| chapter.root.join("site"));
+            let report = report.unwrap_or_else(|| chapter.report_dir());
+            let path = chapter::render_page(&chapter, &out, &report)?;
+            println!("wrote {}", path.display());
+            Ok(ExitCode::SUCCESS)
         }
         Command::Run { model, config, out, output, sources } => {
             run(course, &model, &config, &out, output, &sources)
         }
-        Command::Ex1(args) => predict_exercise(course, args, exercises::predict::ex1),
-        Command::Ex2(args) => predict_exercise(course, args, exercises::predict::ex2),
+        Command::Exercise { chapter, name, args } => exercise(course, &course.chapter(&chapter)?, &name, args),
+        Command::Exercises { chapter } => exercises_list(&course.chapter(&chapter)?),
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
-        Command::Ex3(args) => {
-            let action = if args.hint {
-                Ex3Action::Hint
-            } else if args.reset {
-                Ex3Action::Reset { file: args.file }
-            } else if args.solution {
-                Ex3Action::Solution
-            } else {
-                Ex3Action::Check { file: args.file }
-            };
-            let req = exercises::ex3::Ex3Request {
-                action,
-                config: args.config.to_config(),
-                model: args.model.spec(course)?,
-            };
-            let ctx = exercises::Context::new(course.root()?);
-            let outcome = exercises::ex3::ex3(&ctx, &req, &mut std::io::stdout().lock())?;
-            Ok(ExitCode::from(outcome.exit_code()))
+        Command::Alias(words) => alias(course, words),
+    }
+}
+
+/// `course-check ch5.8 ...` is `check ch5.8 ...`; `course-check ex3 ...` is `exercise <the
+/// chapter with an ex3> ex3 ...`. Which words are aliases is read from the course's chapters,
+/// so a new chapter's id and exercises work the same way.
+fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
+    let name = words.first().map(|w| w.to_string_lossy().into_owned()).unwrap_or_default();
+    let rest = &words[1..];
+    let chapters = chapter::all(course.root()?)?;
+    let mut argv: Vec<OsString> = vec!["course-check".into()];
+    if chapters.iter().any(|c| c.id == name) {
+        argv.extend(["check".into(), name.clone().into()]);
+    } else {
+        let owners: Vec<&Chapter> = chapters.iter().filter(|c| has_exercise(c, &name)).collect();
+        match owners[..] {
+            [one] => argv.extend(["exercise".into(), one.id.clone().into(), name.clone().into()]),
+            [] => {
+                let ids: Vec<&str> = chapters.iter().map(|c| c.id.as_str()).collect();
+                bail!(
+                    "unrecognized command '{name}': not a command, a chapter ({}) or an exercise of one; see course-check --help",
+                    ids.join(", ")
+                )
+            }
+            _ => bail!(
+                "'{name}' is an exercise of several chapters ({}); write course-check exercise <chapter> {name}",
+                owners.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
+            ),
         }
     }
+    argv.extend(rest.iter().cloned());
+    let cli = match Cli::try_parse_from(argv) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    dispatch(course, cli.command)
+}
+
+/// Whether the chapter's exercises.json lists an exercise `name` (read loosely: a broken
+/// catalog is reported by the exercise command itself).
+fn has_exercise(chapter: &Chapter, name: &str) -> bool {
+    let path = chapter.exercises_dir().join("exercises.json");
+    let Ok(text) = std::fs::read_to_string(path) else { return false };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else { return false };
+    v["exercises"].as_array().is_some_and(|xs| xs.iter().any(|x| x["id"] == name))
 }
 
 fn run(
@@ -440,7 +528,7 @@ fn run(
     output: OutputArgs,
     sources: &SourceArgs,
 ) -> Result<ExitCode> {
-    let cfg = config.to_config();
+    let cfg = config.over(&RunConfig::DEFAULT);
     cfg.validate()?;
     let out = course.out(out, "run")?;
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
@@ -449,7 +537,8 @@ fn run(
     let (scene, _) = model.load_watched(course, &mut |done, total, path| shown.file(done, total, path))?;
     let fetch_s = t.elapsed().as_secs_f64();
     let on_event = &mut |e| shown.event(e);
-    let (r, menagerie) = (&model.menagerie_ref, &scene);
+    let reference = model.reference(None);
+    let (r, menagerie) = (reference.as_str(), &scene);
     let metrics = match (&sources.policy, &sources.dataset) {
         (Some(file), _) => pipeline::run_policy_file(&cfg, menagerie, r, &out, file, on_event),
         (None, data) => {
@@ -530,38 +619,42 @@ fn compare_with_clean(
     Ok(())
 }
 
-fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
+fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode> {
     let jobs = args.jobs.unwrap_or_else(wallclock::cores).max(1);
-    let base = RunConfig { seed: 0, ..args.config.to_config() };
+    let base = RunConfig { seed: 0, ..args.config.over(&chapter.run) };
     base.validate()?;
+    let seeds = if args.seeds.is_empty() { chapter.seeds.clone() } else { args.seeds.clone() };
     let (detected, tier) = match &args.tier {
         Some(t) => (false, t.clone()),
         None => (true, wallclock::detect_tier()),
     };
+    let tiers = chapter.tier_ids();
+    if !tiers.contains(&tier.as_str()) {
+        bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
+    }
     eprintln!(
-        "chapter 5.8: seeds {:?}, {jobs} jobs, tier {tier}{}",
-        args.seeds,
+        "{} {}: seeds {seeds:?}, {jobs} jobs, tier {tier}{}",
+        chapter.id,
+        chapter.title,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let out = course.out(&args.out, "ch5.8")?;
-    let registry = match &args.registry {
-        Some(r) => r.clone(),
-        None => chapter::registry_path(course.root()?),
-    };
-    let (model, _) = args.model.load(course)?;
+    let out = args.out.clone().unwrap_or_else(|| chapter.report_dir());
+    let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
+    let model = args.model.for_chapter(chapter);
+    let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {
-        seeds: args.seeds.clone(),
+        seeds,
         jobs,
         base: base.clone(),
         out: out.clone(),
         registry,
         tier: tier.clone(),
-        menagerie_ref: args.model.menagerie_ref.clone(),
+        menagerie_ref: model.reference(Some(chapter)),
         progress: true,
         time_one_run_alone: args.record_wallclock,
     };
     if let Some(shard) = args.shard {
-        let part = verify::verify_shard(&model, &opts, shard)?;
+        let part = verify::verify_shard(&scene, &opts, shard)?;
         let seeds: Vec<u64> = part.per_seed.iter().map(|f| f.seed).collect();
         println!(
             "shard {}/{}: measured seeds {seeds:?} of {:?} in {:.1} s; wrote {}",
@@ -574,16 +667,18 @@ fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
         println!("join every shard's folder with: course-check merge DIR...");
         return Ok(ExitCode::SUCCESS);
     }
-    let report = verify::verify(&model, &opts)?;
-    print!("{}", chapter::table(&report));
+    let report = verify::verify(&scene, &opts)?;
+    print!("{}", report.table());
     println!("wrote {}", out.join("report.json").display());
     if args.record_wallclock {
-        let root = course.root()?;
-        let row = chapter::wallclock_row(root, &report)?;
-        let path = chapter::wallclock_path(root);
+        if report.config != (RunConfig { seed: 0, ..chapter.run.clone() }) {
+            bail!("--record-wallclock records the chapter's own settings only; drop the config flags");
+        }
+        let row = chapter::wallclock_row(&chapter.root, &report)?;
+        let path = chapter.wallclock_path();
         let secs = row.wall_seconds;
         wallclock::record(&path, row)?;
-        println!("recorded {tier}: {secs:.2} s for one default run in {}", path.display());
+        println!("recorded {tier}: {secs:.2} s for one run at the chapter's settings in {}", chapter.show(&path));
     }
     Ok(verdict(&report))
 }
@@ -593,51 +688,72 @@ fn verdict(report: &verify::Report) -> ExitCode {
     if report.passed {
         return ExitCode::SUCCESS;
     }
-    for line in chapter::failures(report) {
+    for line in report.failures() {
         eprintln!("{line}");
     }
     ExitCode::from(1)
 }
 
-fn regions(root: &std::path::Path, write: bool) -> Result<ExitCode> {
-    let outcome = chapter::check_regions(root, write)?;
-    for line in &outcome.lines {
-        println!("{line}");
-    }
-    if outcome.ok {
-        Ok(ExitCode::SUCCESS)
-    } else {
+fn regions(chapters: &[Chapter], write: bool) -> Result<ExitCode> {
+    let mut ok = true;
+    for chapter in chapters {
+        // One chapter's broken lock must not hide the others' verdicts.
+        let outcome = match course_check::drift::check(chapter, write) {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!("error: {}: {e:#}", chapter.id);
+                ok = false;
+                continue;
+            }
+        };
+        for line in &outcome.lines {
+            println!("{line}");
+        }
         for p in &outcome.problems {
             eprintln!("error: {p}");
         }
-        Ok(ExitCode::from(1))
+        ok &= outcome.ok;
     }
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
-fn page(
-    root: &std::path::Path,
-    chapter_name: &str,
-    out: &std::path::Path,
-    report: &std::path::Path,
-) -> Result<ExitCode> {
-    let path = chapter::render_page(root, chapter_name, out, report)?;
-    println!("wrote {}", path.display());
-    Ok(ExitCode::SUCCESS)
-}
-
-type PredictFn =
-    fn(&exercises::Context, &PredictRequest, &mut dyn std::io::Write) -> Result<exercises::Outcome>;
-
-fn predict_exercise(course: &Course, args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> {
-    let req = PredictRequest {
-        prediction: args.predict,
-        hint: args.hint,
-        config: args.config.to_config(),
-        model: args.model.spec(course)?,
+fn exercise(course: &Course, chapter: &Chapter, name: &str, args: ExerciseArgs) -> Result<ExitCode> {
+    let model = args.model.for_chapter(chapter);
+    let config = args.config.over(&chapter.run);
+    let ctx = exercises::Context::new(&chapter.root);
+    let out = &mut std::io::stdout().lock();
+    let outcome = match name {
+        "ex1" | "ex2" => {
+            let req = PredictRequest { prediction: args.predict, hint: args.hint, config, model: model.spec(course)? };
+            if name == "ex1" {
+                exercises::predict::ex1(&ctx, &req, out)?
+            } else {
+                exercises::predict::ex2(&ctx, &req, out)?
+            }
+        }
+        _ => {
+            let action = if args.hint {
+                Ex3Action::Hint
+            } else if args.reset {
+                Ex3Action::Reset { file: args.file }
+            } else if args.solution {
+                Ex3Action::Solution
+            } else {
+                Ex3Action::Check { file: args.file }
+            };
+            let req = exercises::ex3::Ex3Request { action, config, model: model.spec(course)? };
+            exercises::ex3::ex3(&ctx, &req, out)?
+        }
     };
-    let ctx = exercises::Context::new(course.root()?);
-    let outcome = exercise(&ctx, &req, &mut std::io::stdout().lock())?;
     Ok(ExitCode::from(outcome.exit_code()))
+}
+
+fn exercises_list(chapter: &Chapter) -> Result<ExitCode> {
+    let catalog = exercises::spec::Catalog::load(&chapter.exercises_dir())?;
+    for ex in &catalog.exercises {
+        println!("{:<6} {:<18} {}", ex.id, ex.kind, ex.title);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `dataset check DIR`: findings on stdout, a summary line; exit 1 if any is an error.

@@ -1,23 +1,19 @@
-//! Named code regions in the project's Rust sources, and the lock that pins their bytes.
+//! Named code regions in the course's Rust sources, and the lock that pins their bytes.
 //!
 //! A region is marked mdBook-style by two comment lines, `ANCHOR: name` and `ANCHOR_END: name`
 //! (each after `//`, alone on its line, indentation allowed). Its bytes are the lines strictly
-//! between the markers, newlines included; its fingerprint is the sha256 of those bytes. The
-//! chapter page shows regions, never pasted code, and `regions.lock` records the fingerprints the
-//! page was rendered from, so a changed region without a re-rendered page is caught by [`check`].
+//! between the markers, newlines included, less the marker lines of regions nested inside it
+//! (as mdBook strips them), so anchoring code for another chapter never changes this one's
+//! bytes. Its fingerprint is the sha256 of those bytes. A chapter page shows regions, never
+//! pasted code, and the chapter's `regions.lock` records the fingerprints of exactly the
+//! regions that page shows, so a changed region without a re-rendered page is caught by
+//! [`check_page`], and a region only another chapter shows never fails this one.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-
-/// Where the lock lives, relative to the project root: next to the chapter it serves.
-pub const LOCK_PATH: &str = "chapters/ch5.8_real_loop/regions.lock";
-/// The chapter source whose `{{#region NAME}}` directives [`check`] resolves.
-pub const CHAPTER_PATH: &str = "chapters/ch5.8_real_loop/chapter.md";
-/// What a learner or CI runs to bring the lock and the page back in line with the sources.
-pub const RERENDER: &str = "course-check regions --write && course-check page ch5.8";
 
 /// One named region, as found in the sources.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
@@ -134,14 +130,17 @@ fn scan_one(file: &Path, text: &str) -> (Vec<Region>, Vec<String>) {
                         ));
                         continue;
                     }
-                    let body = &text[content_start..line_start];
+                    let body: String = text[content_start..line_start]
+                        .split_inclusive('\n')
+                        .filter(|l| !matches!(marker(l), Some(Marker::Start(_) | Marker::End(_))))
+                        .collect();
                     regions.push(Region {
                         name: name.to_string(),
                         file: file.to_path_buf(),
                         start_line: opened + 1,
                         end_line: n - 1,
-                        text: body.to_string(),
-                        sha256: fingerprint(body),
+                        sha256: fingerprint(&body),
+                        text: body,
                     });
                 } else {
                     errors
@@ -200,6 +199,21 @@ pub fn scan(src_root: &Path, project_root: &Path) -> Result<Vec<Region>> {
     Ok(regions)
 }
 
+/// [`scan`] over several source folders (a chapter's `regions.sources`, relative to `root`);
+/// a name defined in two of them is an error like a name defined twice in one.
+pub fn scan_many(root: &Path, sources: &[PathBuf]) -> Result<Vec<Region>> {
+    let mut regions = Vec::new();
+    for src in sources {
+        regions.extend(scan(&root.join(src), root)?);
+    }
+    let mut errors = Vec::new();
+    duplicates(&regions, &mut errors);
+    if !errors.is_empty() {
+        bail!("{}", errors.join("\n"));
+    }
+    Ok(regions)
+}
+
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     let entries = std::fs::read_dir(dir).with_context(|| format!("listing sources in {}", dir.display()))?;
     for entry in entries {
@@ -250,11 +264,14 @@ pub struct Lock {
     pub entries: Vec<LockEntry>,
 }
 
-const LOCK_HEADER: &str = "\
-# Fingerprints of the code regions chapter 5.8 shows: name, sha256 of the region's bytes,
-# and where it was (file:first-last line). Do not edit by hand; regenerate with:
-#   course-check regions --write
-";
+/// The lock's first lines; `{id}` is the chapter.
+fn lock_header(chapter: &str) -> String {
+    format!(
+        "# Fingerprints of the code regions chapter {chapter}'s page shows: name, sha256 of the region's\n\
+# bytes, and where it was (file:first-last line). Do not edit by hand; regenerate with:\n\
+#   course-check regions {chapter} --write\n"
+    )
+}
 
 impl Lock {
     pub fn from_regions(regions: &[Region]) -> Lock {
@@ -278,8 +295,8 @@ impl Lock {
 
     /// One line per region, `name sha256 file:start-end`, sorted by name: a region's change
     /// is a one-line diff.
-    pub fn render(&self) -> String {
-        let mut out = String::from(LOCK_HEADER);
+    pub fn render(&self, chapter: &str) -> String {
+        let mut out = lock_header(chapter);
         let mut sorted: Vec<&LockEntry> = self.entries.iter().collect();
         sorted.sort_by(|a, b| a.name.cmp(&b.name));
         for e in sorted {
@@ -335,29 +352,36 @@ impl Lock {
     }
 }
 
-/// Writes the lock for `regions` to `path`, whole or not at all.
-pub fn write_lock(path: &Path, regions: &[Region]) -> Result<()> {
-    crate::files::write_atomic(path, Lock::from_regions(regions).render().as_bytes())
+/// Writes the lock of chapter `chapter` for `regions` to `path`, whole or not at all.
+pub fn write_lock(path: &Path, chapter: &str, regions: &[Region]) -> Result<()> {
+    crate::files::write_atomic(path, Lock::from_regions(regions).render(chapter).as_bytes())
 }
 
-pub fn read_lock(path: &Path) -> Result<Lock> {
-    let text = std::fs::read_to_string(path).with_context(|| {
-        format!("reading {} (create it with: course-check regions --write)", path.display())
-    })?;
+/// `fix` is the command that creates the lock, for the error when it is missing.
+pub fn read_lock(path: &Path, fix: &str) -> Result<Lock> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading {} (create it with: {fix})", path.display()))?;
     Lock::parse(&text, &path.display().to_string())
 }
 
-/// Why the sources, the lock and the page disagree.
+/// The regions a page shows, in the order of `refs`; names no source defines are skipped
+/// (the check reports them).
+pub fn shown(regions: &[Region], refs: &[String]) -> Vec<Region> {
+    refs.iter().filter_map(|name| regions.iter().find(|r| &r.name == name).cloned()).collect()
+}
+
+/// Why the sources, the lock and the page disagree. `fix` is the command that brings the
+/// lock and the page back in line.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Problem {
     /// Same name, different bytes: the page shows code that no longer exists.
-    Drifted { name: String, location: String, was: String, now: String },
+    Drifted { name: String, location: String, was: String, now: String, fix: String },
     /// The page asks for a region that no source defines.
     UnknownReference { name: String, page: String },
-    /// The lock pins a region the sources no longer have.
-    Removed { name: String, location: String },
-    /// A region the lock has never seen.
-    New { name: String, location: String },
+    /// The lock pins a region the page no longer shows, or the sources no longer have.
+    Removed { name: String, location: String, fix: String },
+    /// The page shows a region the lock has never seen.
+    New { name: String, location: String, fix: String },
 }
 
 impl Problem {
@@ -378,64 +402,62 @@ fn short(sha: &str) -> &str {
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Problem::Drifted { name, location, was, now } => write!(
+            Problem::Drifted { name, location, was, now, fix } => write!(
                 f,
-                "region '{name}' drifted: {location} fingerprint was {}..., now {}...; re-render with: {RERENDER}",
+                "region '{name}' drifted: {location} fingerprint was {}..., now {}...; re-render with: {fix}",
                 short(was),
                 short(now)
             ),
             Problem::UnknownReference { name, page } => {
                 write!(f, "region '{name}' is referenced by {page} but no source file defines it")
             }
-            Problem::Removed { name, location } => write!(
+            Problem::Removed { name, location, fix } => write!(
                 f,
-                "region '{name}' is in the lock but no longer in the sources (it was at {location}); re-render with: {RERENDER}"
+                "region '{name}' is in the lock but the page no longer shows it or the sources no longer have it (it was at {location}); re-render with: {fix}"
             ),
-            Problem::New { name, location } => write!(
+            Problem::New { name, location, fix } => write!(
                 f,
-                "region '{name}' ({location}) is in the sources but not in the lock; re-render with: {RERENDER}"
+                "region '{name}' ({location}) is shown by the page but not in the lock; re-render with: {fix}"
             ),
         }
     }
 }
 
-/// [`check_page`] for the chapter at [`CHAPTER_PATH`].
-pub fn check(regions: &[Region], lock: &Lock, page_refs: &[String]) -> Result<(), Vec<Problem>> {
-    check_page(regions, lock, page_refs, CHAPTER_PATH)
-}
-
-/// Compares the sources with the lock by fingerprint only: a region that moved (other line
-/// numbers, same bytes) is fine, and code outside regions is not looked at. `page` names the
-/// chapter in messages. Problems come sorted by region name.
+/// Compares the regions a page shows (`page_refs`) with the lock, by fingerprint only: a
+/// region that moved (other line numbers, same bytes) is fine, code outside regions is not
+/// looked at, and regions the page does not show (another chapter's) are none of its
+/// business. `page` names the chapter source in messages, `fix` the command that repairs the
+/// lock. Problems come sorted by region name.
 pub fn check_page(
     regions: &[Region],
     lock: &Lock,
     page_refs: &[String],
     page: &str,
+    fix: &str,
 ) -> Result<(), Vec<Problem>> {
     let mut problems = Vec::new();
     let in_sources: BTreeMap<&str, &Region> = regions.iter().map(|r| (r.name.as_str(), r)).collect();
-    for r in regions {
-        match lock.get(&r.name) {
+    let refs: BTreeSet<&str> = page_refs.iter().map(String::as_str).collect();
+    for name in &refs {
+        let Some(r) = in_sources.get(name) else {
+            problems.push(Problem::UnknownReference { name: name.to_string(), page: page.to_string() });
+            continue;
+        };
+        match lock.get(name) {
             Some(e) if e.sha256 != r.sha256 => problems.push(Problem::Drifted {
                 name: r.name.clone(),
                 location: r.location(),
                 was: e.sha256.clone(),
                 now: r.sha256.clone(),
+                fix: fix.to_string(),
             }),
             Some(_) => {}
-            None => problems.push(Problem::New { name: r.name.clone(), location: r.location() }),
+            None => problems.push(Problem::New { name: r.name.clone(), location: r.location(), fix: fix.to_string() }),
         }
     }
     for e in &lock.entries {
-        if !in_sources.contains_key(e.name.as_str()) {
-            problems.push(Problem::Removed { name: e.name.clone(), location: e.location() });
-        }
-    }
-    let refs: BTreeSet<&str> = page_refs.iter().map(String::as_str).collect();
-    for name in refs {
-        if !in_sources.contains_key(name) {
-            problems.push(Problem::UnknownReference { name: name.to_string(), page: page.to_string() });
+        if !refs.contains(e.name.as_str()) || !in_sources.contains_key(e.name.as_str()) {
+            problems.push(Problem::Removed { name: e.name.clone(), location: e.location(), fix: fix.to_string() });
         }
     }
     problems.sort_by(|a, b| a.name().cmp(b.name()));

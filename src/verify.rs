@@ -1,10 +1,11 @@
-//! `course-check ch5.8`: every claim of the chapter, measured over seeds, in parallel.
+//! `course-check check <chapter>`: every claim of the chapter, measured over seeds, in parallel.
 //!
 //! Each seed is trained once; clean, obs_swap, no-op, random and expert are all evaluated
-//! from those weights. Only the claims that need it run more: on the first seed a repeat
-//! (determinism), a full `--break obs_swap` run (loss to the bit) and a `--loss raw` run.
+//! from those weights. Only the registry's named runs add more (for chapter 5.8, on the first
+//! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run).
 
 use std::collections::{BTreeMap, VecDeque};
+use std::fmt::Write as _;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -15,10 +16,10 @@ use mujoco_rs::prelude::MjModel;
 use serde::{Deserialize, Serialize};
 
 use crate::claims::{
-    ClaimResult, CleanRates, Pooled, RawLoss, Registry, Repeat, SeedFigures, SwapRates, Verdict, judge,
+    ClaimResult, CleanRates, OnSeeds, Pooled, Registry, RunFigures, SeedFigures, SwapRates, Verdict, judge,
     pooled,
 };
-use crate::config::{Break, LossSpace, RunConfig};
+use crate::config::RunConfig;
 use crate::files::StagedDir;
 use crate::pipeline::{self, Event, RunOutput, Stage};
 use crate::report::{Metrics, write_json};
@@ -37,38 +38,38 @@ pub struct VerifyOptions {
     pub time_one_run_alone: bool,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Task {
-    Clean(u64),
-    ObsSwapRun(u64),
-    RawLoss(u64),
-    Repeat(u64),
+/// One run of the check: a seed's clean run, or one of the registry's named runs on it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Task {
+    pub seed: u64,
+    /// The registry run's name; `None` is the seed's clean run.
+    pub run: Option<String>,
 }
 
 impl Task {
+    fn clean(seed: u64) -> Task {
+        Task { seed, run: None }
+    }
+
     fn dir(&self, out: &Path) -> PathBuf {
-        match self {
-            Task::Clean(s) => out.join(format!("seed-{s}")),
-            Task::ObsSwapRun(s) => out.join(format!("seed-{s}-obs_swap")),
-            Task::RawLoss(s) => out.join(format!("seed-{s}-raw")),
-            Task::Repeat(s) => out.join(format!("seed-{s}-repeat")),
+        match &self.run {
+            None => out.join(format!("seed-{}", self.seed)),
+            Some(name) => out.join(format!("seed-{}-{name}", self.seed)),
         }
     }
 
-    fn config(&self, base: &RunConfig) -> RunConfig {
-        match *self {
-            Task::Clean(seed) | Task::Repeat(seed) => RunConfig { seed, ..base.clone() },
-            Task::ObsSwapRun(seed) => RunConfig { seed, break_: Some(Break::ObsSwap), ..base.clone() },
-            Task::RawLoss(seed) => RunConfig { seed, loss: LossSpace::Raw, ..base.clone() },
+    fn config(&self, base: &RunConfig, registry: &Registry) -> Result<RunConfig> {
+        let cfg = RunConfig { seed: self.seed, ..base.clone() };
+        match &self.run {
+            None => Ok(cfg),
+            Some(name) => cfg.with_overrides(&registry.runs[name].settings).with_context(|| format!("run '{name}'")),
         }
     }
 
     fn label(&self) -> String {
-        match self {
-            Task::Clean(s) => format!("seed {s}"),
-            Task::ObsSwapRun(s) => format!("seed {s} --break obs_swap"),
-            Task::RawLoss(s) => format!("seed {s} --loss raw"),
-            Task::Repeat(s) => format!("seed {s} repeat"),
+        match &self.run {
+            None => format!("seed {}", self.seed),
+            Some(name) => format!("seed {} {name}", self.seed),
         }
     }
 }
@@ -88,6 +89,50 @@ pub struct Report {
     /// Wall seconds of the whole check, and (when timed alone) of one run.
     pub seconds: BTreeMap<String, f64>,
     pub jobs: usize,
+}
+
+impl Report {
+    /// The claims table printed after a check: claim, per-seed figures, verdict.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(out, "\n{:<26} {:<15} figures", "claim", "verdict");
+        for c in &self.claims {
+            let verdict = match c.verdict {
+                Verdict::Held => "held",
+                Verdict::Failed => "FAILED",
+                Verdict::NotReproduced => "not reproduced",
+            };
+            let mut first = true;
+            for f in &c.figures {
+                let (id, v) = if first { (c.id.as_str(), verdict) } else { ("", "") };
+                let _ = writeln!(out, "{id:<26} {v:<15} seed {}: {}", f.seed, f.text);
+                first = false;
+            }
+            if c.figures.is_empty() {
+                let _ = writeln!(out, "{:<26} {verdict:<15} (not measured)", c.id);
+            }
+            if let Some(p) = &c.pooled {
+                let _ = writeln!(out, "{:<26} {:<15} {}", "", "", p.text);
+            }
+        }
+        let _ = writeln!(
+            out,
+            "\n{} in {:.1} s with {} jobs",
+            if self.passed { "all gating claims held" } else { "CHECK FAILED" },
+            self.seconds.get("wall").copied().unwrap_or(0.0),
+            self.jobs
+        );
+        out
+    }
+
+    /// One line per failed gating claim, naming claim, seed, figure and threshold.
+    pub fn failures(&self) -> Vec<String> {
+        self.claims
+            .iter()
+            .filter(|c| c.gate && c.verdict != Verdict::Held)
+            .map(|c| format!("error: claim '{}' failed: {} (threshold: {})", c.id, c.detail, c.threshold))
+            .collect()
+    }
 }
 
 /// One machine's share of the seeds in a CI matrix: `--shard INDEX/COUNT`, 1-based. Seed k of
@@ -152,7 +197,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     // rendered from one check's report and another's rollouts.
     let staged = StagedDir::new(&opts.out, "report folder", |d| d.join("report.json").is_file())?;
     let started = Instant::now();
-    let (per_seed, one_run) = measure(model, opts, &opts.seeds, staged.path())?;
+    let (per_seed, one_run) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     // Only a run timed alone stands for "one run on this machine".
@@ -167,7 +212,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
 
 /// Runs one shard's seeds and writes `out/shard.json`; no verdicts (they need every seed).
 pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) -> Result<ShardReport> {
-    check_inputs(opts)?;
+    let registry = check_inputs(opts)?;
     let mine = shard.seeds(&opts.seeds);
     anyhow::ensure!(
         !mine.is_empty(),
@@ -179,11 +224,11 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     );
     let staged = StagedDir::new(&opts.out, "shard folder", |d| d.join("shard.json").is_file())?;
     let started = Instant::now();
-    let (per_seed, _) = measure(model, opts, &mine, staged.path())?;
+    let (per_seed, _) = measure(model, opts, &registry, &mine, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     let report = ShardReport {
-        chapter: Registry::load(&opts.registry)?.chapter,
+        chapter: registry.chapter.clone(),
         registry_sha256: registry_sha256(&opts.registry)?,
         seeds: opts.seeds.clone(),
         shard,
@@ -196,6 +241,17 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     write_json(&staged.path().join("shard.json"), &report)?;
     staged.commit()?;
     Ok(report)
+}
+
+/// The chapter a shard folder was checked for (its shard.json's `chapter`).
+pub fn shard_chapter(dir: &Path) -> Result<String> {
+    let path = dir.join("shard.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!("cannot read {} (run `course-check check <chapter> --shard I/N --out DIR` first)", path.display())
+    })?;
+    let shard: ShardReport =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a shard report", path.display()))?;
+    Ok(shard.chapter)
 }
 
 fn registry_sha256(path: &Path) -> Result<String> {
@@ -213,7 +269,11 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, out: &Path) -> Result
     for dir in shard_dirs {
         let path = dir.join("shard.json");
         let text = std::fs::read_to_string(&path).with_context(|| {
-            format!("cannot read {} (run `course-check ch5.8 --shard I/N --out DIR` first)", path.display())
+            format!(
+                "cannot read {} (run `course-check check {} --shard I/N --out DIR` first)",
+                path.display(),
+                registry.chapter
+            )
         })?;
         let shard: ShardReport = serde_json::from_str(&text)
             .with_context(|| format!("{} is not a shard report", path.display()))?;
@@ -320,56 +380,65 @@ fn assemble(
     })
 }
 
-/// The runs `seeds` need under `out`, trained once per seed; the first seed of the whole
-/// check also gets the repeat, the `--break obs_swap` run and the raw-loss run when it is
-/// among `seeds`. Returns the figures per seed and the repeat's total seconds.
+/// The runs `seeds` need under `out`: each seed's clean run, trained once and deployed as
+/// every policy, and the registry's named runs (`first_seed` ones only when the check's first
+/// seed is among `seeds`). The `timed_alone` run goes last, alone when asked. Returns the
+/// figures per seed and that run's total seconds.
 fn measure(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
+    registry: &Registry,
     seeds: &[u64],
     out: &Path,
 ) -> Result<(Vec<SeedFigures>, f64)> {
     let first = opts.seeds[0];
-    let extras = seeds.contains(&first);
-    let mut tasks: Vec<Task> =
-        if extras { vec![Task::ObsSwapRun(first), Task::RawLoss(first)] } else { Vec::new() };
-    tasks.extend(seeds.iter().map(|s| Task::Clean(*s)));
-    if extras {
-        tasks.push(Task::Repeat(first));
-    }
-    let board = Board::new(&tasks, opts.progress);
-    let results = if opts.time_one_run_alone && extras {
-        let (pooled, alone) = tasks.split_at(tasks.len() - 1);
-        let mut r = run_pool(model, opts, out, pooled, &board)?;
-        r.extend(run_pool(model, opts, out, alone, &board)?);
-        r
-    } else {
-        run_pool(model, opts, out, &tasks, &board)?
+    let named = |seed: u64, alone: bool| -> Vec<Task> {
+        registry
+            .runs
+            .iter()
+            .filter(|(_, r)| r.timed_alone == alone && (r.on == OnSeeds::EverySeed || seed == first))
+            .map(|(name, _)| Task { seed, run: Some(name.clone()) })
+            .collect()
     };
+    // Named runs first: a full extra run is the longest task, so it starts while the clean
+    // runs fill the other cores.
+    let mut tasks: Vec<Task> = seeds.iter().flat_map(|s| named(*s, false)).collect();
+    tasks.extend(seeds.iter().map(|s| Task::clean(*s)));
+    let last: Vec<Task> = seeds.iter().flat_map(|s| named(*s, true)).collect();
+    let board = Board::new(tasks.iter().chain(&last), opts.progress);
+    let mut results = BTreeMap::new();
+    if opts.time_one_run_alone {
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board)?);
+        results.extend(run_pool(model, opts, registry, out, &last, &board)?);
+    } else {
+        tasks.extend(last.iter().cloned());
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board)?);
+    }
     board.finish();
 
     let mut per_seed = Vec::new();
     for &seed in seeds {
-        let clean = &results[&Task::Clean(seed)];
+        let clean_task = Task::clean(seed);
+        let clean = &results[&clean_task];
         let mut fig = figures_of(seed, &clean.metrics);
-        if seed == first {
-            let broken = &results[&Task::ObsSwapRun(seed)].metrics;
-            fig.final_loss_obs_swap = Some(broken.final_loss);
-            fig.final_loss_obs_swap_bits = Some(broken.final_loss_bits.clone());
-            let raw = &results[&Task::RawLoss(seed)].metrics;
-            fig.raw_loss = Some(RawLoss { clone: raw.rates.clone, final_loss: raw.final_loss });
-            let repeat = &results[&Task::Repeat(seed)].metrics;
-            fig.repeat = Some(compare_runs(
-                &clean.metrics,
-                repeat,
-                &Task::Clean(seed).dir(out),
-                &Task::Repeat(seed).dir(out),
-            )?);
+        for (task, run) in results.iter().filter(|(t, _)| t.seed == seed && t.run.is_some()) {
+            let name = task.run.clone().unwrap_or_default();
+            let cmp = compare_runs(&clean.metrics, &run.metrics, &clean_task.dir(out), &task.dir(out))?;
+            fig.runs.insert(
+                name,
+                RunFigures {
+                    clone: run.metrics.rates.clone,
+                    final_loss: run.metrics.final_loss,
+                    final_loss_bits: run.metrics.final_loss_bits.clone(),
+                    ..cmp
+                },
+            );
         }
         per_seed.push(fig);
     }
-    let one_run = results
-        .get(&Task::Repeat(first))
+    let one_run = last
+        .first()
+        .and_then(|t| results.get(t))
         .and_then(|r| r.metrics.seconds.get("total").copied())
         .unwrap_or(0.0);
     Ok((per_seed, one_run))
@@ -397,11 +466,12 @@ fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {
 fn run_pool(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
+    registry: &Registry,
     out: &Path,
     tasks: &[Task],
     board: &Board,
 ) -> Result<BTreeMap<Task, RunOutput>> {
-    let queue = Mutex::new(tasks.iter().copied().collect::<VecDeque<_>>());
+    let queue = Mutex::new(tasks.iter().cloned().collect::<VecDeque<_>>());
     let done: Mutex<BTreeMap<Task, RunOutput>> = Mutex::new(BTreeMap::new());
     let failed: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     std::thread::scope(|scope| {
@@ -412,10 +482,16 @@ fn run_pool(
                         return;
                     }
                     let Some(task) = queue.lock().unwrap().pop_front() else { return };
-                    let cfg = task.config(&opts.base);
+                    let cfg = match task.config(&opts.base, registry) {
+                        Ok(c) => c,
+                        Err(e) => {
+                            *failed.lock().unwrap() = Some(e.context(task.label()));
+                            return;
+                        }
+                    };
                     let mut progress = |e: Event| {
                         if let Event::Stage(stage) = e {
-                            board.set(task, stage)
+                            board.set(&task, stage)
                         }
                     };
                     match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
@@ -438,7 +514,7 @@ fn run_pool(
 }
 
 /// Two runs of one seed: metrics without timings, and every byte of the dataset's data files.
-fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<Repeat> {
+fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<RunFigures> {
     let metrics_identical = a.without_timings() == b.without_timings();
     let (fa, fb) = (data_files(&dir_a.join("dataset"))?, data_files(&dir_b.join("dataset"))?);
     let data_files_identical = !fa.is_empty() && fa == fb;
@@ -452,7 +528,7 @@ fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<
     } else {
         None
     };
-    Ok(Repeat { metrics_identical, data_files_identical, difference })
+    Ok(RunFigures { metrics_identical, data_files_identical, difference, ..Default::default() })
 }
 
 /// Every file under the dataset's data/ folder, with its bytes, sorted by path.
@@ -482,14 +558,14 @@ struct Board {
 }
 
 impl Board {
-    fn new(tasks: &[Task], enabled: bool) -> Board {
-        let rows: Vec<(Task, Option<Stage>)> = tasks.iter().map(|t| (*t, None)).collect();
+    fn new<'a>(tasks: impl Iterator<Item = &'a Task>, enabled: bool) -> Board {
+        let rows: Vec<(Task, Option<Stage>)> = tasks.map(|t| (t.clone(), None)).collect();
         let live = enabled && std::io::stderr().is_terminal();
         Board { rows: Mutex::new(rows), live, drawn: Mutex::new(0) }
     }
 
-    fn set(&self, task: Task, stage: Stage) {
-        if let Some(row) = self.rows.lock().unwrap().iter_mut().find(|(t, _)| *t == task) {
+    fn set(&self, task: &Task, stage: Stage) {
+        if let Some(row) = self.rows.lock().unwrap().iter_mut().find(|(t, _)| t == task) {
             row.1 = Some(stage);
         }
         self.draw();
