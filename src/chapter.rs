@@ -247,7 +247,7 @@ mod tests {
     use super::*;
 
     const GOOD: &str = r#"
-id = "ch0.1"
+id = "ch7.2"
 title = "Mini"
 seeds = [0, 1]
 [model]
@@ -267,15 +267,15 @@ demos = 16
 "#;
 
     fn parse(text: &str) -> Result<Chapter> {
-        Chapter::parse(Path::new("/c"), Path::new("/c/chapters/ch0.1_mini"), text, "chapter.toml")
+        Chapter::parse(Path::new("/c"), Path::new("/c/chapters/ch7.2_mini"), text, "chapter.toml")
     }
 
     #[test]
     fn a_chapter_file_sets_its_run_over_the_defaults() {
         let c = parse(GOOD).unwrap();
         assert_eq!((c.run.epochs, c.run.demos, c.run.steps), (40, 16, RunConfig::DEFAULT.steps));
-        assert_eq!(c.registry_path(), Path::new("/c/checks/ch0.1.json"));
-        assert_eq!(c.lock_path(), Path::new("/c/chapters/ch0.1_mini/regions.lock"));
+        assert_eq!(c.registry_path(), Path::new("/c/checks/ch7.2.json"));
+        assert_eq!(c.lock_path(), Path::new("/c/chapters/ch7.2_mini/regions.lock"));
         assert_eq!(c.tier_ids(), ["cpu-laptop"]);
     }
 
@@ -285,7 +285,7 @@ demos = 16
         assert!(e(&GOOD.replace("epochs = 40", "epocs = 40")).contains("[run]: unknown setting 'epocs'"));
         assert!(e(&GOOD.replace("epochs = 40", "epochs = \"many\"")).contains("[run]"));
         assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
-        assert!(e(&GOOD.replace("id = \"ch0.1\"", "id = \"ch9\"")).contains("does not match its folder"));
+        assert!(e(&GOOD.replace("id = \"ch7.2\"", "id = \"ch9\"")).contains("does not match its folder"));
         assert!(e(&GOOD.replace("title = \"Mini\"", "titel = \"Mini\"")).starts_with("chapter.toml:3: "));
         assert!(e(&GOOD.replace("sources = [\"src\"]", "sources = [\"../x\"]")).contains("inside the course root"));
         assert!(e(&GOOD.replace("epochs = 40", "epochs = 0")).contains("--epochs must be at least 1"));

@@ -151,7 +151,8 @@ mod tests {
         assert_eq!((c.break_, c.loss, c.epochs), (Some(Break::ObsSwap), LossSpace::Raw, d.epochs));
         assert_eq!(d.with_overrides(&serde_json::Map::new()).unwrap(), d);
         let err = |v| d.with_overrides(&map(v)).unwrap_err().to_string();
-        assert!(err(serde_json::json!({"epocs": 3})).starts_with("unknown setting 'epocs' (known: demos,"));
+        let unknown = err(serde_json::json!({"epocs": 3}));
+        assert!(unknown.starts_with("unknown setting 'epocs' (known: ") && unknown.contains(" epochs,"), "{unknown}");
         assert!(err(serde_json::json!({"break": "wires"})).starts_with("setting 'break' = \"wires\" is not valid"));
         assert!(err(serde_json::json!({"seed": 3})).contains("the check chooses the seeds"));
         assert_eq!(err(serde_json::json!({"lr": -1.0})), "--lr must be a positive number, got -1");

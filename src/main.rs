@@ -628,6 +628,9 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         Some(t) => (false, t.clone()),
         None => (true, wallclock::detect_tier()),
     };
+    let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
+    // A broken registry is reported before anything is printed or run.
+    course_check::claims::Registry::load(&registry)?;
     let tiers = chapter.tier_ids();
     if !tiers.contains(&tier.as_str()) {
         bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
@@ -639,7 +642,6 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         if detected { " (detected; set with --tier)" } else { "" }
     );
     let out = args.out.clone().unwrap_or_else(|| chapter.report_dir());
-    let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
     let model = args.model.for_chapter(chapter);
     let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {

@@ -52,8 +52,12 @@ fn a_weak_clone_fails_direction_naming_claim_seed_figure_and_threshold() {
     let direction = report["claims"].as_array().unwrap().iter().find(|c| c["id"] == "direction").unwrap();
     assert_eq!(direction["verdict"], "failed");
     assert_eq!(report["per_seed"].as_array().unwrap().len(), 2);
-    assert!(report["per_seed"][0]["final_loss_obs_swap"].is_number());
-    assert!(report["per_seed"][1]["final_loss_obs_swap"].is_null());
+    // The registry's named runs are made on the first seed only.
+    let runs = |i: usize| report["per_seed"][i]["runs"].as_object().unwrap().keys().cloned().collect::<Vec<_>>();
+    assert_eq!(runs(0), ["obs_swap", "raw", "repeat"]);
+    assert!(report["per_seed"][0]["runs"]["obs_swap"]["final_loss"].is_number());
+    assert!(runs(1).is_empty());
+    assert!(dir.path().join("report/seed-0-raw/metrics.json").is_file());
 }
 
 #[test]
@@ -89,7 +93,7 @@ fn the_default_check_passes_and_a_planted_threshold_fails_it() {
     let text =
         std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json"))
             .unwrap()
-            .replace("\"min_rate\": 0.95", "\"min_rate\": 1.01");
+            .replace("\"min\": 0.95", "\"min\": 1.01");
     std::fs::write(&registry, text).unwrap();
     let out = ch58(dir.path(), &["--seeds", "0", "--registry", registry.to_str().unwrap(), "--epochs", "30"]);
     let err = String::from_utf8_lossy(&out.stderr);

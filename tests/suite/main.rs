@@ -6,6 +6,7 @@ mod pagekit;
 
 mod browser;
 mod ch58;
+mod chapters;
 mod cli;
 mod dataset_cli;
 mod exercises;

@@ -5,8 +5,11 @@ use crate::pagekit;
 use std::path::{Path, PathBuf};
 
 use course_check::regions::{
-    self, Lock, Problem, check, check_page, fingerprint, page_refs, read_lock, scan, scan_source, write_lock,
+    self, Lock, Problem, check_page, fingerprint, page_refs, read_lock, scan, scan_source, shown, write_lock,
 };
+
+const PAGE: &str = "chapters/ch1_x/chapter.md";
+const FIX: &str = "course-check regions ch1 --write && course-check page ch1";
 
 /// A throwaway project: `src/` with the given files, and the lock path next to the chapter.
 struct Project {
@@ -45,18 +48,25 @@ impl Project {
     }
 
     fn lock_path(&self) -> PathBuf {
-        self.root().join(regions::LOCK_PATH)
+        self.root().join("chapters/ch1_x/regions.lock")
     }
 
     fn check(&self, refs: &[&str]) -> Result<(), Vec<Problem>> {
         let regions = self.scan().unwrap();
-        let lock = read_lock(&self.lock_path()).unwrap();
+        let lock = read_lock(&self.lock_path(), FIX).unwrap();
         let refs: Vec<String> = refs.iter().map(|s| s.to_string()).collect();
-        check(&regions, &lock, &refs)
+        check_page(&regions, &lock, &refs, PAGE, FIX)
     }
 
+    /// The lock of a page that shows every region there is.
     fn write_lock(&self) {
-        write_lock(&self.lock_path(), &self.scan().unwrap()).unwrap();
+        write_lock(&self.lock_path(), "ch1", &self.scan().unwrap()).unwrap();
+    }
+
+    /// The lock of a page that shows only `refs`.
+    fn write_lock_for(&self, refs: &[&str]) {
+        let refs: Vec<String> = refs.iter().map(|s| s.to_string()).collect();
+        write_lock(&self.lock_path(), "ch1", &shown(&self.scan().unwrap(), &refs)).unwrap();
     }
 }
 
@@ -125,7 +135,7 @@ fn editing_inside_a_region_is_drift_until_the_lock_is_rewritten() {
         messages(&problems),
         [format!(
             "region 'train' drifted: src/train.rs:4-6 fingerprint was {}..., now {}...; \
-re-render with: course-check regions --write && course-check page ch5.8",
+re-render with: course-check regions ch1 --write && course-check page ch1",
             &before[..12],
             &after[..12]
         )]
@@ -155,9 +165,9 @@ fn page_reference_to_an_unknown_region_is_reported() {
     let problems = p.check(&["train", "foo"]).unwrap_err();
     assert_eq!(
         messages(&problems),
-        ["region 'foo' is referenced by chapters/ch5.8_real_loop/chapter.md but no source file defines it"]
+        ["region 'foo' is referenced by chapters/ch1_x/chapter.md but no source file defines it"]
     );
-    let custom = check_page(&p.scan().unwrap(), &Lock::default(), &["zzz".into()], "other.md").unwrap_err();
+    let custom = check_page(&p.scan().unwrap(), &Lock::default(), &["zzz".into()], "other.md", FIX).unwrap_err();
     assert!(messages(&custom).iter().any(|m| m.contains("referenced by other.md")));
 }
 
@@ -166,20 +176,44 @@ fn removed_and_new_regions_are_reported() {
     let p = Project::new(&[("src/train.rs", TRAIN)]);
     p.write_lock();
     p.write("src/eval.rs", EVAL);
-    let problems = p.check(&[]).unwrap_err();
+    // The page starts showing a region the lock has not seen.
+    let problems = p.check(&["train", "deploy"]).unwrap_err();
     assert_eq!(
         messages(&problems),
-        ["region 'deploy' (src/eval.rs:2-2) is in the sources but not in the lock; \
-re-render with: course-check regions --write && course-check page ch5.8"]
+        ["region 'deploy' (src/eval.rs:2-2) is shown by the page but not in the lock; \
+re-render with: course-check regions ch1 --write && course-check page ch1"]
     );
-    p.write_lock();
+    p.write_lock_for(&["train", "deploy"]);
     std::fs::remove_file(p.root().join("src/train.rs")).unwrap();
-    let problems = p.check(&[]).unwrap_err();
+    let problems = p.check(&["deploy"]).unwrap_err();
     assert_eq!(
         messages(&problems),
-        ["region 'train' is in the lock but no longer in the sources (it was at src/train.rs:4-6); \
-re-render with: course-check regions --write && course-check page ch5.8"]
+        ["region 'train' is in the lock but the page no longer shows it or the sources no longer have it \
+(it was at src/train.rs:4-6); re-render with: course-check regions ch1 --write && course-check page ch1"]
     );
+}
+
+#[test]
+fn regions_the_page_does_not_show_are_another_chapters_business() {
+    let p = Project::new(&[("src/train.rs", TRAIN)]);
+    p.write_lock_for(&["train"]);
+    // Another chapter anchors and then edits code this page never shows.
+    p.write("src/eval.rs", EVAL);
+    p.check(&["train"]).unwrap();
+    p.edit("src/eval.rs", "fn deploy() {}", "fn deploy() { changed(); }");
+    p.check(&["train"]).unwrap();
+    // It even nests its anchors inside this page's region: the marker lines are not bytes of
+    // `train`, so its fingerprint does not move.
+    let before = p.scan().unwrap().into_iter().find(|r| r.name == "train").unwrap().sha256;
+    p.edit("src/train.rs", "    let lr = 1e-3;\n", "    // ANCHOR: lr\n    let lr = 1e-3;\n    // ANCHOR_END: lr\n");
+    let found = p.scan().unwrap();
+    let train = found.iter().find(|r| r.name == "train").unwrap();
+    assert_eq!(train.sha256, before);
+    assert_eq!(train.text, "fn train() {\n    let lr = 1e-3;\n}\n");
+    p.check(&["train"]).unwrap();
+    // But editing the shared line is drift for both pages.
+    p.edit("src/train.rs", "let lr = 1e-3;", "let lr = 3e-4;");
+    assert!(matches!(&p.check(&["train"]).unwrap_err()[..], [Problem::Drifted { name, .. }] if name == "train"));
 }
 
 fn scan_error(files: &[(&str, &str)]) -> String {
@@ -265,10 +299,10 @@ fn lock_is_sorted_diff_friendly_text_and_round_trips() {
     assert_eq!(entries.len(), 2);
     assert!(entries[0].starts_with("deploy ") && entries[0].ends_with(" src/eval.rs:2-2"), "{text}");
     assert!(entries[1].starts_with("train ") && entries[1].ends_with(" src/train.rs:4-6"), "{text}");
-    assert!(text.contains("course-check regions --write"));
-    let lock = read_lock(&p.lock_path()).unwrap();
+    assert!(text.contains("course-check regions ch1 --write"));
+    let lock = read_lock(&p.lock_path(), FIX).unwrap();
     assert_eq!(lock, Lock::from_regions(&p.scan().unwrap()));
-    assert_eq!(lock.render(), text);
+    assert_eq!(lock.render("ch1"), text);
 }
 
 #[test]
@@ -299,8 +333,8 @@ fn malformed_lock_names_file_and_line() {
         bad(&format!("a {sha} src/a.rs:1-2\n\na {sha} src/b.rs:1-2\n")),
         "regions.lock:3: region 'a' is listed twice (also at line 1)"
     );
-    let missing = read_lock(Path::new("/nonexistent/regions.lock")).unwrap_err();
-    assert!(format!("{missing:#}").contains("course-check regions --write"));
+    let missing = read_lock(Path::new("/nonexistent/regions.lock"), "course-check regions ch1 --write").unwrap_err();
+    assert!(format!("{missing:#}").contains("(create it with: course-check regions ch1 --write)"));
 }
 
 #[test]
@@ -323,9 +357,10 @@ fn fixture_sources_match_their_lock() {
     // The fixtures carry a lock like a real project would; it must agree with them.
     let fx = pagekit::fixtures();
     let found = scan(&fx.join("src"), &fx).unwrap();
+    let refs = page_refs(&pagekit::chapter());
     if std::env::var_os("UPDATE_FIXTURE_LOCK").is_some() {
-        write_lock(&fx.join("regions.lock"), &found).unwrap();
+        write_lock(&fx.join("regions.lock"), "ch5.8", &shown(&found, &refs)).unwrap();
     }
-    let lock = read_lock(&fx.join("regions.lock")).unwrap();
-    check(&found, &lock, &page_refs(&pagekit::chapter())).unwrap();
+    let lock = read_lock(&fx.join("regions.lock"), FIX).unwrap();
+    check_page(&found, &lock, &refs, PAGE, FIX).unwrap();
 }

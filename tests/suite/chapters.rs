@@ -1,0 +1,208 @@
+//! A second chapter made of data only (tests/fixtures/chapters/ch0.1_tiny_loop and
+//! tests/fixtures/checks/ch0.1.json), dropped into a copy of the course: it is checked,
+//! region-locked and rendered with no code for it under src/, and it never disturbs ch5.8.
+
+use crate::common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn manifest() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A copy of the course with the fixture chapter added, as an author would add one.
+fn course_with_tiny_chapter(to: &Path) {
+    for dir in ["src", "chapters", "checks"] {
+        common::copy_dir(&manifest().join(dir), &to.join(dir));
+    }
+    std::fs::copy(manifest().join("course.toml"), to.join("course.toml")).unwrap();
+    let fixtures = manifest().join("tests/fixtures");
+    common::copy_dir(&fixtures.join("chapters/ch0.1_tiny_loop"), &to.join("chapters/ch0.1_tiny_loop"));
+    std::fs::copy(fixtures.join("checks/ch0.1.json"), to.join("checks/ch0.1.json")).unwrap();
+}
+
+struct Run {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+fn course_check(root: &Path, args: &[&str]) -> Run {
+    let Output { status, stdout, stderr } = Command::new(common::bin())
+        .current_dir(root)
+        .env_remove("COURSE_CHECK_ROOT")
+        .env("COURSE_CHECK_MIRROR", common::mirror())
+        .args(args)
+        .output()
+        .unwrap();
+    Run {
+        code: status.code(),
+        stdout: String::from_utf8_lossy(&stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&stderr).into_owned(),
+    }
+}
+
+fn edit(path: &Path, from: &str, to: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(text.contains(from), "{} has no {from:?}", path.display());
+    std::fs::write(path, text.replacen(from, to, 1)).unwrap();
+}
+
+fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            files_under(&path, out);
+        } else {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn nothing_under_src_knows_the_second_chapter() {
+    let mut files = Vec::new();
+    files_under(&manifest().join("src"), &mut files);
+    assert!(files.len() > 20);
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap_or_default();
+        for word in ["ch0.1", "tiny_loop", "Tiny Loop", "tiny_settings"] {
+            assert!(!text.contains(word), "{} mentions {word}", f.display());
+        }
+    }
+}
+
+#[test]
+fn a_data_only_chapter_is_checked_locked_and_rendered() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+    let cache = dir.path().join("cache");
+    let cache = cache.to_str().unwrap();
+
+    // Locked: its lock holds exactly the regions its page shows, from src/ and its own code/.
+    let r = course_check(&root, &["regions", "ch0.1", "--write"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let lock = std::fs::read_to_string(root.join("chapters/ch0.1_tiny_loop/regions.lock")).unwrap();
+    let names: Vec<&str> =
+        lock.lines().filter(|l| !l.starts_with('#')).map(|l| l.split(' ').next().unwrap()).collect();
+    assert_eq!(names, ["expert", "tiny_settings"], "{lock}");
+    assert!(lock.contains(" chapters/ch0.1_tiny_loop/code/tiny.rs:"), "{lock}");
+    let r = course_check(&root, &["regions"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(r.stdout.contains("ch0.1: 2 regions") && r.stdout.contains("ch5.8: 8 regions"), "{}", r.stdout);
+
+    // Checked: its own seeds, run settings, claims and named run.
+    let r = course_check(&root, &["check", "ch0.1", "--cache", cache]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("all gating claims held"), "{}", r.stdout);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("out/ch0.1/report.json")).unwrap()).unwrap();
+    assert_eq!(report["chapter"], "ch0.1");
+    assert_eq!(report["seeds"], serde_json::json!([0, 1]));
+    assert_eq!((report["config"]["demos"].as_u64(), report["config"]["epochs"].as_u64()), (Some(16), Some(60)));
+    let claims: Vec<&str> = report["claims"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(claims, ["reaches", "swap-hurts", "loss-blind", "expert-perfect"]);
+    let loss_blind = &report["claims"][2];
+    assert_eq!(loss_blind["verdict"], "held");
+    assert!(loss_blind["threshold"].as_str().unwrap().contains("'swapped' run"), "{loss_blind}");
+    assert!(root.join("out/ch0.1/seed-0-swapped/metrics.json").is_file());
+    assert!(!root.join("out/ch0.1/seed-1-swapped").exists(), "a first_seed run ran on seed 1");
+
+    // The chapter's id is a command too, and its thresholds are its own: a threshold of the
+    // tiny chapter that its tiny clone cannot meet fails it, and only it.
+    edit(&root.join("checks/ch0.1.json"), "\"clone_min\": 0.8", "\"clone_min\": 1.5");
+    let r = course_check(&root, &["ch0.1", "--seeds", "0", "--cache", cache, "--out", "out/planted"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("error: claim 'reaches' failed: seed 0: clone 1.000 < 1.5"), "{}", r.stderr);
+
+    // Rendered: its page, with its title, its regions and its claims.
+    let r = course_check(&root, &["page", "ch0.1"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let html = std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap();
+    for needle in ["A Tiny Loop", "region-tiny_settings", "region-expert", "swap-hurts", "loss-blind"] {
+        assert!(html.contains(needle), "the page lacks {needle}");
+    }
+    assert!(!html.contains("region-train"), "the page shows a region its chapter does not include");
+}
+
+#[test]
+fn a_region_of_another_chapter_never_fails_this_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+    assert_eq!(course_check(&root, &["regions", "ch0.1", "--write"]).code, Some(0));
+
+    // The tiny chapter's own region changes: its lock is stale, ch5.8's is not.
+    edit(&root.join("chapters/ch0.1_tiny_loop/code/tiny.rs"), "epochs: 60", "epochs: 61");
+    let tiny = course_check(&root, &["regions", "ch0.1"]);
+    assert_eq!(tiny.code, Some(1));
+    assert!(
+        tiny.stderr.contains("region 'tiny_settings' drifted")
+            && tiny.stderr.contains("course-check regions ch0.1 --write && course-check page ch0.1"),
+        "{}",
+        tiny.stderr
+    );
+    assert_eq!(course_check(&root, &["regions", "ch5.8"]).code, Some(0));
+    assert_eq!(course_check(&root, &["regions", "ch0.1", "--write"]).code, Some(0));
+
+    // Another chapter anchors a line inside ch5.8's `train` region: ch5.8 stays green.
+    let train = root.join("src/train.rs");
+    let text = std::fs::read_to_string(&train).unwrap();
+    let start = text.find("// ANCHOR: train\n").unwrap() + "// ANCHOR: train\n".len();
+    let line_end = start + text[start..].find('\n').unwrap() + 1;
+    let nested = format!("{}// ANCHOR: lesson_line\n{}// ANCHOR_END: lesson_line\n{}", &text[..start], &text[start..line_end], &text[line_end..]);
+    std::fs::write(&train, nested).unwrap();
+    let r = course_check(&root, &["regions"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+
+    // A line both chapters show changes: each chapter says so, with its own fix.
+    edit(&root.join("src/expert.rs"), "// ANCHOR: expert\n", "// ANCHOR: expert\n// a new comment\n");
+    let r = course_check(&root, &["regions"]);
+    assert_eq!(r.code, Some(1));
+    assert!(r.stderr.contains("course-check regions ch0.1 --write"), "{}", r.stderr);
+    assert!(r.stderr.contains("course-check regions ch5.8 --write"), "{}", r.stderr);
+    assert_eq!(r.stderr.matches("region 'expert' drifted").count(), 2, "{}", r.stderr);
+}
+
+#[test]
+fn chapter_and_registry_mistakes_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+
+    let r = course_check(&root, &["check", "ch9"]);
+    assert_eq!(r.code, Some(2));
+    assert_eq!(r.stderr.trim(), "error: unknown chapter 'ch9' (chapters here: ch0.1, ch5.8)");
+    let r = course_check(&root, &["ch9"]);
+    assert!(r.stderr.contains("unrecognized command 'ch9'"), "{}", r.stderr);
+
+    let registry = root.join("checks/ch0.1.json");
+    edit(&registry, "\"against\": \"swapped\"", "\"against\": \"swaped\"");
+    let r = course_check(&root, &["check", "ch0.1"]);
+    assert_eq!(r.code, Some(2));
+    assert!(
+        r.stderr.contains("claim 'loss-blind' is against run 'swaped', which \"runs\" does not define (runs: swapped)"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
+    edit(&registry, "\"against\": \"swaped\"", "\"against\": \"swapped\"");
+
+    let toml = root.join("chapters/ch0.1_tiny_loop/chapter.toml");
+    edit(&toml, "epochs = 60", "epochs = 60\nepocs = 3");
+    let r = course_check(&root, &["check", "ch0.1"]);
+    assert_eq!(r.code, Some(2));
+    assert!(
+        r.stderr.starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml: [run]: unknown setting 'epocs'"),
+        "{}",
+        r.stderr
+    );
+    edit(&toml, "epocs = 3", "");
+    edit(&toml, "title = ", "titel = ");
+    let r = course_check(&root, &["regions"]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml:4: unknown field `titel`"), "{}", r.stderr);
+    assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
+}
