@@ -307,10 +307,6 @@ demos = 16
 use crate::regions;
 use crate::verify::Report;
 use crate::wallclock;
-pub fn wallclock_path(root: &Path) -> PathBuf {
-    root.join("chapters/ch5.8_real_loop/wallclock.csv")
-}
-
 /// The wall-clock row: one default run's seconds, timed alone after the parallel part.
 pub fn wallclock_row(root: &Path, report: &Report) -> Result<wallclock::Row> {
     if report.config != RunConfig::default() {

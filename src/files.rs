@@ -62,6 +62,25 @@ pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// For writers that insist on a path of their own (libtorch's safetensors, Rerun's file
+/// sink): `write` fills a temp path beside `dest`, which is then synced and renamed over
+/// `dest`. On any error the temp file is removed and `dest` is untouched.
+pub fn write_with(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let dir = parent_of(dest);
+    fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let tmp = sibling(dest, "part")?;
+    let result = write(&tmp).and_then(|()| {
+        fs::File::open(&tmp)?.sync_all()?;
+        fs::rename(&tmp, dest)?;
+        Ok(())
+    });
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(e.context(format!("cannot write {}", dest.display())));
+    }
+    Ok(())
+}
+
 /// Pretty JSON with a final newline, written atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let mut text = serde_json::to_string_pretty(value)?;

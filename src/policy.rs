@@ -139,10 +139,7 @@ impl Policy {
         ] {
             named.push((name.to_string(), Tensor::from_slice(v)));
         }
-        let tmp = path.with_extension("safetensors.part");
-        Tensor::write_safetensors(&named, &tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(())
+        crate::files::write_with(path, |tmp| Ok(Tensor::write_safetensors(&named, tmp)?))
     }
 
     pub fn load(path: &Path) -> Result<Policy> {

@@ -13,14 +13,14 @@
 use std::fs;
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use rerun::components::TextLogLevel;
 use rerun::{LineStrips3D, Points3D, RecordingStream, RecordingStreamBuilder, Scalars, TextLog};
 
 use crate::eval::Evaluation;
 
 /// The application id the viewer groups recordings by.
-pub const APP_ID: &str = "course_check_ch5.8";
+pub const APP_ID: &str = "course_check_run";
 
 const GREEN: u32 = 0x2ca02cff;
 const RED: u32 = 0xd62728ff;
@@ -35,20 +35,10 @@ pub fn write_run(
     obs_swap: &Evaluation,
     tol: f64,
 ) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path
-        .file_name()
-        .with_context(|| format!("cannot write the Rerun recording {}: no file name", path.display()))?
-        .to_string_lossy();
-    let tmp = dir.join(format!(".{name}.part-{}", std::process::id()));
-    let result = (|| -> Result<()> {
-        fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    crate::files::write_with(path, |tmp| {
         // Enabled explicitly: a `RERUN=off` in the environment must not turn an asked-for file
         // into a silently empty one.
-        let rec = RecordingStreamBuilder::new(APP_ID).enabled(true).save(&tmp)?;
+        let rec = RecordingStreamBuilder::new(APP_ID).enabled(true).save(tmp)?;
         log_loss(&rec, step_loss)?;
         log_eval(&rec, "clone", clone, tol)?;
         log_eval(&rec, "obs_swap", obs_swap, tol)?;
@@ -56,19 +46,12 @@ pub fn write_run(
         // which appends the footer and closes the file.
         rec.flush_blocking().map_err(|e| anyhow!("{e}"))?;
         drop(rec);
-        let written = fs::metadata(&tmp).map(|m| m.len()).unwrap_or(0);
-        if written == 0 {
+        if fs::metadata(tmp).map(|m| m.len()).unwrap_or(0) == 0 {
             bail!("the recording came out empty");
         }
-        fs::File::open(&tmp)?.sync_all()?;
-        fs::rename(&tmp, path)?;
         Ok(())
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(anyhow!("cannot write the Rerun recording {}: {e:#}", path.display()));
-    }
-    Ok(())
+    })
+    .map_err(|e| anyhow!("cannot write the Rerun recording {}: {:#}", path.display(), e.root_cause()))
 }
 
 /// One scalar per optimiser step, at `step` = its index.

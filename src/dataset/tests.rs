@@ -968,7 +968,7 @@ fn refuses_to_replace_a_non_dataset_directory() {
     let file_root = tmp.path().join("a_file");
     fs::write(&file_root, "x").unwrap();
     let e = err_of(write_dataset(&file_root, &meta, &eps));
-    assert!(e.contains("a_file") && e.contains("not a directory"), "{e}");
+    assert!(e.contains("a_file") && e.contains("is not a folder"), "{e}");
     assert_eq!(fs::read_to_string(&file_root).unwrap(), "x");
 }
 

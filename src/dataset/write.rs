@@ -4,7 +4,6 @@ use std::collections::HashMap;
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Result, anyhow, bail, ensure};
 use arrow_array::builder::{Float64Builder, Int64Builder, ListBuilder, StringBuilder};
@@ -29,9 +28,9 @@ const EPISODES_PER_ROW_GROUP: usize = 10;
 
 /// Writes a complete LeRobotDataset v3.0 at `root`.
 ///
-/// Everything is written into a fresh sibling directory first; only when it is complete is
-/// the old `root` moved aside, the new one renamed into place and the old one deleted. So a
-/// failure never leaves a half dataset at `root` and never loses the previous one.
+/// Everything is written into a hidden sibling folder first ([`crate::files::StagedDir`]);
+/// only when it is complete is it swapped with `root`. So a failure never leaves a half
+/// dataset at `root` and never loses the previous one.
 /// Refuses (naming the path) to replace anything that is not a directory that is empty or
 /// contains `meta/info.json`, so an unrelated directory is never deleted.
 pub fn write_dataset(root: &Path, meta: &DatasetMeta, episodes: &[Episode]) -> Result<WriteSummary> {
@@ -47,141 +46,18 @@ pub(crate) fn write_dataset_with_hook(
     before_swap: &mut dyn FnMut(&Path) -> Result<()>,
 ) -> Result<WriteSummary> {
     let plan = Plan::new(meta, episodes)?;
-    let existing = inspect_root(root)?;
-    let name = root
-        .file_name()
-        .ok_or_else(|| anyhow!("{}: dataset root must end in a directory name", root.display()))?
-        .to_string_lossy()
-        .into_owned();
-    let parent = match root.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    fs::create_dir_all(&parent)
-        .map_err(|e| anyhow!("{}: cannot create parent directory: {e}", parent.display()))?;
-    let tmp = make_sibling_dir(&parent, &name, "tmp")?;
-
-    let result = write_tree(&tmp, meta, episodes, &plan).and_then(|rel| {
-        before_swap(&tmp)?;
-        Ok(rel)
-    });
-    let rel_files = match result {
-        Ok(r) => r,
-        Err(e) => {
-            // Best effort: the error that matters is the write error.
-            let _ = fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-
-    swap_into_place(&tmp, root, &parent, &name, existing)?;
+    // A folder that is neither empty nor a dataset is refused, so a typo never deletes one.
+    let staged = crate::files::StagedDir::new(root, "dataset (no meta/info.json)", |d| {
+        d.join("meta").join("info.json").is_file()
+    })?;
+    let rel_files = write_tree(staged.path(), meta, episodes, &plan)?;
+    before_swap(staged.path())?;
+    staged.commit()?;
     Ok(WriteSummary {
         episodes: episodes.len(),
         frames: plan.total_frames,
         data_files: rel_files.into_iter().map(|p| root.join(p)).collect(),
     })
-}
-
-/// What is at `root` before writing.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Existing {
-    Nothing,
-    EmptyDir,
-    Dataset,
-}
-
-fn inspect_root(root: &Path) -> Result<Existing> {
-    let md = match fs::symlink_metadata(root) {
-        Ok(md) => md,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Existing::Nothing),
-        Err(e) => bail!("{}: cannot inspect dataset root: {e}", root.display()),
-    };
-    if md.file_type().is_symlink() {
-        bail!("{}: is a symlink; refusing to replace it (give the real directory)", root.display());
-    }
-    if !md.is_dir() {
-        bail!("{}: exists and is not a directory; refusing to replace it", root.display());
-    }
-    if root.join("meta").join("info.json").is_file() {
-        return Ok(Existing::Dataset);
-    }
-    let mut entries =
-        fs::read_dir(root).map_err(|e| anyhow!("{}: cannot list directory: {e}", root.display()))?;
-    if entries.next().is_none() {
-        Ok(Existing::EmptyDir)
-    } else {
-        bail!(
-            "{}: exists, is not empty and has no meta/info.json (not a dataset); refusing to replace it",
-            root.display()
-        )
-    }
-}
-
-/// Creates a new, unique, hidden sibling directory `.<name>.<tag>-<pid>-<n>`.
-fn make_sibling_dir(parent: &Path, name: &str, tag: &str) -> Result<PathBuf> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let mut last_err = None;
-    for _ in 0..16 {
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let dir = parent.join(format!(".{name}.{tag}-{}-{nanos}-{n}", std::process::id()));
-        match fs::create_dir(&dir) {
-            Ok(()) => return Ok(dir),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last_err = Some(e),
-            Err(e) => bail!("{}: cannot create temporary directory: {e}", dir.display()),
-        }
-    }
-    bail!(
-        "{}: cannot create a unique temporary directory: {}",
-        parent.display(),
-        last_err.map(|e| e.to_string()).unwrap_or_default()
-    )
-}
-
-/// Path for moving the old dataset aside (not created: `rename` needs it absent).
-fn sibling_path(parent: &Path, name: &str, tag: &str) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    parent.join(format!(".{name}.{tag}-{}-{n}", std::process::id()))
-}
-
-fn swap_into_place(tmp: &Path, root: &Path, parent: &Path, name: &str, existing: Existing) -> Result<()> {
-    let cleanup_tmp = |e: anyhow::Error| {
-        let _ = fs::remove_dir_all(tmp);
-        e
-    };
-    match existing {
-        Existing::Nothing => fs::rename(tmp, root)
-            .map_err(|e| cleanup_tmp(anyhow!("{}: cannot move new dataset into place: {e}", root.display()))),
-        Existing::EmptyDir | Existing::Dataset => {
-            let mut old = sibling_path(parent, name, "old");
-            while old.exists() {
-                old = sibling_path(parent, name, "old");
-            }
-            fs::rename(root, &old).map_err(|e| {
-                cleanup_tmp(anyhow!("{}: cannot move old dataset aside: {e}", root.display()))
-            })?;
-            if let Err(e) = fs::rename(tmp, root) {
-                // Put the old dataset back so a failed write loses nothing.
-                let restored = fs::rename(&old, root);
-                let _ = fs::remove_dir_all(tmp);
-                bail!(
-                    "{}: cannot move new dataset into place: {e}{}",
-                    root.display(),
-                    match restored {
-                        Ok(()) => String::new(),
-                        Err(r) => format!(" (and restoring the old one from {} failed: {r})", old.display()),
-                    }
-                );
-            }
-            // The new dataset is complete and in place; a leftover old copy is only clutter.
-            let _ = fs::remove_dir_all(&old);
-            Ok(())
-        }
-    }
 }
 
 /// Validated input: frame counts, task indices, global offsets.
