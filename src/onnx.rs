@@ -44,7 +44,7 @@ const IR_VERSION: i64 = 8;
 /// Writes `policy` as an ONNX model (opset 17) to `path`, whole or not at all.
 pub fn export(policy: &Policy, path: &Path) -> Result<()> {
     let bytes = model_proto(policy)?.encode_to_vec();
-    crate::fetch::write_atomic(path, &bytes)
+    crate::files::write_atomic(path, &bytes)
         .with_context(|| format!("cannot write the ONNX policy {}", path.display()))
 }
 
