@@ -307,7 +307,6 @@ demos = 16
 use crate::claims::Verdict;
 use crate::regions;
 use crate::verify::Report;
-use crate::wallclock;
 use std::fmt::Write as _;
 pub fn chapter_dir(root: &Path) -> PathBuf {
     root.join("chapters/ch5.8_real_loop")
@@ -364,23 +363,6 @@ pub fn failures(report: &Report) -> Vec<String> {
         .collect()
 }
 
-/// The wall-clock row: one default run's seconds, timed alone after the parallel part.
-pub fn wallclock_row(root: &Path, report: &Report) -> Result<wallclock::Row> {
-    if report.config != RunConfig::default() {
-        bail!("--record-wallclock records the chapter's default settings only; drop the config flags");
-    }
-    let wall_seconds =
-        report.seconds.get("one_run_alone").copied().context("the report has no run timed alone")?;
-    Ok(wallclock::Row {
-        tier: report.tier.clone(),
-        wall_seconds,
-        date: wallclock::today(),
-        commit: wallclock::commit(root),
-        cpu: wallclock::cpu_model(),
-        cores: wallclock::cores(),
-    })
-}
-
 pub struct RegionOutcome {
     pub ok: bool,
     pub lines: Vec<String>,
@@ -432,57 +414,7 @@ pub fn check_regions(root: &Path, write: bool) -> Result<RegionOutcome> {
     }
 }
 
-/// The first seed's clean run and its `--break obs_swap` run (absent in a report made by
-/// hand), from their metrics.json in the report folder.
-fn first_seed_runs(report_dir: &Path, seed: u64, hint: &str) -> Result<crate::figures::Runs> {
-    let load = |dir: &str| -> Result<Option<crate::figures::RunFigures>> {
-        let path = report_dir.join(dir).join("metrics.json");
-        if !path.is_file() {
-            return Ok(None);
-        }
-        let text =
-            std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-        crate::figures::RunFigures::parse(&v, &path.display().to_string()).map(Some)
-    };
-    let clean = load(&format!("seed-{seed}"))?
-        .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", report_dir.display()))?;
-    Ok(crate::figures::Runs { seed: seed as i64, clean, broken: load(&format!("seed-{seed}-obs_swap"))? })
-}
-
-/// `course-check page ch5.8`: the page from the chapter source, the sources' regions, the
-/// latest report and wallclock.csv.
+/// `course-check page <id>`: see [`crate::page::build`].
 pub fn render_page(root: &Path, name: &str, out: &Path, report_dir: &Path) -> Result<PathBuf> {
-    if name != "ch5.8" {
-        bail!("unknown chapter '{name}'; the only chapter is ch5.8");
-    }
-    let read = |p: &Path, hint: &str| -> Result<String> {
-        std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", p.display()))
-    };
-    let run_first = "; run `course-check ch5.8` first";
-    let report_text = read(&report_dir.join("report.json"), run_first)?;
-    let report: serde_json::Value = serde_json::from_str(&report_text)
-        .with_context(|| format!("{} is not JSON", report_dir.join("report.json").display()))?;
-    let first = report["seeds"][0].as_u64().context("report.json has no seeds")?;
-    let rollouts_path = report_dir.join(format!("seed-{first}/rollouts.json"));
-    let rollouts: serde_json::Value = serde_json::from_str(&read(&rollouts_path, run_first)?)
-        .with_context(|| format!("{} is not JSON", rollouts_path.display()))?;
-    let wallclock_csv =
-        std::fs::read_to_string(wallclock_path(root)).unwrap_or_else(|_| format!("{}\n", wallclock::HEADER));
-    let chapter_md = read(&root.join(regions::CHAPTER_PATH), "")?;
-    let found = regions::scan(&root.join("src"), root)?;
-    let runs = first_seed_runs(report_dir, first, run_first)?;
-    let html = crate::page::render(&crate::page::PageInput {
-        chapter_md: &chapter_md,
-        chapter_path: regions::CHAPTER_PATH,
-        regions: &found,
-        report: &report,
-        rollouts: &rollouts,
-        wallclock_csv: &wallclock_csv,
-        runs: Some(&runs),
-    })?;
-    let path = out.join("ch5.8.html");
-    crate::files::write_atomic(&path, html.as_bytes())?;
-    Ok(path)
+    crate::page::build(&find(root, name)?, out, report_dir)
 }

@@ -12,7 +12,6 @@ pub mod eval;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;
-pub mod figures;
 pub mod files;
 pub mod interval;
 pub mod mlp;

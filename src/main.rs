@@ -579,10 +579,11 @@ fn ch58(course: &Course, args: Ch58Args) -> Result<ExitCode> {
     println!("wrote {}", out.join("report.json").display());
     if args.record_wallclock {
         let root = course.root()?;
-        let row = chapter::wallclock_row(root, &report)?;
-        let path = chapter::wallclock_path(root);
+        let ch = chapter::find(root, "ch5.8")?;
+        let row = wallclock::row_from_report(&ch, &report)?;
+        let path = ch.wallclock_path();
         let secs = row.wall_seconds;
-        wallclock::record(&path, row)?;
+        wallclock::record(&path, row, &ch.tier_ids())?;
         println!("recorded {tier}: {secs:.2} s for one default run in {}", path.display());
     }
     Ok(verdict(&report))

@@ -442,17 +442,7 @@ pub fn check_page(
     if problems.is_empty() { Ok(()) } else { Err(problems) }
 }
 
-/// The region names a chapter includes with `{{#region NAME}}`, in order of first use.
-/// Uses the page renderer's own directive scanner, so the two cannot disagree; malformed
-/// directives are left for the renderer to report.
+/// Transitional: [`crate::page::region_refs`] is the one home of this list.
 pub fn page_refs(chapter_md: &str) -> Vec<String> {
-    let mut names: Vec<String> = Vec::new();
-    for d in crate::page::directives(chapter_md) {
-        if let crate::page::Directive::Region(name) = d.directive
-            && !names.contains(&name)
-        {
-            names.push(name);
-        }
-    }
-    names
+    crate::page::region_refs(chapter_md)
 }

@@ -144,35 +144,49 @@ pub fn loss_bits(loss: f64) -> String {
     format!("{:016x}", loss.to_bits())
 }
 
-#[derive(Serialize)]
-pub struct PathRecord<'a> {
-    pub tip: &'a [[f64; 3]],
-    pub distance: &'a [f64],
+/// One rollout of `rollouts.json`: the tip's path and its distance to the box per frame.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Rollout {
+    pub tip: Vec<[f64; 3]>,
+    pub distance: Vec<f64>,
     pub final_distance: f64,
     pub success: bool,
 }
 
-impl<'a> From<&'a EpisodeOutcome> for PathRecord<'a> {
-    fn from(e: &'a EpisodeOutcome) -> Self {
-        PathRecord {
-            tip: &e.tip,
-            distance: &e.distance,
+impl From<&EpisodeOutcome> for Rollout {
+    fn from(e: &EpisodeOutcome) -> Self {
+        Rollout {
+            tip: e.tip.clone(),
+            distance: e.distance.clone(),
             final_distance: e.final_distance,
             success: e.success,
         }
     }
 }
 
+/// `rollouts.json`, written by every run and read by the page: held-out episode 0 for the
+/// clone and the obs_swap clone (same box, same weights).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Rollouts {
+    pub episode: usize,
+    pub env_seed: u64,
+    pub success_tol: f64,
+    #[serde(rename = "box")]
+    pub box_pos: [f64; 3],
+    pub clone: Rollout,
+    pub obs_swap: Rollout,
+}
+
 /// Held-out episode 0 for the clone and the obs_swap clone: same box, same weights.
 pub fn write_rollouts(path: &Path, tol: f64, clone: &Evaluation, swapped: &Evaluation) -> Result<()> {
     let (c, s) = (&clone.episodes[0], &swapped.episodes[0]);
-    let json = serde_json::json!({
-        "episode": 0,
-        "env_seed": c.env_seed,
-        "success_tol": tol,
-        "box": c.box_pos,
-        "clone": PathRecord::from(c),
-        "obs_swap": PathRecord::from(s),
-    });
-    write_json(path, &json)
+    let rollouts = Rollouts {
+        episode: 0,
+        env_seed: c.env_seed,
+        success_tol: tol,
+        box_pos: c.box_pos,
+        clone: Rollout::from(c),
+        obs_swap: Rollout::from(s),
+    };
+    write_json(path, &rollouts)
 }

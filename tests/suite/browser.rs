@@ -243,7 +243,7 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
         assert!(!s.displayed("#poster"), "the poster gives way to the interactive replay");
         assert!(s.displayed("#rates"));
         assert!(s.displayed("#losses") && s.displayed("#distances"));
-        assert_eq!(s.exec("return document.querySelectorAll('#rates .rate-ci').length;"), json!(4));
+        assert_eq!(s.exec("return document.querySelectorAll('#rates .rate-ci').length;"), json!(5));
         assert_eq!(s.exec("return document.querySelectorAll('#distances .dist-dot').length;"), json!(150));
 
         // Toggle: the drawn path switches to the other rollout and back.
@@ -268,6 +268,27 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
         s.click("#replay-toggle-clone");
         assert_eq!(s.attr("#replay-path", "d").unwrap(), clone_d);
         assert!(s.text("#replay-readout").starts_with("Clone, frame 10 of 60"));
+
+        // At a desktop width every code panel is as wide as its longest line: none scrolls
+        // sideways. The fixture's regions have lines of over 100 columns, so this is a real test.
+        s.cmd("POST", "/window/rect", Some(json!({"width": 1400, "height": 900})));
+        let panels = s.exec(
+            "return {inner: window.innerWidth, panels: Array.from(document.querySelectorAll('pre.code')).map(function (p) { \
+               return {region: p.closest('.code-panel').dataset.region, scroll: p.scrollWidth, client: p.clientWidth, \
+                       longest: Math.max.apply(null, p.textContent.split('\\n').map(function (l) { return l.length; }))}; })};",
+        );
+        let list = panels["panels"].as_array().unwrap();
+        assert_eq!(list.len(), 8, "{panels}");
+        assert!(panels["inner"].as_u64().unwrap() >= 1390, "viewport: {panels}");
+        assert!(list.iter().any(|p| p["longest"].as_u64().unwrap() > 100), "a long line is shown: {panels}");
+        for p in list {
+            assert!(
+                p["scroll"].as_u64().unwrap() <= p["client"].as_u64().unwrap(),
+                "code panel {} scrolls sideways at 1400 px: {p}",
+                p["region"]
+            );
+        }
+        s.cmd("POST", "/window/rect", Some(json!({"width": 1280, "height": 900})));
 
         // A picture for a person to look at: the replay mid-episode, the bars, the whole page.
         s.exec("document.getElementById('replay').scrollIntoView();");

@@ -220,8 +220,8 @@ fn rate_bars_carry_the_pooled_intervals_and_the_direction_card_says_if_they_sepa
     let html = render_fixture();
     let els = elements(&html);
     let rates = inner_html(&html, by_id(&els, "rates").unwrap());
-    // One whisker per bar that has a pooled interval (clone, no-op, random, expert).
-    assert_eq!(rates.matches("<g class=\"rate-ci\">").count(), 4, "{rates}");
+    // One whisker per bar: every rate has its pooled interval.
+    assert_eq!(rates.matches("<g class=\"rate-ci\">").count(), 5, "{rates}");
     assert!(rates.contains("95% interval over 150 episodes: 0.94 to 0.99"), "{rates}");
     assert!(
         rates.contains(
@@ -233,11 +233,11 @@ fn rate_bars_carry_the_pooled_intervals_and_the_direction_card_says_if_they_sepa
     assert!(card.contains("Pooled over 150 episodes: clone [0.943, 0.993]"), "{card}");
     assert!(card.contains("lower bound is above both baselines"), "{card}");
 
-    // A report from before intervals renders without them.
+    // The intervals are part of the report's type: a report without them is refused by name.
     let mut old = report();
     old.as_object_mut().unwrap().remove("pooled");
-    let html = render_with(&chapter(), &fixture_regions(), &old, &rollouts(), &wallclock()).unwrap();
-    assert!(!html.contains("rate-ci\">") && !html.contains("95% interval, all"));
+    let e = json_err(old, rollouts());
+    assert!(e.starts_with("report.json:") && e.ends_with(": missing field `pooled`"), "{e}");
 }
 
 #[test]
@@ -396,29 +396,56 @@ fn json_err(report: Value, rollouts: Value) -> String {
     render_with("# T\n", &fixture_regions(), &report, &rollouts, &wallclock()).unwrap_err().to_string()
 }
 
+/// `FILE:LINE:COL: message`, one line; returns (line, message) after checking the form.
+fn serde_err(e: &str, file: &str) -> (usize, String) {
+    assert!(!e.contains('\n'), "one line: {e}");
+    let rest = e.strip_prefix(&format!("{file}:")).unwrap_or_else(|| panic!("names {file}: {e}"));
+    let mut parts = rest.splitn(3, ':');
+    let line: usize = parts.next().unwrap().parse().unwrap_or_else(|_| panic!("line number: {e}"));
+    let _col: usize = parts.next().unwrap().parse().unwrap_or_else(|_| panic!("column: {e}"));
+    (line, parts.next().unwrap().trim().to_string())
+}
+
+/// The line of `v` pretty-printed (as the readers see it) that holds `needle`, 1-based.
+fn line_of(v: &Value, needle: &str, nth: usize) -> usize {
+    let text = serde_json::to_string_pretty(v).unwrap();
+    text.lines().enumerate().filter(|(_, l)| l.contains(needle)).nth(nth).unwrap().0 + 1
+}
+
 #[test]
-fn missing_input_fields_name_their_json_path() {
+fn malformed_inputs_name_file_line_and_column() {
     let mut rep = report();
     rep["per_seed"][2]["clean"].as_object_mut().unwrap().remove("noop");
-    assert_eq!(json_err(rep, rollouts()), "report.json: per_seed[2].clean.noop: missing");
+    rep["per_seed"][2]["clean"]["marker"] = json!("here"); // unknown keys are ignored
+    let (line, msg) = serde_err(&json_err(rep.clone(), rollouts()), "report.json");
+    assert_eq!(msg, "missing field `noop`");
+    // serde stops at the end of the object that lacks the field: seed 2's `clean`.
+    let here = line_of(&rep, "\"here\"", 0);
+    assert!((here..here + 4).contains(&line), "line {line}, marker on {here}");
 
     let mut rep = report();
     rep["claims"][1]["verdict"] = json!("probably");
-    assert_eq!(
-        json_err(rep, rollouts()),
-        "report.json: claims[1].verdict: unknown verdict 'probably' (expected held, failed or not-reproduced)"
-    );
+    let (line, msg) = serde_err(&json_err(rep.clone(), rollouts()), "report.json");
+    assert_eq!(msg, "unknown variant `probably`, expected one of `held`, `failed`, `not-reproduced`");
+    assert_eq!(line, line_of(&rep, "\"probably\"", 0));
 
     let mut rep = report();
     rep["per_seed"][0]["clean"]["clone"] = json!("1.0");
+    let (line, msg) = serde_err(&json_err(rep.clone(), rollouts()), "report.json");
+    assert_eq!(msg, "invalid type: string \"1.0\", expected f64");
+    assert_eq!(line, line_of(&rep, "\"1.0\"", 0));
+
+    // Well-formed, but not a rate: named by its JSON path.
+    let mut rep = report();
+    rep["per_seed"][3]["obs_swap"]["clone"] = json!(1.5);
     assert_eq!(
         json_err(rep, rollouts()),
-        "report.json: per_seed[0].clean.clone: expected a number, found the string \"1.0\""
+        "report.json: per_seed[3].obs_swap.clone: expected a success rate in [0, 1], found 1.5"
     );
 
     let mut ro = rollouts();
     ro["obs_swap"].as_object_mut().unwrap().remove("tip");
-    assert_eq!(json_err(report(), ro), "rollouts.json: obs_swap.tip: missing");
+    assert_eq!(serde_err(&json_err(report(), ro), "rollouts.json").1, "missing field `tip`");
 
     let mut ro = rollouts();
     ro["clone"]["distance"].as_array_mut().unwrap().pop();
@@ -426,7 +453,10 @@ fn missing_input_fields_name_their_json_path() {
 
     let mut ro = rollouts();
     ro["clone"]["tip"][5] = json!([0.1, 0.2]);
-    assert_eq!(json_err(report(), ro), "rollouts.json: clone.tip[5]: expected [x, y, z], found 2 numbers");
+    assert_eq!(
+        serde_err(&json_err(report(), ro), "rollouts.json").1,
+        "invalid length 2, expected an array of length 3"
+    );
 
     let e =
         render_with("# T\n", &fixture_regions(), &report(), &rollouts(), "tier,wall_seconds\n").unwrap_err();
@@ -446,27 +476,32 @@ fn missing_input_fields_name_their_json_path() {
 }
 
 #[test]
-fn optional_fields_may_be_null_or_absent() {
+fn the_page_reads_report_json_with_the_writers_type() {
+    // What verify writes (its Report, serialized) renders exactly as the file does.
+    let typed: course_check::verify::Report = serde_json::from_value(report()).unwrap();
+    let written = serde_json::to_value(&typed).unwrap();
+    let from_file = render_fixture();
+    let from_writer =
+        render_with(&chapter(), &fixture_regions(), &written, &rollouts(), &wallclock()).unwrap();
+    assert_eq!(from_file, from_writer);
+    // Fields the page does not read may come and go.
     let mut rep = report();
-    for row in rep["per_seed"].as_array_mut().unwrap() {
-        let row = row.as_object_mut().unwrap();
-        row.remove("obs_swap");
-        row.remove("seconds");
-        row.insert("final_loss".into(), Value::Null);
-        row["clean"].as_object_mut().unwrap().remove("expert");
-    }
-    rep.as_object_mut().unwrap().remove("seeds");
+    rep["per_seed"][0]["measured_later"] = json!({"final_loss": 1.0});
+    rep["extra"] = json!({"ignored": true});
+    assert_eq!(
+        render_with(&chapter(), &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap(),
+        from_file
+    );
+    // A claim with nothing measured says so, and an empty threshold or detail is not shown.
+    let mut rep = report();
     for c in rep["claims"].as_array_mut().unwrap() {
-        let c = c.as_object_mut().unwrap();
-        c.remove("figures");
-        c.remove("threshold");
-        c.remove("detail");
+        c["figures"] = json!([]);
+        c["threshold"] = json!("");
+        c["detail"] = json!("");
     }
     let html = render_with(&chapter(), &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
-    let els = elements(&html);
-    let rates = squash(&text_of(inner_html(&html, by_id(&els, "rates").unwrap())));
-    assert!(!rates.contains("obs_swap") && !rates.contains("Expert"), "{rates}");
-    assert!(html.contains("No measured figures were recorded for this claim."));
+    assert_eq!(html.matches("No measured figures were recorded for this claim.").count(), 6);
+    assert!(!html.contains("claim-check") && !html.contains("claim-detail"));
 }
 
 #[test]
@@ -568,7 +603,7 @@ fn the_loss_curves_coincide_and_the_distances_show_how_far_inside_or_outside() {
     // A break that did reach training is not drawn as one line.
     let mut runs = runs();
     runs.broken.as_mut().unwrap().epoch_loss[3] *= 1.5;
-    let fig = course_check::figures::losses_figure(&runs);
+    let fig = course_check::page::lessons::losses_figure(&runs);
     assert!(fig.contains("trained DIFFERENT losses"), "{fig}");
 
     let dist = inner_html(&html, by_id(&els, "distances").unwrap());
@@ -584,16 +619,160 @@ fn the_loss_curves_coincide_and_the_distances_show_how_far_inside_or_outside() {
 
 #[test]
 fn the_lesson_figures_need_the_runs_and_say_so() {
+    let report = serde_json::from_value(report()).unwrap();
+    let rollouts = serde_json::from_value(rollouts()).unwrap();
     let e = course_check::page::render(&course_check::page::PageInput {
+        chapter: &the_chapter(),
         chapter_md: "# T\n\n{{#figure losses}}\n",
-        chapter_path: CHAPTER_PATH,
         regions: &fixture_regions(),
-        report: &report(),
-        rollouts: &rollouts(),
-        wallclock_csv: &wallclock(),
+        report: &report,
+        rollouts: &rollouts,
+        wallclock: &[],
         runs: None,
     })
     .unwrap_err()
     .to_string();
     assert!(e.contains("chapter.md:3: {{#figure losses}} needs the first seed's metrics.json"), "{e}");
+    assert!(e.ends_with("run `course-check check ch5.8` first"), "{e}");
+}
+
+/// Another chapter, as data: its own id, title, stages, tiers. Nothing in the page knows it.
+fn other_chapter(stages: usize) -> course_check::chapter::Chapter {
+    let mut ch = the_chapter();
+    ch.id = "ch0.1".into();
+    ch.title = "Mini".into();
+    ch.stages = (0..stages)
+        .map(|i| course_check::chapter::LoopStage {
+            name: format!("Stage{i}"),
+            what: format!("does <{i}>"),
+            region: if i == 0 { "train".into() } else { format!("nowhere{i}") },
+        })
+        .collect();
+    ch.tiers = vec![course_check::chapter::Tier { id: "pi".into(), label: "Raspberry Pi 5".into() }];
+    ch
+}
+
+#[test]
+fn the_loop_tiers_and_colophon_come_from_the_chapter() {
+    let md = "# Mini\n\n{{#region train}}\n\n{{#figure loop}}\n\n{{#figure replay}}\n\n{{#wallclock}}\n\n{{#colophon}}\n";
+    let mut rep = report();
+    rep["chapter"] = json!("ch0.1");
+    for n in [1, 3, 7] {
+        let ch = other_chapter(n);
+        let html = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+        let els = elements(&html);
+        let lp = inner_html(&html, by_id(&els, "loop").unwrap());
+        assert_eq!(lp.matches("<li>").count(), n, "{lp}");
+        assert!(lp.contains(&format!("aria-label=\"The loop in {n} stage")), "{lp}");
+        // Linked only where the page shows the region; text from chapter.toml is escaped.
+        assert_eq!(lp.matches("<a href=").count(), 1, "{lp}");
+        assert!(lp.contains("<a href=\"#region-train\">Stage0</a>") && lp.contains("does &lt;0&gt;"));
+        // The chapter's tiers first (unmeasured here), then the file's other rows.
+        let tiers: Vec<&str> =
+            els.iter().filter(|e| e.name == "tr").filter_map(|e| e.attr("data-tier")).collect();
+        assert_eq!(tiers, ["pi", "cpu-laptop"]);
+        assert!(html.contains("Raspberry Pi 5"));
+        let colophon = squash(&text_of(inner_html(&html, by_id(&els, "colophon-body").unwrap())));
+        assert!(
+            colophon
+                .starts_with("Rendered by course-check page ch0.1 from chapters/ch5.8_real_loop/chapter.md"),
+            "{colophon}"
+        );
+        assert!(!html.replace("chapters/ch5.8_real_loop", "").contains("ch5.8"), "no other chapter's id");
+    }
+    // The replay's clock is the chapter's frame rate.
+    let mut ch = other_chapter(1);
+    ch.fps = 25;
+    let html = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+    assert!(html.contains("\"hz\":25"), "frame rate from chapter.toml");
+}
+
+#[test]
+fn nothing_under_src_page_names_a_chapter() {
+    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() { walk(&p, out) } else { out.push(p) }
+        }
+    }
+    let mut files = Vec::new();
+    walk(&manifest_dir().join("src/page"), &mut files);
+    assert!(files.len() >= 8, "{files:?}");
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        assert!(!text.contains("ch5.8"), "{} names chapter ch5.8", f.display());
+    }
+}
+
+/// A course root with one chapter (ch0.1) whose sources are the fixtures', and a report
+/// folder as `check` leaves it.
+fn course_with_report() -> (tempfile::TempDir, course_check::chapter::Chapter) {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let dir = r.join("chapters/ch0.1_mini");
+    std::fs::create_dir_all(&dir).unwrap();
+    let toml = std::fs::read_to_string(manifest_dir().join("chapters/ch5.8_real_loop/chapter.toml"))
+        .unwrap()
+        .replace("id = \"ch5.8\"", "id = \"ch0.1\"")
+        .replace("title = \"The Real Loop\"", "title = \"Mini\"");
+    std::fs::write(dir.join("chapter.toml"), toml).unwrap();
+    std::fs::write(
+        dir.join("chapter.md"),
+        "# Mini\n\n{{#region train}}\n\n{{#figure replay}}\n\n{{#figure losses}}\n\n{{#wallclock}}\n",
+    )
+    .unwrap();
+    std::fs::write(dir.join("wallclock.csv"), wallclock()).unwrap();
+    std::fs::create_dir_all(r.join("src")).unwrap();
+    for e in std::fs::read_dir(fixtures().join("src")).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, r.join("src").join(p.file_name().unwrap())).unwrap();
+    }
+    let out = r.join("out/ch0.1");
+    for (dir, file, from) in [
+        ("", "report.json", "report.json"),
+        ("seed-0", "rollouts.json", "rollouts.json"),
+        ("seed-0", "metrics.json", "metrics-clean.json"),
+        ("seed-0-obs_swap", "metrics.json", "metrics-obs_swap.json"),
+    ] {
+        std::fs::create_dir_all(out.join(dir)).unwrap();
+        std::fs::copy(fixtures().join(from), out.join(dir).join(file)).unwrap();
+    }
+    let ch = course_check::chapter::find(r, "ch0.1").unwrap();
+    (root, ch)
+}
+
+#[test]
+fn build_reads_the_report_folder_and_writes_the_page_whole() {
+    let (root, ch) = course_with_report();
+    let (site, report_dir) = (root.path().join("site"), ch.report_dir());
+    let path = course_check::page::build(&ch, &site, &report_dir).unwrap();
+    assert_eq!(path, site.join("ch0.1.html"));
+    let html = std::fs::read_to_string(&path).unwrap();
+    assert!(html.contains("data-region=\"train\"") && html.contains("id=\"losses\""));
+    assert!(html.contains("<title>Mini</title>"));
+
+    // A broken report: one line naming the file (from the course root), line and column;
+    // the page already there is kept.
+    let report = report_dir.join("report.json");
+    let text = std::fs::read_to_string(&report).unwrap().replacen("\"tier\"", "\"teir\"", 1);
+    std::fs::write(&report, text).unwrap();
+    let e = course_check::page::build(&ch, &site, &report_dir).unwrap_err().to_string();
+    let (_, msg) = serde_err(&e, "out/ch0.1/report.json");
+    assert_eq!(msg, "missing field `tier`");
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), html, "the previous page is intact");
+
+    // No report at all: what to run.
+    std::fs::remove_file(&report).unwrap();
+    let e = format!("{:#}", course_check::page::build(&ch, &site, &report_dir).unwrap_err());
+    assert!(e.starts_with("cannot read out/ch0.1/report.json; run `course-check check ch0.1` first"), "{e}");
+
+    // A bad wallclock.csv names itself and its line.
+    let (root, ch) = course_with_report();
+    std::fs::write(ch.wallclock_path(), "tier,wall_seconds,date,commit,cpu,cores\nt4,1,d,c,x,many\n")
+        .unwrap();
+    let e = course_check::page::build(&ch, &root.path().join("site"), &ch.report_dir()).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "chapters/ch0.1_mini/wallclock.csv:2: cores 'many' is not a whole number of cores"
+    );
 }

@@ -3,9 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use course_check::figures::{RunFigures, Runs};
-use course_check::page::{PageInput, render};
+use course_check::chapter::Chapter;
+use course_check::page::lessons::{RunFigures, Runs};
+use course_check::page::{PageInput, inputs, render};
 use course_check::regions::{Region, scan};
+use course_check::report::Rollouts;
+use course_check::verify::Report;
 use serde_json::Value;
 
 pub const CHAPTER_PATH: &str = "chapters/ch5.8_real_loop/chapter.md";
@@ -45,10 +48,42 @@ pub fn chapter() -> String {
     std::fs::read_to_string(manifest_dir().join(CHAPTER_PATH)).unwrap()
 }
 
+/// The real chapter's chapter.toml: id, stages, tiers, frame rate.
+pub fn the_chapter() -> Chapter {
+    course_check::chapter::find(&manifest_dir(), "ch5.8").expect("chapter ch5.8 loads")
+}
+
 /// Seed 0's clean and `--break obs_swap` runs, as metrics.json files of real (small) runs.
 pub fn runs() -> Runs {
     let parse = |name: &str| RunFigures::parse(&read_json(name), name).unwrap();
     Runs { seed: 0, clean: parse("metrics-clean.json"), broken: Some(parse("metrics-obs_swap.json")) }
+}
+
+/// report.json, rollouts.json and wallclock.csv through the page's own readers (as files
+/// would be: pretty JSON, so serde's line numbers mean something), then rendered.
+pub fn render_in(
+    ch: &Chapter,
+    md: &str,
+    regions: &[Region],
+    report: &Value,
+    rollouts: &Value,
+    csv: &str,
+) -> anyhow::Result<String> {
+    let report: Report = inputs::parse_json(&serde_json::to_string_pretty(report)?, "report.json")?;
+    inputs::check_report(&report, "report.json")?;
+    let rollouts: Rollouts = inputs::parse_json(&serde_json::to_string_pretty(rollouts)?, "rollouts.json")?;
+    inputs::check_rollouts(&rollouts, "rollouts.json")?;
+    let wall = course_check::wallclock::parse(csv, "wallclock.csv")?;
+    let runs = runs();
+    render(&PageInput {
+        chapter: ch,
+        chapter_md: md,
+        regions,
+        report: &report,
+        rollouts: &rollouts,
+        wallclock: &wall,
+        runs: Some(&runs),
+    })
 }
 
 pub fn render_with(
@@ -58,16 +93,7 @@ pub fn render_with(
     rollouts: &Value,
     csv: &str,
 ) -> anyhow::Result<String> {
-    let runs = runs();
-    render(&PageInput {
-        chapter_md: md,
-        chapter_path: CHAPTER_PATH,
-        regions,
-        report,
-        rollouts,
-        wallclock_csv: csv,
-        runs: Some(&runs),
-    })
+    render_in(&the_chapter(), md, regions, report, rollouts, csv)
 }
 
 /// The real chapter rendered from the fixtures.

@@ -7,11 +7,11 @@ use std::fmt::Write as _;
 use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
-use crate::page::esc;
+use super::html::esc;
 
 /// What the two figures need from the first seed's runs (their metrics.json files).
 pub struct Runs {
-    pub seed: i64,
+    pub seed: u64,
     pub clean: RunFigures,
     /// The `--break obs_swap` run of the same seed, trained again from scratch.
     pub broken: Option<RunFigures>,

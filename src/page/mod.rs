@@ -1,0 +1,221 @@
+//! The chapter page: one self-contained HTML file rendered from the chapter's markdown, the
+//! code regions it includes, and the measured run (`report.json`, `rollouts.json`,
+//! `wallclock.csv`).
+//!
+//! The markdown never holds code or measured numbers. It holds directives, each alone in its
+//! own paragraph ([`directives`]), which the page expands:
+//!
+//! - `{{#region NAME}}`: a code panel with the region's exact bytes, file:lines, fingerprint;
+//! - `{{#claim ID}}`: a claim from the report with its statement, figures and verdict;
+//! - `{{#figure replay|rates|loop|losses|distances}}`;
+//! - `{{#wallclock}}` and `{{#colophon}}`.
+//!
+//! Everything is inline (CSS, JS, SVG, from the files in `theme/`): the page works from a
+//! file:// URL with no network, and reads fully with JavaScript off (a static poster stands
+//! in for the interactive replay). Nothing here knows a chapter by name: ids, stages, tiers
+//! and the frame rate come from its `chapter.toml`.
+
+mod directives;
+mod figures;
+mod highlight;
+mod html;
+pub mod inputs;
+pub mod lessons;
+mod render;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+pub use directives::{Directive, FigureKind, Located, directives, region_refs};
+pub use html::esc;
+
+use crate::chapter::Chapter;
+use crate::regions::Region;
+use crate::report::Rollouts;
+use crate::verify::Report;
+use crate::wallclock;
+use directives::scan;
+use lessons::{RunFigures, Runs};
+
+/// Everything the page is rendered from, already read and parsed ([`build`] does that).
+pub struct PageInput<'a> {
+    /// Id, title, loop stages, tiers, frame rate; and where chapter.md is, for messages.
+    pub chapter: &'a Chapter,
+    pub chapter_md: &'a str,
+    pub regions: &'a [Region],
+    pub report: &'a Report,
+    /// Held-out episode 0 of the report's first seed: the clone and the obs_swap clone.
+    pub rollouts: &'a Rollouts,
+    pub wallclock: &'a [wallclock::Row],
+    /// The first seed's clean and `--break obs_swap` runs, for the loss and distance figures.
+    pub runs: Option<&'a Runs>,
+}
+
+/// Renders the chapter to one self-contained HTML document. Fails, naming the chapter line,
+/// on any directive it cannot honour; all such problems at once, in line order.
+pub fn render(input: &PageInput) -> Result<String> {
+    let (report, md, ch) = (input.report, input.chapter_md, input.chapter);
+    let path = ch.show(&ch.md_path());
+    let claim = |id: &str| report.claims.iter().find(|c| c.id == id);
+
+    let scanned = scan(md);
+    let mut errors: Vec<(usize, String)> = scanned.errors;
+    let by_name: BTreeMap<&str, &Region> = input.regions.iter().map(|r| (r.name.as_str(), r)).collect();
+    let mut first_use: BTreeMap<String, usize> = BTreeMap::new();
+    let mut shown: Vec<&Region> = Vec::new();
+    for (_, loc) in &scanned.found {
+        if let Some(prev) = first_use.insert(loc.directive.key(), loc.line) {
+            errors.push((
+                loc.line,
+                format!(
+                    "{} is already used at line {prev}; each directive may appear once",
+                    loc.directive.key()
+                ),
+            ));
+            continue;
+        }
+        match &loc.directive {
+            Directive::Region(name) => match by_name.get(name.as_str()) {
+                Some(r) => shown.push(r),
+                None => errors.push((
+                    loc.line,
+                    format!(
+                        "unknown region '{name}': no source file defines it (regions found: {})",
+                        if by_name.is_empty() {
+                            "none".to_string()
+                        } else {
+                            by_name.keys().copied().collect::<Vec<_>>().join(", ")
+                        }
+                    ),
+                )),
+            },
+            Directive::Figure(FigureKind::Losses | FigureKind::Distances) if input.runs.is_none() => {
+                errors.push((
+                    loc.line,
+                    format!(
+                        "{} needs the first seed's metrics.json (seed-N/ in the report folder); run `course-check check {}` first",
+                        loc.directive.key(),
+                        ch.id
+                    ),
+                ))
+            }
+            Directive::Claim(id) if claim(id).is_none() => errors.push((
+                loc.line,
+                format!(
+                    "unknown claim '{id}': report.json has no such claim (claims: {})",
+                    report.claims.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
+                ),
+            )),
+            _ => {}
+        }
+    }
+    if !errors.is_empty() {
+        errors.sort();
+        let lines: Vec<String> = errors.iter().map(|(n, e)| format!("{path}:{n}: {e}")).collect();
+        bail!("{}", lines.join("\n"));
+    }
+
+    let shown_names: BTreeSet<String> = shown.iter().map(|r| r.name.clone()).collect();
+    let mut expansions: BTreeMap<usize, String> = BTreeMap::new();
+    for (start, loc) in &scanned.found {
+        let runs = || input.runs.expect("checked above");
+        let html = match &loc.directive {
+            Directive::Region(name) => render::code_panel(by_name[name.as_str()]),
+            Directive::Claim(id) => render::claim_card(claim(id).expect("checked above")),
+            Directive::Figure(FigureKind::Replay) => figures::replay_figure(input.rollouts, report, ch.fps),
+            Directive::Figure(FigureKind::Rates) => figures::rates_figure(report),
+            Directive::Figure(FigureKind::Loop) => figures::loop_figure(&ch.stages, &shown_names),
+            Directive::Figure(FigureKind::Losses) => lessons::losses_figure(runs()),
+            Directive::Figure(FigureKind::Distances) => lessons::distances_figure(runs()),
+            Directive::Wallclock => render::wallclock_table(input.wallclock, &ch.tiers, report),
+            Directive::Colophon => render::colophon(input, &shown, input.wallclock.len()),
+        };
+        expansions.insert(*start, html);
+    }
+
+    let mut ids = render::Ids {
+        used: [
+            "main",
+            "toc",
+            "poster",
+            "rates",
+            "replay",
+            "loop",
+            "losses",
+            "distances",
+            "wallclock",
+            "run-status",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(input.regions.iter().map(|r| format!("region-{}", r.name)))
+        .chain(report.claims.iter().map(|c| format!("claim-{}", c.id)))
+        .collect(),
+    };
+    let (body, toc, title) = render::markdown(md, &expansions, &render::status_strip(report), &mut ids);
+    Ok(render::document(&title.unwrap_or_else(|| ch.title.clone()), &toc, &body))
+}
+
+/// `course-check page <id>`: reads the report folder (report.json, the first seed's
+/// `seed-N/rollouts.json` and `metrics.json`, `seed-N-obs_swap/metrics.json` when there),
+/// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
+/// `<out_dir>/<id>.html` whole or not at all, and returns its path.
+pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
+    let show = |p: &Path| chapter.show(p);
+    let run_first = format!("; run `course-check check {}` first", chapter.id);
+    let read = |p: &Path, hint: &str| -> Result<String> {
+        std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", show(p)))
+    };
+    let report_path = report_dir.join("report.json");
+    let report: Report = inputs::parse_json(&read(&report_path, &run_first)?, &show(&report_path))?;
+    inputs::check_report(&report, &show(&report_path))?;
+    let first = report.seeds[0];
+    let rollouts_path = report_dir.join(format!("seed-{first}")).join("rollouts.json");
+    let rollouts: Rollouts = inputs::parse_json(&read(&rollouts_path, &run_first)?, &show(&rollouts_path))?;
+    inputs::check_rollouts(&rollouts, &show(&rollouts_path))?;
+    let runs = first_seed_runs(chapter, report_dir, first, &run_first)?;
+    // No wallclock.csv yet: every tier reads "not yet measured".
+    let wall_path = chapter.wallclock_path();
+    let wall = match std::fs::read_to_string(&wall_path) {
+        Ok(text) => wallclock::parse(&text, &show(&wall_path))?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", show(&wall_path))),
+    };
+    let chapter_md = read(&chapter.md_path(), "")?;
+    let mut regions = Vec::new();
+    for src in &chapter.sources {
+        regions.extend(crate::regions::scan(&chapter.root.join(src), &chapter.root)?);
+    }
+    let html = render(&PageInput {
+        chapter,
+        chapter_md: &chapter_md,
+        regions: &regions,
+        report: &report,
+        rollouts: &rollouts,
+        wallclock: &wall,
+        runs: Some(&runs),
+    })?;
+    let path = out_dir.join(chapter.page_file());
+    crate::files::write_atomic(&path, html.as_bytes())?;
+    Ok(path)
+}
+
+/// The first seed's clean run and its `--break obs_swap` run (absent in a report made by
+/// hand), from their metrics.json in the report folder.
+fn first_seed_runs(chapter: &Chapter, report_dir: &Path, seed: u64, hint: &str) -> Result<Runs> {
+    let load = |dir: String| -> Result<Option<RunFigures>> {
+        let path = report_dir.join(dir).join("metrics.json");
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let origin = chapter.show(&path);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
+        let v: serde_json::Value = inputs::parse_json(&text, &origin)?;
+        RunFigures::parse(&v, &origin).map(Some)
+    };
+    let clean = load(format!("seed-{seed}"))?
+        .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", chapter.show(report_dir)))?;
+    Ok(Runs { seed, clean, broken: load(format!("seed-{seed}-obs_swap"))? })
+}
