@@ -4,10 +4,10 @@
 
 use std::fmt::Write as _;
 
-use anyhow::{Context, Result, bail};
-use serde_json::Value;
+use anyhow::{Result, bail};
 
 use super::html::esc;
+use crate::report::Metrics;
 
 /// What the two figures need from the first seed's runs (their metrics.json files).
 pub struct Runs {
@@ -26,39 +26,27 @@ pub struct RunFigures {
     pub distances: Vec<(String, Vec<f64>)>,
 }
 
-fn numbers(v: &Value, what: &str) -> Result<Vec<f64>> {
-    let items = v.as_array().with_context(|| format!("{what} is not a list of numbers"))?;
-    items
-        .iter()
-        .enumerate()
-        .map(|(i, x)| x.as_f64().with_context(|| format!("{what}[{i}] is not a number")))
-        .collect()
-}
-
 impl RunFigures {
-    /// From one run's metrics.json; `origin` names it in errors.
-    pub fn parse(m: &Value, origin: &str) -> Result<RunFigures> {
-        let num =
-            |k: &str| m[k].as_f64().with_context(|| format!("{origin}: '{k}' is missing or not a number"));
-        let epoch_loss = numbers(&m["epoch_loss"], &format!("{origin}: epoch_loss"))?;
-        if epoch_loss.is_empty() || epoch_loss.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
+    /// From one run's metrics.json, read with the writer's own type (`report::Metrics`);
+    /// `origin` names the file in errors.
+    pub fn read(text: &str, origin: &str) -> Result<RunFigures> {
+        RunFigures::from_metrics(&super::inputs::parse_json::<Metrics>(text, origin)?, origin)
+    }
+
+    pub fn from_metrics(m: &Metrics, origin: &str) -> Result<RunFigures> {
+        // The log axis needs positive losses; a run that trained nothing has none.
+        if m.epoch_loss.is_empty() || m.epoch_loss.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
             bail!("{origin}: epoch_loss must hold positive finite losses, one per epoch");
         }
-        let dist = &m["final_distances"];
-        let mut distances = Vec::new();
-        for key in ["clone", "obs_swap_clone", "noop", "random", "expert"] {
-            if !dist[key].is_null() {
-                distances.push((
-                    key.to_string(),
-                    numbers(&dist[key], &format!("{origin}: final_distances.{key}"))?,
-                ));
-            }
-        }
+        let distances = ["clone", "obs_swap_clone", "noop", "random", "expert"]
+            .into_iter()
+            .filter_map(|key| m.final_distances.get(key).map(|d| (key.to_string(), d.clone())))
+            .collect();
         Ok(RunFigures {
-            epoch_loss,
-            clone_rate: num("clone_success_rate")?,
-            loss_bits: m["final_train_loss_bits"].as_str().unwrap_or("").to_string(),
-            tol: num("success_tol")?,
+            epoch_loss: m.epoch_loss.clone(),
+            clone_rate: m.rates.clone,
+            loss_bits: m.final_loss_bits.clone(),
+            tol: m.success_tol,
             distances,
         })
     }

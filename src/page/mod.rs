@@ -158,7 +158,8 @@ pub fn render(input: &PageInput) -> Result<String> {
     Ok(render::document(&title.unwrap_or_else(|| ch.title.clone()), &toc, &body))
 }
 
-/// `course-check page <id>`: reads the report folder (report.json, the first seed's
+/// `course-check page <id>`: reads the report folder with the writers' serde types
+/// (report.json, the first seed's
 /// `seed-N/rollouts.json` and `metrics.json`, `seed-N-obs_swap/metrics.json` when there),
 /// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
 /// `<out_dir>/<id>.html` whole or not at all, and returns its path.
@@ -212,8 +213,7 @@ fn first_seed_runs(chapter: &Chapter, report_dir: &Path, seed: u64, hint: &str) 
         }
         let origin = chapter.show(&path);
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
-        let v: serde_json::Value = inputs::parse_json(&text, &origin)?;
-        RunFigures::parse(&v, &origin).map(Some)
+        RunFigures::read(&text, &origin).map(Some)
     };
     let clean = load(format!("seed-{seed}"))?
         .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", chapter.show(report_dir)))?;

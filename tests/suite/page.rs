@@ -766,6 +766,18 @@ fn build_reads_the_report_folder_and_writes_the_page_whole() {
     let e = format!("{:#}", course_check::page::build(&ch, &site, &report_dir).unwrap_err());
     assert!(e.starts_with("cannot read out/ch0.1/report.json; run `course-check check ch0.1` first"), "{e}");
 
+    // metrics.json is read with the writer's type too.
+    let (root, ch) = course_with_report();
+    let metrics = ch.report_dir().join("seed-0-obs_swap/metrics.json");
+    let mut m: Value = serde_json::from_str(&std::fs::read_to_string(&metrics).unwrap()).unwrap();
+    m.as_object_mut().unwrap().remove("epoch_loss");
+    std::fs::write(&metrics, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let e = course_check::page::build(&ch, &root.path().join("site"), &ch.report_dir()).unwrap_err();
+    assert_eq!(
+        serde_err(&e.to_string(), "out/ch0.1/seed-0-obs_swap/metrics.json").1,
+        "missing field `epoch_loss`"
+    );
+
     // A bad wallclock.csv names itself and its line.
     let (root, ch) = course_with_report();
     std::fs::write(ch.wallclock_path(), "tier,wall_seconds,date,commit,cpu,cores\nt4,1,d,c,x,many\n")

@@ -55,7 +55,9 @@ pub fn the_chapter() -> Chapter {
 
 /// Seed 0's clean and `--break obs_swap` runs, as metrics.json files of real (small) runs.
 pub fn runs() -> Runs {
-    let parse = |name: &str| RunFigures::parse(&read_json(name), name).unwrap();
+    let parse = |name: &str| {
+        RunFigures::read(&std::fs::read_to_string(fixtures().join(name)).unwrap(), name).unwrap()
+    };
     Runs { seed: 0, clean: parse("metrics-clean.json"), broken: Some(parse("metrics-obs_swap.json")) }
 }
 
