@@ -311,6 +311,18 @@ mod tests {
     }
 
     #[test]
+    fn a_row_comes_only_from_a_run_of_the_chapters_settings_timed_alone() {
+        let ch = crate::chapter::find(Path::new(env!("CARGO_MANIFEST_DIR")), "ch5.8").unwrap();
+        let mut rep: Report = serde_json::from_str(include_str!("../tests/fixtures/report.json")).unwrap();
+        assert_eq!(row_from_report(&ch, &rep).unwrap_err().to_string(), "the report has no run timed alone");
+        rep.seconds.insert("one_run_alone".into(), 24.5);
+        let row = row_from_report(&ch, &rep).unwrap();
+        assert_eq!((row.tier.as_str(), row.wall_seconds, row.cores > 0), ("cpu-laptop", 24.5, true));
+        rep.config.epochs += 1;
+        assert!(row_from_report(&ch, &rep).unwrap_err().to_string().contains("default settings only"));
+    }
+
+    #[test]
     fn today_is_a_plausible_date() {
         let d = today();
         assert_eq!(d.len(), 10);
