@@ -104,7 +104,11 @@ impl Chapter {
         }
         let folder = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if folder != spec.id && !folder.starts_with(&format!("{}_", spec.id)) {
-            bail!("{origin}: id '{}' does not match its folder '{folder}' (name it {}_<slug>)", spec.id, spec.id);
+            bail!(
+                "{origin}: id '{}' does not match its folder '{folder}' (name it {}_<slug>)",
+                spec.id,
+                spec.id
+            );
         }
         if spec.seeds.is_empty() {
             bail!("{origin}: seeds is empty; list at least one seed");
@@ -125,11 +129,22 @@ impl Chapter {
         }
         for s in &spec.loop_.stages {
             if !crate::regions::valid_name(&s.region) {
-                bail!("{origin}: loop stage '{}' links to '{}', which is not a region name", s.name, s.region);
+                bail!(
+                    "{origin}: loop stage '{}' links to '{}', which is not a region name",
+                    s.name,
+                    s.region
+                );
             }
         }
-        if spec.regions.sources.iter().any(|s| s.is_absolute() || s.components().any(|c| c.as_os_str() == "..")) {
-            bail!("{origin}: regions.sources are folders inside the course root (no absolute paths, no '..')");
+        if spec
+            .regions
+            .sources
+            .iter()
+            .any(|s| s.is_absolute() || s.components().any(|c| c.as_os_str() == ".."))
+        {
+            bail!(
+                "{origin}: regions.sources are folders inside the course root (no absolute paths, no '..')"
+            );
         }
         if spec.tiers.is_empty() {
             bail!("{origin}: tiers is empty; list at least one hardware tier");
@@ -214,11 +229,8 @@ fn valid_id(id: &str) -> bool {
 pub fn all(root: &Path) -> Result<Vec<Chapter>> {
     let dir = root.join("chapters");
     let entries = std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))?;
-    let mut folders: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .filter(|p| p.join(FILE).is_file())
-        .collect();
+    let mut folders: Vec<PathBuf> =
+        entries.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.join(FILE).is_file()).collect();
     folders.sort();
     let chapters = folders.iter().map(|f| Chapter::load(root, f)).collect::<Result<Vec<_>>>()?;
     for (i, a) in chapters.iter().enumerate() {
@@ -235,7 +247,10 @@ pub fn find(root: &Path, id: &str) -> Result<Chapter> {
     let known: Vec<String> = chapters.iter().map(|c| c.id.clone()).collect();
     chapters.into_iter().find(|c| c.id == id).with_context(|| {
         if known.is_empty() {
-            format!("unknown chapter '{id}': {} has no chapter folders with a chapter.toml", root.join("chapters").display())
+            format!(
+                "unknown chapter '{id}': {} has no chapter folders with a chapter.toml",
+                root.join("chapters").display()
+            )
         } else {
             format!("unknown chapter '{id}' (chapters here: {})", known.join(", "))
         }
@@ -287,7 +302,10 @@ demos = 16
         assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
         assert!(e(&GOOD.replace("id = \"ch7.2\"", "id = \"ch9\"")).contains("does not match its folder"));
         assert!(e(&GOOD.replace("title = \"Mini\"", "titel = \"Mini\"")).starts_with("chapter.toml:3: "));
-        assert!(e(&GOOD.replace("sources = [\"src\"]", "sources = [\"../x\"]")).contains("inside the course root"));
+        assert!(
+            e(&GOOD.replace("sources = [\"src\"]", "sources = [\"../x\"]"))
+                .contains("inside the course root")
+        );
         assert!(e(&GOOD.replace("epochs = 40", "epochs = 0")).contains("--epochs must be at least 1"));
     }
 
@@ -300,80 +318,4 @@ demos = 16
         assert_eq!(c.model.menagerie_ref, crate::fetch::DEFAULT_REF);
         assert!(format!("{:#}", find(root, "ch9.9").unwrap_err()).contains("chapters here: ch5.8"));
     }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Transitional: the CLI glue of the single-chapter layout, moved out piece by piece.
-use crate::regions;
-use crate::verify::Report;
-use crate::wallclock;
-/// The wall-clock row: one default run's seconds, timed alone after the parallel part.
-pub fn wallclock_row(root: &Path, report: &Report) -> Result<wallclock::Row> {
-    if report.config != RunConfig::default() {
-        bail!("--record-wallclock records the chapter's default settings only; drop the config flags");
-    }
-    let wall_seconds =
-        report.seconds.get("one_run_alone").copied().context("the report has no run timed alone")?;
-    Ok(wallclock::Row {
-        tier: report.tier.clone(),
-        wall_seconds,
-        date: wallclock::today(),
-        commit: wallclock::commit(root),
-        cpu: wallclock::cpu_model(),
-        cores: wallclock::cores(),
-    })
-}
-
-/// The first seed's clean run and its `--break obs_swap` run (absent in a report made by
-/// hand), from their metrics.json in the report folder.
-fn first_seed_runs(report_dir: &Path, seed: u64, hint: &str) -> Result<crate::figures::Runs> {
-    let load = |dir: &str| -> Result<Option<crate::figures::RunFigures>> {
-        let path = report_dir.join(dir).join("metrics.json");
-        if !path.is_file() {
-            return Ok(None);
-        }
-        let text =
-            std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-        crate::figures::RunFigures::parse(&v, &path.display().to_string()).map(Some)
-    };
-    let clean = load(&format!("seed-{seed}"))?
-        .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", report_dir.display()))?;
-    Ok(crate::figures::Runs { seed: seed as i64, clean, broken: load(&format!("seed-{seed}-obs_swap"))? })
-}
-
-/// `course-check page <id>`: the page from the chapter source, the sources' regions, the
-/// latest report and wallclock.csv.
-pub fn render_page(chapter: &Chapter, out: &Path, report_dir: &Path) -> Result<PathBuf> {
-    let read = |p: &Path, hint: &str| -> Result<String> {
-        std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", p.display()))
-    };
-    let run_first = format!("; run `course-check check {}` first", chapter.id);
-    let run_first = run_first.as_str();
-    let report_text = read(&report_dir.join("report.json"), run_first)?;
-    let report: serde_json::Value = serde_json::from_str(&report_text)
-        .with_context(|| format!("{} is not JSON", report_dir.join("report.json").display()))?;
-    let first = report["seeds"][0].as_u64().context("report.json has no seeds")?;
-    let rollouts_path = report_dir.join(format!("seed-{first}/rollouts.json"));
-    let rollouts: serde_json::Value = serde_json::from_str(&read(&rollouts_path, run_first)?)
-        .with_context(|| format!("{} is not JSON", rollouts_path.display()))?;
-    let wallclock_csv = std::fs::read_to_string(chapter.wallclock_path())
-        .unwrap_or_else(|_| format!("{}\n", wallclock::HEADER));
-    let chapter_md = read(&chapter.md_path(), "")?;
-    let found = regions::scan_many(&chapter.root, &chapter.sources)?;
-    let runs = first_seed_runs(report_dir, first, run_first)?;
-    let md_shown = chapter.show(&chapter.md_path());
-    let html = crate::page::render(&crate::page::PageInput {
-        chapter_md: &chapter_md,
-        chapter_path: &md_shown,
-        regions: &found,
-        report: &report,
-        rollouts: &rollouts,
-        wallclock_csv: &wallclock_csv,
-        runs: Some(&runs),
-    })?;
-    let path = out.join(chapter.page_file());
-    crate::files::write_atomic(&path, html.as_bytes())?;
-    Ok(path)
 }

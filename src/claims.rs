@@ -132,10 +132,18 @@ impl Registry {
                 (Some(run), true) if !reg.runs.contains_key(run) => bail!(
                     "{origin}: claim '{}' is against run '{run}', which \"runs\" does not define (runs: {})",
                     c.id,
-                    if reg.runs.is_empty() { "none".to_string() } else { reg.runs.keys().cloned().collect::<Vec<_>>().join(", ") }
+                    if reg.runs.is_empty() {
+                        "none".to_string()
+                    } else {
+                        reg.runs.keys().cloned().collect::<Vec<_>>().join(", ")
+                    }
                 ),
                 (Some(_), false) => {
-                    bail!("{origin}: claim '{}' ({}) reads the clean runs only; drop \"against\"", c.id, test_name(c.test))
+                    bail!(
+                        "{origin}: claim '{}' ({}) reads the clean runs only; drop \"against\"",
+                        c.id,
+                        test_name(c.test)
+                    )
                 }
                 _ => {}
             }
@@ -298,12 +306,15 @@ fn num(t: &serde_json::Value, key: &str) -> Result<f64> {
 }
 
 fn rate_name(t: &serde_json::Value, key: &str) -> Result<&'static str> {
-    let name = t.get(key).and_then(|v| v.as_str()).with_context(|| {
-        format!("threshold needs '{key}': the name of a rate ({})", RATES.join(", "))
-    })?;
-    RATES.iter().copied().find(|r| *r == name).with_context(|| {
-        format!("threshold '{key}' = '{name}' is not a rate (rates: {})", RATES.join(", "))
-    })
+    let name = t
+        .get(key)
+        .and_then(|v| v.as_str())
+        .with_context(|| format!("threshold needs '{key}': the name of a rate ({})", RATES.join(", ")))?;
+    RATES
+        .iter()
+        .copied()
+        .find(|r| *r == name)
+        .with_context(|| format!("threshold '{key}' = '{name}' is not a rate (rates: {})", RATES.join(", ")))
 }
 
 fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
@@ -348,7 +359,9 @@ fn describe(t: &Threshold, against: &str) -> String {
         Threshold::RateDrop { from, to, min_drop } => format!("{from} - {to} >= {min_drop}, on every seed"),
         Threshold::MinRate { rate, min } => format!("{rate} >= {min}, on every seed"),
         Threshold::IdenticalRuns => {
-            format!("metrics (without timings) and dataset data files identical (clean run vs '{against}' run)")
+            format!(
+                "metrics (without timings) and dataset data files identical (clean run vs '{against}' run)"
+            )
         }
         Threshold::CloneAdvantage { min_advantage } => {
             format!("clean clone - '{against}' run's clone >= {min_advantage}")
@@ -477,7 +490,8 @@ mod tests {
 
     #[test]
     fn beats_baselines_fails_on_the_seed_that_misses_and_says_why() {
-        let s = spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
+        let s =
+            spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
         let mut bad = seed(0.5, 0.0, 0.1, 0.1);
         bad.seed = 3;
         let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3), bad]).unwrap();
@@ -492,7 +506,8 @@ mod tests {
 
     #[test]
     fn beats_baselines_reports_whether_the_pooled_intervals_separate() {
-        let s = spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
+        let s =
+            spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
         let with_n = |mut f: SeedFigures, n| {
             f.episodes = n;
             f
@@ -514,7 +529,12 @@ mod tests {
 
     #[test]
     fn rate_tests_read_the_rates_the_threshold_names() {
-        let drop = spec(Test::RateDrop, None, serde_json::json!({"from": "clone", "to": "obs_swap_clone", "min_drop": 0.4}), true);
+        let drop = spec(
+            Test::RateDrop,
+            None,
+            serde_json::json!({"from": "clone", "to": "obs_swap_clone", "min_drop": 0.4}),
+            true,
+        );
         assert_eq!(judge(&drop, &[seed(1.0, 0.0, 0.0, 0.3)]).unwrap().verdict, Verdict::Held);
         let r = judge(&drop, &[seed(1.0, 0.0, 0.0, 0.7)]).unwrap();
         assert_eq!((r.verdict, r.detail.as_str()), (Verdict::Failed, "seed 0: drop 0.300 < 0.4"));
@@ -538,10 +558,19 @@ mod tests {
         let mut f = seed(1.0, 0.0, 0.0, 0.3);
         f.final_loss_bits = "3ed0000000000000".into();
         let run = |bits: &str| RunFigures { final_loss_bits: bits.into(), ..Default::default() };
-        assert_eq!(judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000001"))]).unwrap().verdict, Verdict::Failed);
-        assert_eq!(judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000000"))]).unwrap().verdict, Verdict::Held);
+        assert_eq!(
+            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000001"))]).unwrap().verdict,
+            Verdict::Failed
+        );
+        assert_eq!(
+            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000000"))]).unwrap().verdict,
+            Verdict::Held
+        );
         // Equal bits in another run prove nothing about this one.
-        assert_eq!(judge(&s, &[with_run(f.clone(), "repeat", run("3ed0000000000000"))]).unwrap().verdict, Verdict::Failed);
+        assert_eq!(
+            judge(&s, &[with_run(f.clone(), "repeat", run("3ed0000000000000"))]).unwrap().verdict,
+            Verdict::Failed
+        );
         // No seed measured it: that is a failure, not a pass.
         assert_eq!(judge(&s, &[f]).unwrap().verdict, Verdict::Failed);
     }
@@ -554,13 +583,20 @@ mod tests {
     #[test]
     fn registry_mistakes_are_one_line_errors_naming_the_claim() {
         let claim = |test: &str, extra: &str| {
-            format!(r#"{{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "{test}", "threshold": {{}}{extra}}}"#)
+            format!(
+                r#"{{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "{test}", "threshold": {{}}{extra}}}"#
+            )
         };
         let err = |c: &str, r: &str| format!("{:#}", registry(c, r).unwrap_err());
         let runs = r#""swap": {"on": "first_seed", "settings": {"break": "obs_swap"}}"#;
         assert!(registry(&claim("same_loss_bits", r#", "against": "swap""#), runs).is_ok());
-        assert!(err(&claim("same_loss_bits", ""), runs).contains("claim 'k' (same_loss_bits) needs \"against\""));
-        assert!(err(&claim("same_loss_bits", r#", "against": "swop""#), runs).contains("which \"runs\" does not define (runs: swap)"));
+        assert!(
+            err(&claim("same_loss_bits", ""), runs).contains("claim 'k' (same_loss_bits) needs \"against\"")
+        );
+        assert!(
+            err(&claim("same_loss_bits", r#", "against": "swop""#), runs)
+                .contains("which \"runs\" does not define (runs: swap)")
+        );
         assert!(err(&claim("min_rate", r#", "against": "swap""#), runs).contains("drop \"against\""));
         assert!(err(&claim("min_rate", ""), runs).contains("claim 'k': threshold needs 'rate'"));
         assert!(err(&claim("guess", ""), runs).contains("is not a claims registry"));
@@ -575,7 +611,14 @@ mod tests {
         let ids: Vec<&str> = reg.claims.iter().map(|c| c.id.as_str()).collect();
         assert_eq!(
             ids,
-            ["direction", "obs-swap-loss-unchanged", "obs-swap-collapses", "expert-reaches", "deterministic", "normalised-loss-matters"]
+            [
+                "direction",
+                "obs-swap-loss-unchanged",
+                "obs-swap-collapses",
+                "expert-reaches",
+                "deterministic",
+                "normalised-loss-matters"
+            ]
         );
         assert_eq!(reg.runs.keys().collect::<Vec<_>>(), ["obs_swap", "raw", "repeat"]);
         assert!(reg.runs["repeat"].timed_alone && reg.runs["repeat"].settings.is_empty());

@@ -106,7 +106,10 @@ impl RunConfig {
     /// This config with some settings replaced by name, as chapter.toml's `[run]` and the
     /// registry's named runs write them (`{"break": "obs_swap"}`, `{"epochs": 40}`). Unknown
     /// names and ill-typed values are errors that name the setting; the result is validated.
-    pub fn with_overrides(&self, overrides: &serde_json::Map<String, serde_json::Value>) -> anyhow::Result<RunConfig> {
+    pub fn with_overrides(
+        &self,
+        overrides: &serde_json::Map<String, serde_json::Value>,
+    ) -> anyhow::Result<RunConfig> {
         let serde_json::Value::Object(mut merged) = serde_json::to_value(self)? else {
             unreachable!("a RunConfig serializes to an object")
         };
@@ -120,17 +123,20 @@ impl RunConfig {
             }
             merged.insert(key.clone(), value.clone());
         }
-        let cfg: RunConfig = serde_json::from_value(serde_json::Value::Object(merged.clone())).map_err(|e| {
-            let bad = overrides.keys().find(|k| {
-                let mut one = serde_json::to_value(self).unwrap();
-                one[k.as_str()] = overrides[k.as_str()].clone();
-                serde_json::from_value::<RunConfig>(one).is_err()
-            });
-            match bad {
-                Some(k) => anyhow::anyhow!("setting '{k}' = {} is not valid ({e})", overrides[k.as_str()]),
-                None => anyhow::anyhow!("{e}"),
-            }
-        })?;
+        let cfg: RunConfig =
+            serde_json::from_value(serde_json::Value::Object(merged.clone())).map_err(|e| {
+                let bad = overrides.keys().find(|k| {
+                    let mut one = serde_json::to_value(self).unwrap();
+                    one[k.as_str()] = overrides[k.as_str()].clone();
+                    serde_json::from_value::<RunConfig>(one).is_err()
+                });
+                match bad {
+                    Some(k) => {
+                        anyhow::anyhow!("setting '{k}' = {} is not valid ({e})", overrides[k.as_str()])
+                    }
+                    None => anyhow::anyhow!("{e}"),
+                }
+            })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -152,8 +158,14 @@ mod tests {
         assert_eq!(d.with_overrides(&serde_json::Map::new()).unwrap(), d);
         let err = |v| d.with_overrides(&map(v)).unwrap_err().to_string();
         let unknown = err(serde_json::json!({"epocs": 3}));
-        assert!(unknown.starts_with("unknown setting 'epocs' (known: ") && unknown.contains(" epochs,"), "{unknown}");
-        assert!(err(serde_json::json!({"break": "wires"})).starts_with("setting 'break' = \"wires\" is not valid"));
+        assert!(
+            unknown.starts_with("unknown setting 'epocs' (known: ") && unknown.contains(" epochs,"),
+            "{unknown}"
+        );
+        assert!(
+            err(serde_json::json!({"break": "wires"}))
+                .starts_with("setting 'break' = \"wires\" is not valid")
+        );
         assert!(err(serde_json::json!({"seed": 3})).contains("the check chooses the seeds"));
         assert_eq!(err(serde_json::json!({"lr": -1.0})), "--lr must be a positive number, got -1");
     }

@@ -24,8 +24,9 @@ pub fn fix_command(chapter: &Chapter) -> String {
 pub fn check(chapter: &Chapter, write: bool) -> Result<Outcome> {
     let found = regions::scan_many(&chapter.root, &chapter.sources)?;
     let md_path = chapter.md_path();
-    let md = std::fs::read_to_string(&md_path).with_context(|| format!("cannot read {}", chapter.show(&md_path)))?;
-    let refs = regions::page_refs(&md);
+    let md = std::fs::read_to_string(&md_path)
+        .with_context(|| format!("cannot read {}", chapter.show(&md_path)))?;
+    let refs = crate::page::region_refs(&md);
     let page = chapter.show(&md_path);
     let lock_path = chapter.lock_path();
     let lock_shown = chapter.show(&lock_path);

@@ -10,9 +10,9 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
+use course_check::chapter::{self, Chapter};
 use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
 use course_check::progress::{self, RunProgress};
-use course_check::chapter::{self, Chapter};
 use course_check::{fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
 
@@ -462,14 +462,16 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let chapter = course.chapter(&chapter)?;
             let out = out.unwrap_or_else(|| chapter.root.join("site"));
             let report = report.unwrap_or_else(|| chapter.report_dir());
-            let path = chapter::render_page(&chapter, &out, &report)?;
+            let path = course_check::page::build(&chapter, &out, &report)?;
             println!("wrote {}", path.display());
             Ok(ExitCode::SUCCESS)
         }
         Command::Run { model, config, out, output, sources } => {
             run(course, &model, &config, &out, output, &sources)
         }
-        Command::Exercise { chapter, name, args } => exercise(course, &course.chapter(&chapter)?, &name, args),
+        Command::Exercise { chapter, name, args } => {
+            exercise(course, &course.chapter(&chapter)?, &name, args)
+        }
         Command::Exercises { chapter } => exercises_list(&course.chapter(&chapter)?),
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
         Command::Alias(words) => alias(course, words),
@@ -673,14 +675,14 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     print!("{}", report.table());
     println!("wrote {}", out.join("report.json").display());
     if args.record_wallclock {
-        if report.config != (RunConfig { seed: 0, ..chapter.run.clone() }) {
-            bail!("--record-wallclock records the chapter's own settings only; drop the config flags");
-        }
-        let row = chapter::wallclock_row(&chapter.root, &report)?;
+        let row = wallclock::row_from_report(chapter, &report)?;
         let path = chapter.wallclock_path();
         let secs = row.wall_seconds;
-        wallclock::record(&path, row)?;
-        println!("recorded {tier}: {secs:.2} s for one run at the chapter's settings in {}", chapter.show(&path));
+        wallclock::record(&path, row, &chapter.tier_ids())?;
+        println!(
+            "recorded {tier}: {secs:.2} s for one run at the chapter's settings in {}",
+            chapter.show(&path)
+        );
     }
     Ok(verdict(&report))
 }
@@ -726,7 +728,12 @@ fn exercise(course: &Course, chapter: &Chapter, name: &str, args: ExerciseArgs) 
     let out = &mut std::io::stdout().lock();
     let outcome = match name {
         "ex1" | "ex2" => {
-            let req = PredictRequest { prediction: args.predict, hint: args.hint, config, model: model.spec(course)? };
+            let req = PredictRequest {
+                prediction: args.predict,
+                hint: args.hint,
+                config,
+                model: model.spec(course)?,
+            };
             if name == "ex1" {
                 exercises::predict::ex1(&ctx, &req, out)?
             } else {

@@ -452,29 +452,22 @@ pub fn check_page(
                 fix: fix.to_string(),
             }),
             Some(_) => {}
-            None => problems.push(Problem::New { name: r.name.clone(), location: r.location(), fix: fix.to_string() }),
+            None => problems.push(Problem::New {
+                name: r.name.clone(),
+                location: r.location(),
+                fix: fix.to_string(),
+            }),
         }
     }
     for e in &lock.entries {
         if !refs.contains(e.name.as_str()) || !in_sources.contains_key(e.name.as_str()) {
-            problems.push(Problem::Removed { name: e.name.clone(), location: e.location(), fix: fix.to_string() });
+            problems.push(Problem::Removed {
+                name: e.name.clone(),
+                location: e.location(),
+                fix: fix.to_string(),
+            });
         }
     }
     problems.sort_by(|a, b| a.name().cmp(b.name()));
     if problems.is_empty() { Ok(()) } else { Err(problems) }
-}
-
-/// The region names a chapter includes with `{{#region NAME}}`, in order of first use.
-/// Uses the page renderer's own directive scanner, so the two cannot disagree; malformed
-/// directives are left for the renderer to report.
-pub fn page_refs(chapter_md: &str) -> Vec<String> {
-    let mut names: Vec<String> = Vec::new();
-    for d in crate::page::directives(chapter_md) {
-        if let crate::page::Directive::Region(name) = d.directive
-            && !names.contains(&name)
-        {
-            names.push(name);
-        }
-    }
-    names
 }

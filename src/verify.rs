@@ -62,7 +62,9 @@ impl Task {
         let cfg = RunConfig { seed: self.seed, ..base.clone() };
         match &self.run {
             None => Ok(cfg),
-            Some(name) => cfg.with_overrides(&registry.runs[name].settings).with_context(|| format!("run '{name}'")),
+            Some(name) => {
+                cfg.with_overrides(&registry.runs[name].settings).with_context(|| format!("run '{name}'"))
+            }
         }
     }
 
@@ -247,7 +249,10 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
 pub fn shard_chapter(dir: &Path) -> Result<String> {
     let path = dir.join("shard.json");
     let text = std::fs::read_to_string(&path).with_context(|| {
-        format!("cannot read {} (run `course-check check <chapter> --shard I/N --out DIR` first)", path.display())
+        format!(
+            "cannot read {} (run `course-check check <chapter> --shard I/N --out DIR` first)",
+            path.display()
+        )
     })?;
     let shard: ShardReport =
         serde_json::from_str(&text).with_context(|| format!("{} is not a shard report", path.display()))?;

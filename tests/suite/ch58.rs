@@ -53,7 +53,8 @@ fn a_weak_clone_fails_direction_naming_claim_seed_figure_and_threshold() {
     assert_eq!(direction["verdict"], "failed");
     assert_eq!(report["per_seed"].as_array().unwrap().len(), 2);
     // The registry's named runs are made on the first seed only.
-    let runs = |i: usize| report["per_seed"][i]["runs"].as_object().unwrap().keys().cloned().collect::<Vec<_>>();
+    let runs =
+        |i: usize| report["per_seed"][i]["runs"].as_object().unwrap().keys().cloned().collect::<Vec<_>>();
     assert_eq!(runs(0), ["obs_swap", "raw", "repeat"]);
     assert!(report["per_seed"][0]["runs"]["obs_swap"]["final_loss"].is_number());
     assert!(runs(1).is_empty());

@@ -101,8 +101,12 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
         serde_json::from_str(&std::fs::read_to_string(root.join("out/ch0.1/report.json")).unwrap()).unwrap();
     assert_eq!(report["chapter"], "ch0.1");
     assert_eq!(report["seeds"], serde_json::json!([0, 1]));
-    assert_eq!((report["config"]["demos"].as_u64(), report["config"]["epochs"].as_u64()), (Some(16), Some(60)));
-    let claims: Vec<&str> = report["claims"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(
+        (report["config"]["demos"].as_u64(), report["config"]["epochs"].as_u64()),
+        (Some(16), Some(60))
+    );
+    let claims: Vec<&str> =
+        report["claims"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
     assert_eq!(claims, ["reaches", "swap-hurts", "loss-blind", "expert-perfect"]);
     let loss_blind = &report["claims"][2];
     assert_eq!(loss_blind["verdict"], "held");
@@ -125,6 +129,9 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
         assert!(html.contains(needle), "the page lacks {needle}");
     }
     assert!(!html.contains("region-train"), "the page shows a region its chapter does not include");
+    // Its tiers and its loop's stages are its own data.
+    assert!(html.contains("Any CPU") && !html.contains("NVIDIA T4"), "the tier list is not the chapter's");
+    assert!(html.contains("16 scripted reaches") && !html.contains("a LeRobotDataset v3.0 on disk"));
 }
 
 #[test]
@@ -152,7 +159,12 @@ fn a_region_of_another_chapter_never_fails_this_one() {
     let text = std::fs::read_to_string(&train).unwrap();
     let start = text.find("// ANCHOR: train\n").unwrap() + "// ANCHOR: train\n".len();
     let line_end = start + text[start..].find('\n').unwrap() + 1;
-    let nested = format!("{}// ANCHOR: lesson_line\n{}// ANCHOR_END: lesson_line\n{}", &text[..start], &text[start..line_end], &text[line_end..]);
+    let nested = format!(
+        "{}// ANCHOR: lesson_line\n{}// ANCHOR_END: lesson_line\n{}",
+        &text[..start],
+        &text[start..line_end],
+        &text[line_end..]
+    );
     std::fs::write(&train, nested).unwrap();
     let r = course_check(&root, &["regions"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
@@ -183,7 +195,9 @@ fn chapter_and_registry_mistakes_are_one_line_errors() {
     let r = course_check(&root, &["check", "ch0.1"]);
     assert_eq!(r.code, Some(2));
     assert!(
-        r.stderr.contains("claim 'loss-blind' is against run 'swaped', which \"runs\" does not define (runs: swapped)"),
+        r.stderr.contains(
+            "claim 'loss-blind' is against run 'swaped', which \"runs\" does not define (runs: swapped)"
+        ),
         "{}",
         r.stderr
     );
@@ -203,6 +217,10 @@ fn chapter_and_registry_mistakes_are_one_line_errors() {
     edit(&toml, "title = ", "titel = ");
     let r = course_check(&root, &["regions"]);
     assert_eq!(r.code, Some(2));
-    assert!(r.stderr.starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml:4: unknown field `titel`"), "{}", r.stderr);
+    assert!(
+        r.stderr.starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml:4: unknown field `titel`"),
+        "{}",
+        r.stderr
+    );
     assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
 }

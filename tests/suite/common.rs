@@ -1,6 +1,5 @@
 //! Shared by the integration tests: where the offline model copy is, and a loopback server.
 
-
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpListener;
 use std::path::PathBuf;

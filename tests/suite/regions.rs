@@ -4,8 +4,10 @@ use crate::pagekit;
 
 use std::path::{Path, PathBuf};
 
+use course_check::page::region_refs as page_refs;
+
 use course_check::regions::{
-    self, Lock, Problem, check_page, fingerprint, page_refs, read_lock, scan, scan_source, shown, write_lock,
+    self, Lock, Problem, check_page, fingerprint, read_lock, scan, scan_source, shown, write_lock,
 };
 
 const PAGE: &str = "chapters/ch1_x/chapter.md";
@@ -167,7 +169,8 @@ fn page_reference_to_an_unknown_region_is_reported() {
         messages(&problems),
         ["region 'foo' is referenced by chapters/ch1_x/chapter.md but no source file defines it"]
     );
-    let custom = check_page(&p.scan().unwrap(), &Lock::default(), &["zzz".into()], "other.md", FIX).unwrap_err();
+    let custom =
+        check_page(&p.scan().unwrap(), &Lock::default(), &["zzz".into()], "other.md", FIX).unwrap_err();
     assert!(messages(&custom).iter().any(|m| m.contains("referenced by other.md")));
 }
 
@@ -205,7 +208,11 @@ fn regions_the_page_does_not_show_are_another_chapters_business() {
     // It even nests its anchors inside this page's region: the marker lines are not bytes of
     // `train`, so its fingerprint does not move.
     let before = p.scan().unwrap().into_iter().find(|r| r.name == "train").unwrap().sha256;
-    p.edit("src/train.rs", "    let lr = 1e-3;\n", "    // ANCHOR: lr\n    let lr = 1e-3;\n    // ANCHOR_END: lr\n");
+    p.edit(
+        "src/train.rs",
+        "    let lr = 1e-3;\n",
+        "    // ANCHOR: lr\n    let lr = 1e-3;\n    // ANCHOR_END: lr\n",
+    );
     let found = p.scan().unwrap();
     let train = found.iter().find(|r| r.name == "train").unwrap();
     assert_eq!(train.sha256, before);
@@ -213,7 +220,9 @@ fn regions_the_page_does_not_show_are_another_chapters_business() {
     p.check(&["train"]).unwrap();
     // But editing the shared line is drift for both pages.
     p.edit("src/train.rs", "let lr = 1e-3;", "let lr = 3e-4;");
-    assert!(matches!(&p.check(&["train"]).unwrap_err()[..], [Problem::Drifted { name, .. }] if name == "train"));
+    assert!(
+        matches!(&p.check(&["train"]).unwrap_err()[..], [Problem::Drifted { name, .. }] if name == "train")
+    );
 }
 
 fn scan_error(files: &[(&str, &str)]) -> String {
@@ -333,7 +342,8 @@ fn malformed_lock_names_file_and_line() {
         bad(&format!("a {sha} src/a.rs:1-2\n\na {sha} src/b.rs:1-2\n")),
         "regions.lock:3: region 'a' is listed twice (also at line 1)"
     );
-    let missing = read_lock(Path::new("/nonexistent/regions.lock"), "course-check regions ch1 --write").unwrap_err();
+    let missing =
+        read_lock(Path::new("/nonexistent/regions.lock"), "course-check regions ch1 --write").unwrap_err();
     assert!(format!("{missing:#}").contains("(create it with: course-check regions ch1 --write)"));
 }
 

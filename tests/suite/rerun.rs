@@ -1,6 +1,5 @@
 //! The Rerun recording of a real small run, opened by the rerun CLI from PyPI's rerun-sdk.
 
-
 use crate::common;
 
 use std::collections::BTreeSet;
