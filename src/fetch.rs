@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-pub use crate::files::{sha256_hex, write_atomic};
+use crate::files::{sha256_hex, write_atomic};
 
 /// The Menagerie commit whose `robotstudio_so101` the pins below describe.
 pub const DEFAULT_REF: &str = "191a7ba5e6d5ca0af05303bf725a644bcceffb0c";

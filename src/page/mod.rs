@@ -160,7 +160,7 @@ pub fn render(input: &PageInput) -> Result<String> {
 
 /// `course-check page <id>`: reads the report folder with the writers' serde types
 /// (report.json, the first seed's
-/// `seed-N/rollouts.json` and `metrics.json`, `seed-N-obs_swap/metrics.json` when there),
+/// `seed-N/rollouts.json` and `metrics.json`, and a broken named run's metrics.json when there),
 /// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
 /// `<out_dir>/<id>.html` whole or not at all, and returns its path.
 pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
@@ -176,7 +176,13 @@ pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<Pat
     let rollouts_path = report_dir.join(format!("seed-{first}")).join("rollouts.json");
     let rollouts: Rollouts = inputs::parse_json(&read(&rollouts_path, &run_first)?, &show(&rollouts_path))?;
     inputs::check_rollouts(&rollouts, &show(&rollouts_path))?;
-    let runs = first_seed_runs(chapter, report_dir, first, &run_first)?;
+    let run_names: Vec<String> = report
+        .per_seed
+        .iter()
+        .find(|s| s.seed == first)
+        .map(|s| s.runs.keys().cloned().collect())
+        .unwrap_or_default();
+    let runs = first_seed_runs(chapter, report_dir, first, &run_names, &run_first)?;
     // No wallclock.csv yet: every tier reads "not yet measured".
     let wall_path = chapter.wallclock_path();
     let wall = match std::fs::read_to_string(&wall_path) {
@@ -185,10 +191,7 @@ pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<Pat
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", show(&wall_path))),
     };
     let chapter_md = read(&chapter.md_path(), "")?;
-    let mut regions = Vec::new();
-    for src in &chapter.sources {
-        regions.extend(crate::regions::scan(&chapter.root.join(src), &chapter.root)?);
-    }
+    let regions = crate::regions::scan_many(&chapter.root, &chapter.sources)?;
     let html = render(&PageInput {
         chapter,
         chapter_md: &chapter_md,
@@ -203,19 +206,33 @@ pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<Pat
     Ok(path)
 }
 
-/// The first seed's clean run and its `--break obs_swap` run (absent in a report made by
-/// hand), from their metrics.json in the report folder.
-fn first_seed_runs(chapter: &Chapter, report_dir: &Path, seed: u64, hint: &str) -> Result<Runs> {
-    let load = |dir: String| -> Result<Option<RunFigures>> {
+/// The first seed's clean run and, when the registry has one, its first named run made with
+/// the loop broken (`"break"` set), from their metrics.json in the report folder.
+fn first_seed_runs(
+    chapter: &Chapter,
+    report_dir: &Path,
+    seed: u64,
+    runs: &[String],
+    hint: &str,
+) -> Result<Runs> {
+    let load = |dir: String| -> Result<Option<(RunFigures, bool)>> {
         let path = report_dir.join(dir).join("metrics.json");
         if !path.is_file() {
             return Ok(None);
         }
         let origin = chapter.show(&path);
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
-        RunFigures::read(&text, &origin).map(Some)
+        let broken = inputs::parse_json::<crate::report::Metrics>(&text, &origin)?.config.break_.is_some();
+        Ok(Some((RunFigures::read(&text, &origin)?, broken)))
     };
-    let clean = load(format!("seed-{seed}"))?
+    let (clean, _) = load(format!("seed-{seed}"))?
         .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", chapter.show(report_dir)))?;
-    Ok(Runs { seed, clean, broken: load(format!("seed-{seed}-obs_swap"))? })
+    let mut broken = None;
+    for name in runs {
+        if let Some((figures, true)) = load(format!("seed-{seed}-{name}"))? {
+            broken = Some(figures);
+            break;
+        }
+    }
+    Ok(Runs { seed, clean, broken })
 }

@@ -129,6 +129,8 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
         assert!(html.contains(needle), "the page lacks {needle}");
     }
     assert!(!html.contains("region-train"), "the page shows a region its chapter does not include");
+    // The loss figure finds the broken run by its settings, whatever the registry named it.
+    assert!(html.contains("class=\"loss-line broken\""), "the losses figure lacks the 'swapped' run");
     // Its tiers and its loop's stages are its own data.
     assert!(html.contains("Any CPU") && !html.contains("NVIDIA T4"), "the tier list is not the chapter's");
     assert!(html.contains("16 scripted reaches") && !html.contains("a LeRobotDataset v3.0 on disk"));

@@ -47,7 +47,7 @@ fn fetches_over_loopback_http_with_retries() {
     assert_eq!(report.fetched.len(), 20);
     assert_eq!(server.requests.load(Ordering::SeqCst), 22);
     let bytes = fs::read(report.model_dir.join("so101.xml")).unwrap();
-    assert_eq!(fetch::sha256_hex(&bytes), FILES[1].sha256);
+    assert_eq!(course_check::files::sha256_hex(&bytes), FILES[1].sha256);
 }
 
 #[test]
@@ -77,7 +77,7 @@ fn a_corrupt_cached_mesh_is_detected_and_fetched_again() {
     fs::write(report.model_dir.join("assets/sts3215_03a_v1.stl"), "<html>429</html>").unwrap();
     let again = fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap();
     assert_eq!(again.repaired, vec!["assets/base_so101_v2.stl", "assets/sts3215_03a_v1.stl"]);
-    assert_eq!(fetch::sha256_hex(&fs::read(&mesh).unwrap()), FILES[3].sha256);
+    assert_eq!(course_check::files::sha256_hex(&fs::read(&mesh).unwrap()), FILES[3].sha256);
 }
 
 #[test]
@@ -165,7 +165,12 @@ fn a_fetch_killed_midway_leaves_no_trusted_partial_file_and_resumes() {
     let whole = FILES.iter().filter(|p| model_dir.join(p.path).is_file()).count();
     assert!((5..20).contains(&whole), "{whole} files were in place when the fetch was killed");
     for p in FILES.iter().filter(|p| model_dir.join(p.path).is_file()) {
-        assert_eq!(fetch::sha256_hex(&fs::read(model_dir.join(p.path)).unwrap()), p.sha256, "{}", p.path);
+        assert_eq!(
+            course_check::files::sha256_hex(&fs::read(model_dir.join(p.path)).unwrap()),
+            p.sha256,
+            "{}",
+            p.path
+        );
     }
     let counting = common::serve(common::mirror(), 0, 100);
     let source = Source::from_mirror(Some(&counting.url)).unwrap();
