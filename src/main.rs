@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
-use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
+use course_check::exercises;
 use course_check::progress::{self, RunProgress};
 use course_check::{chapter, fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
@@ -151,15 +151,19 @@ struct Ex3Args {
     /// Print the hint.
     #[arg(long, conflicts_with_all = ["reset", "solution"])]
     hint: bool,
-    /// Check this file instead of chapters/ch5.8_real_loop/exercises/ex3_expert.rs.
+    /// Check this file instead of your copy, out/exercises/ch5.8/ex3_expert.rs.
     #[arg(long, value_name = "PATH")]
     file: Option<PathBuf>,
-    /// Restore the stub, after keeping a backup under out/exercises/backup/.
+    /// Restore the chapter's stub in your copy, after keeping a backup under
+    /// out/exercises/ch5.8/backup/.
     #[arg(long, conflicts_with = "solution")]
     reset: bool,
     /// Run every check on the reference solution (for CI and authors).
     #[arg(long, conflicts_with = "file")]
     solution: bool,
+    /// Check again on every save of the file, until it passes.
+    #[arg(long, conflicts_with_all = ["reset", "solution", "hint"])]
+    watch: bool,
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
@@ -407,27 +411,14 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Run { model, config, out, output, sources } => {
             run(course, &model, &config, &out, output, &sources)
         }
-        Command::Ex1(args) => predict_exercise(course, args, exercises::predict::ex1),
-        Command::Ex2(args) => predict_exercise(course, args, exercises::predict::ex2),
+        Command::Ex1(args) => predict_alias(course, "ex1", args),
+        Command::Ex2(args) => predict_alias(course, "ex2", args),
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
         Command::Ex3(args) => {
-            let action = if args.hint {
-                Ex3Action::Hint
-            } else if args.reset {
-                Ex3Action::Reset { file: args.file }
-            } else if args.solution {
-                Ex3Action::Solution
-            } else {
-                Ex3Action::Check { file: args.file }
-            };
-            let req = exercises::ex3::Ex3Request {
-                action,
-                config: args.config.to_config(),
-                model: args.model.spec(course)?,
-            };
-            let ctx = exercises::Context::new(course.root()?);
-            let outcome = exercises::ex3::ex3(&ctx, &req, &mut std::io::stdout().lock())?;
-            Ok(ExitCode::from(outcome.exit_code()))
+            let mut req = exercises::Request::new(args.model.spec(course)?, args.config.to_config());
+            (req.hint, req.reset, req.solution, req.watch, req.file) =
+                (args.hint, args.reset, args.solution, args.watch, args.file);
+            exercise_alias(course, "ex3", req)
         }
     }
 }
@@ -516,16 +507,16 @@ fn compare_with_clean(
     broken: &course_check::report::Metrics,
     output: OutputArgs,
 ) -> Result<()> {
-    let ctx = exercises::Context::new(course.root()?);
+    let cache = exercises::runs::RunCache::new(course.root()?);
     let clean_cfg = RunConfig { break_: None, ..cfg.clone() };
     let spec = model.spec(course)?;
     let mut lazy = exercises::LazyModel::new(&spec);
     let mut log: Box<dyn std::io::Write> =
         if output.quiet { Box::new(std::io::sink()) } else { Box::new(std::io::stderr()) };
     let clean =
-        exercises::runs::cached_or_run(&ctx, &clean_cfg, &mut lazy, &mut log, "clean run to compare")?;
+        exercises::runs::cached_or_run(&cache, &clean_cfg, &mut lazy, &mut log, "clean run to compare")?;
     println!();
-    println!("--break obs_swap next to a clean run of seed {} ({}):", cfg.seed, ctx.show(&clean.dir));
+    println!("--break obs_swap next to a clean run of seed {} ({}):", cfg.seed, cache.show(&clean.dir));
     print!("{}", course_check::report::break_comparison(&clean.metrics, broken));
     Ok(())
 }
@@ -625,18 +616,18 @@ fn page(
     Ok(ExitCode::SUCCESS)
 }
 
-type PredictFn =
-    fn(&exercises::Context, &PredictRequest, &mut dyn std::io::Write) -> Result<exercises::Outcome>;
+fn predict_alias(course: &Course, name: &str, args: PredictArgs) -> Result<ExitCode> {
+    let mut req = exercises::Request::new(args.model.spec(course)?, args.config.to_config());
+    (req.predict, req.hint) = (args.predict, args.hint);
+    exercise_alias(course, name, req)
+}
 
-fn predict_exercise(course: &Course, args: PredictArgs, exercise: PredictFn) -> Result<ExitCode> {
-    let req = PredictRequest {
-        prediction: args.predict,
-        hint: args.hint,
-        config: args.config.to_config(),
-        model: args.model.spec(course)?,
-    };
-    let ctx = exercises::Context::new(course.root()?);
-    let outcome = exercise(&ctx, &req, &mut std::io::stdout().lock())?;
+/// `ex1`..`ex3` are `exercise ch5.8 exN`; their messages name the alias the learner typed.
+fn exercise_alias(course: &Course, name: &str, mut req: exercises::Request) -> Result<ExitCode> {
+    let chapter = chapter::find(course.root()?, "ch5.8")?;
+    req.command = Some(format!("course-check {name}"));
+    let ctx = exercises::Context::new(&chapter);
+    let outcome = exercises::run(&ctx, name, &req, &mut std::io::stdout().lock())?;
     Ok(ExitCode::from(outcome.exit_code()))
 }
 

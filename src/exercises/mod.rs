@@ -1,31 +1,39 @@
-//! The learner's exercises of chapter 5.8: two predict-then-run questions (ex1, ex2) and one
-//! code completion (ex3), rustlings-style.
+//! A chapter's exercises, rustlings-style, described as data in the chapter's
+//! `exercises/exercises.json` ([`spec`]): predict-then-run questions decided by an evidence
+//! kind ([`evidence`], [`predict`]) and code completions checked by the code ([`code`]).
+//! The CLI calls [`Context::new`], then [`run`] or [`list`].
 //!
 //! Exit codes everywhere: 0 the learner's answer is right, 1 it is wrong or not done yet
 //! ([`Outcome`]), 2 a usage or tool error (an `Err` from these functions).
 //!
-//! Files: the descriptions live in `chapters/ch5.8_real_loop/exercises/exercises.json`, the
-//! answers and reference solution in `chapters/ch5.8_real_loop/solutions/`; the learner's state,
-//! cached runs and ex3's build folder under the git-ignored `<project>/out/exercises/`.
+//! Files: descriptions and stubs in `<chapter>/exercises/`, answers and reference solutions in
+//! `<chapter>/solutions/`. Everything the learner's work writes is under the git-ignored
+//! `<root>/out/exercises/`: `<chapter id>/` holds the learner's working copies, state.json,
+//! backups and builds; `runs/` the cached runs of the loop (shared: a run is keyed by its
+//! settings, not by who asked for it).
 
-pub mod ex3;
+pub mod code;
+pub mod evidence;
+pub mod expert_check;
 pub mod harness;
 pub mod predict;
 pub mod runs;
 pub mod spec;
 pub mod state;
+pub mod watch;
+pub mod workspace;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use mujoco_rs::prelude::MjModel;
 
+use crate::chapter::Chapter;
+use crate::config::RunConfig;
 use crate::fetch;
-
-/// The chapter folder, relative to the project root.
-pub const CHAPTER_DIR: &str = "chapters/ch5.8_real_loop";
+use spec::{Catalog, Kind};
 
 /// How an exercise ended for the learner.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -45,41 +53,186 @@ impl Outcome {
     }
 }
 
-/// Where the exercises read and write.
+/// Where one chapter's exercises read and write.
 #[derive(Clone, Debug)]
 pub struct Context {
     pub root: PathBuf,
-    /// `chapters/ch5.8_real_loop/exercises`
+    pub chapter_id: String,
+    /// `<chapter>/exercises`: exercises.json and the stubs.
     pub exercises: PathBuf,
-    /// `chapters/ch5.8_real_loop/solutions`
+    /// `<chapter>/solutions`: answers.json and the reference files.
     pub solutions: PathBuf,
-    /// `out/exercises`: learner state, cached runs, ex3's build folder (git-ignored).
-    pub state_dir: PathBuf,
+    /// `out/exercises/<chapter id>`: the learner's working copies, state, backups, builds.
+    pub workspace: PathBuf,
+    pub runs: runs::RunCache,
 }
 
 impl Context {
-    pub fn new(root: &Path) -> Context {
-        let chapter = root.join(CHAPTER_DIR);
+    pub fn new(chapter: &Chapter) -> Context {
         Context {
-            root: root.to_path_buf(),
-            exercises: chapter.join("exercises"),
-            solutions: chapter.join("solutions"),
-            state_dir: root.join("out").join("exercises"),
+            root: chapter.root.clone(),
+            chapter_id: chapter.id.clone(),
+            exercises: chapter.exercises_dir(),
+            solutions: chapter.solutions_dir(),
+            workspace: chapter.root.join("out").join("exercises").join(&chapter.id),
+            runs: runs::RunCache::new(&chapter.root),
         }
     }
 
-    /// A path as the learner should read it: relative to the project root when inside it.
+    /// A path as the learner should read it: relative to the course root when inside it.
     pub fn show(&self, path: &Path) -> String {
         path.strip_prefix(&self.root).unwrap_or(path).display().to_string()
     }
 
-    pub fn runs_dir(&self) -> PathBuf {
-        self.state_dir.join("runs")
+    pub fn state_file(&self) -> PathBuf {
+        self.workspace.join("state.json")
     }
 
-    pub fn state_file(&self) -> PathBuf {
-        self.state_dir.join("state.json")
+    pub fn catalog(&self) -> Result<Catalog> {
+        Catalog::load(&self.exercises, &|p| self.show(p))
     }
+}
+
+/// What the learner asked of one exercise. The caller resolves `config` (the chapter's run
+/// settings with the flags over them); which flags fit depends on the exercise's kind.
+#[derive(Clone, Debug)]
+pub struct Request {
+    /// Predict-then-run: the learner's letter as typed.
+    pub predict: Option<String>,
+    pub hint: bool,
+    /// Code completion: restore the stub in the learner's copy (or `file`), keeping a backup.
+    pub reset: bool,
+    /// Code completion: check the reference solution (for CI and authors).
+    pub solution: bool,
+    /// Code completion: check this file instead of the learner's copy.
+    pub file: Option<PathBuf>,
+    /// Code completion: re-check on every save until it passes.
+    pub watch: bool,
+    pub model: ModelSpec,
+    pub config: RunConfig,
+    /// How the learner runs this exercise, for the messages (`course-check ex3`); `None`
+    /// means `course-check exercise <chapter id> <name>`.
+    pub command: Option<String>,
+}
+
+impl Request {
+    /// A request with no flags set.
+    pub fn new(model: ModelSpec, config: RunConfig) -> Request {
+        Request {
+            predict: None,
+            hint: false,
+            reset: false,
+            solution: false,
+            file: None,
+            watch: false,
+            model,
+            config,
+            command: None,
+        }
+    }
+
+    /// The command that runs exercise `name` again, as messages show it.
+    pub(crate) fn command_for(&self, ctx: &Context, name: &str) -> String {
+        self.command.clone().unwrap_or_else(|| default_command(ctx, name))
+    }
+}
+
+fn default_command(ctx: &Context, name: &str) -> String {
+    format!("course-check exercise {} {name}", ctx.chapter_id)
+}
+
+/// Runs exercise `name` of the context's chapter as `req` asks.
+pub fn run(ctx: &Context, name: &str, req: &Request, out: &mut dyn Write) -> Result<Outcome> {
+    let catalog = ctx.catalog()?;
+    let Some(ex) = catalog.exercises.iter().find(|e| e.name == name) else {
+        let names: Vec<&str> = catalog.exercises.iter().map(|e| e.name.as_str()).collect();
+        bail!("chapter {} has no exercise '{name}' (its exercises: {})", ctx.chapter_id, names.join(", "));
+    };
+    let set = |flags: &[(&'static str, bool)]| -> Vec<&'static str> {
+        flags.iter().filter(|(_, on)| *on).map(|(f, _)| *f).collect()
+    };
+    match &ex.kind {
+        Kind::Predict(p) => {
+            let wrong = set(&[
+                ("--reset", req.reset),
+                ("--solution", req.solution),
+                ("--file", req.file.is_some()),
+                ("--watch", req.watch),
+            ]);
+            if let Some(flag) = wrong.first() {
+                bail!(
+                    "{name} is a predict-then-run exercise: {flag} does not apply (it takes --predict or --hint)"
+                );
+            }
+            if req.hint && req.predict.is_some() {
+                bail!("{name}: --hint shows the question with a hint; drop it to commit to --predict");
+            }
+            predict::run(ctx, ex, p, req, out)
+        }
+        Kind::Code(c) => {
+            if req.predict.is_some() {
+                bail!("{name} is a code-completion exercise: --predict does not apply");
+            }
+            let modes = set(&[("--hint", req.hint), ("--reset", req.reset), ("--solution", req.solution)]);
+            if modes.len() > 1 {
+                bail!("{name}: {} and {} cannot be used together", modes[0], modes[1]);
+            }
+            if let Some(&mode) = modes.first() {
+                if req.watch {
+                    bail!("{name}: --watch re-checks your file; it cannot be used with {mode}");
+                }
+                if req.file.is_some() && mode != "--reset" {
+                    bail!("{name}: --file cannot be used with {mode}");
+                }
+            }
+            code::run(ctx, ex, c, req, out)
+        }
+    }
+}
+
+/// Every exercise of the chapter with its kind, the learner's status and the command to run
+/// it, as `rustlings list` shows them.
+pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
+    let ctx = Context::new(chapter);
+    let catalog = ctx.catalog()?;
+    let state = state::State::load(&ctx.state_file());
+    let done = |name: &str| state.exercises.get(name).is_some_and(|s| s.passed);
+    let rows: Vec<[String; 4]> = catalog
+        .exercises
+        .iter()
+        .map(|ex| {
+            let command = match &ex.kind {
+                Kind::Predict(p) => {
+                    let letters: Vec<String> = p.letter_list().iter().map(char::to_string).collect();
+                    format!("{} --predict <{}>", default_command(&ctx, &ex.name), letters.join("|"))
+                }
+                Kind::Code(_) => format!("{} [--watch]", default_command(&ctx, &ex.name)),
+            };
+            let status = if done(&ex.name) { "done" } else { "pending" };
+            [ex.name.clone(), ex.kind_name().to_string(), status.to_string(), command]
+        })
+        .collect();
+    let passed = catalog.exercises.iter().filter(|e| done(&e.name)).count();
+    writeln!(
+        out,
+        "{} · {}: {passed} of {} exercises done (progress: {})",
+        chapter.id,
+        chapter.title,
+        catalog.exercises.len(),
+        ctx.show(&ctx.state_file())
+    )?;
+    let header = ["exercise", "kind", "status", "command"].map(String::from);
+    let width = |i: usize| rows.iter().chain([&header]).map(|r| r[i].len()).max().unwrap_or(0);
+    let (w0, w1, w2) = (width(0), width(1), width(2));
+    for r in [&header].into_iter().chain(&rows) {
+        writeln!(out, "  {:<w0$}  {:<w1$}  {:<w2$}  {}", r[0], r[1], r[2], r[3])?;
+    }
+    if let Some(next) = catalog.exercises.iter().find(|e| !done(&e.name)) {
+        writeln!(out, "Next: {} ({})", next.name, next.title)?;
+    } else {
+        writeln!(out, "Every exercise of {} is done.", chapter.id)?;
+    }
+    Ok(())
 }
 
 /// Where the SO-101 model comes from; loaded only when an exercise needs to run the loop.
@@ -125,7 +278,7 @@ impl<'a> LazyModel<'a> {
 
 /// The header every exercise starts with.
 pub(crate) fn header(out: &mut dyn Write, ex: &spec::Exercise) -> Result<()> {
-    writeln!(out, "{} · {} ({}, about {} min)", ex.id, ex.title, ex.kind, ex.minutes)?;
+    writeln!(out, "{} · {} ({}, about {} min)", ex.name, ex.title, ex.kind_name(), ex.minutes)?;
     wrapped(out, "", &format!("Objective: {}", ex.objective))?;
     writeln!(out)?;
     Ok(())
@@ -177,5 +330,79 @@ mod tests {
     fn outcome_exit_codes() {
         assert_eq!(Outcome::Pass.exit_code(), 0);
         assert_eq!(Outcome::NotYet.exit_code(), 1);
+    }
+
+    /// A course root holding a copy of the shipped chapter, for the library-side tests.
+    fn course() -> (tempfile::TempDir, Chapter) {
+        let src = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join("chapters/ch5.8_real_loop");
+        for sub in ["exercises", "solutions"] {
+            std::fs::create_dir_all(dir.join(sub)).unwrap();
+            for e in std::fs::read_dir(src.join("chapters/ch5.8_real_loop").join(sub)).unwrap() {
+                let e = e.unwrap();
+                std::fs::copy(e.path(), dir.join(sub).join(e.file_name())).unwrap();
+            }
+        }
+        std::fs::copy(src.join("chapters/ch5.8_real_loop/chapter.toml"), dir.join("chapter.toml")).unwrap();
+        let chapter = Chapter::load(root.path(), &dir).unwrap();
+        (root, chapter)
+    }
+
+    fn model() -> ModelSpec {
+        ModelSpec { cache: None, mirror: None, menagerie_ref: "unused".into() }
+    }
+
+    #[test]
+    fn list_shows_kind_status_and_command_from_the_state() {
+        let (_root, chapter) = course();
+        let ctx = Context::new(&chapter);
+        state::update(&ctx.state_file(), "ex2", |s| s.passed = true).unwrap();
+        let mut out = Vec::new();
+        list(&chapter, &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let row = |name: &str| text.lines().find(|l| l.trim_start().starts_with(name)).unwrap().to_string();
+        let cols = |name: &str| row(name).split_whitespace().map(String::from).collect::<Vec<_>>();
+        assert_eq!(cols("ex1")[1..3], ["predict-then-run", "pending"]);
+        assert_eq!(cols("ex2")[1..3], ["predict-then-run", "done"]);
+        assert_eq!(cols("ex3")[1..3], ["code-completion", "pending"]);
+        assert!(row("ex1").ends_with("course-check exercise ch5.8 ex1 --predict <A|B|C>"), "{text}");
+        assert!(row("ex3").ends_with("course-check exercise ch5.8 ex3 [--watch]"), "{text}");
+        assert!(text.starts_with("ch5.8 · The Real Loop: 1 of 3 exercises done"), "{text}");
+        assert!(text.contains("Next: ex1 ("), "{text}");
+    }
+
+    #[test]
+    fn unknown_names_and_flags_that_do_not_fit_are_one_line_errors() {
+        let (_root, chapter) = course();
+        let ctx = Context::new(&chapter);
+        let err = |name: &str, change: &dyn Fn(&mut Request)| {
+            let mut req = Request::new(model(), RunConfig::DEFAULT);
+            change(&mut req);
+            let mut out = Vec::new();
+            let e = format!("{:#}", run(&ctx, name, &req, &mut out).unwrap_err());
+            assert!(out.is_empty(), "printed before the usage error: {}", String::from_utf8_lossy(&out));
+            assert!(!e.contains('\n'), "{e}");
+            e
+        };
+        assert_eq!(err("ex4", &|_| {}), "chapter ch5.8 has no exercise 'ex4' (its exercises: ex1, ex2, ex3)");
+        assert_eq!(
+            err("ex1", &|r| r.watch = true),
+            "ex1 is a predict-then-run exercise: --watch does not apply (it takes --predict or --hint)"
+        );
+        assert!(err("ex2", &|r| r.reset = true).contains("--reset does not apply"));
+        assert_eq!(
+            err("ex3", &|r| r.predict = Some("B".into())),
+            "ex3 is a code-completion exercise: --predict does not apply"
+        );
+        assert!(
+            err("ex3", &|r| (r.watch, r.solution) = (true, true)).contains("cannot be used with --solution")
+        );
+        assert!(
+            err("ex3", &|r| (r.hint, r.reset) = (true, true))
+                .contains("--hint and --reset cannot be used together")
+        );
+        assert_eq!(err("ex1", &|r| r.predict = Some("D".into())), "--predict takes A, B or C, got \"D\"");
+        assert!(!ctx.workspace.exists(), "a usage error writes nothing");
     }
 }

@@ -1,5 +1,5 @@
-//! Runs of the loop that a predict-then-run exercise reveals, cached under
-//! `out/exercises/runs/<key>/`. The key covers the whole RunConfig, the Menagerie ref and the
+//! Runs of the loop that a predict-then-run exercise reveals (and `run --break` compares
+//! with), cached under `out/exercises/runs/<key>/`. The key covers the whole RunConfig, the Menagerie ref and the
 //! versions of course-check, MuJoCo and libtorch; a cached run is reused only when its
 //! metrics.json parses and says it came from exactly that.
 
@@ -9,11 +9,30 @@ use std::time::Instant;
 
 use anyhow::{Context as _, Result};
 
-use super::{Context, LazyModel};
+use super::LazyModel;
 use crate::config::{Break, RunConfig};
 use crate::files::sha256_hex;
 use crate::pipeline;
 use crate::report::{Metrics, Versions};
+
+/// The cache folder of a course root, shared by every chapter: a run is keyed by its
+/// settings, not by the exercise that asked for it.
+#[derive(Clone, Debug)]
+pub struct RunCache {
+    root: PathBuf,
+    pub dir: PathBuf,
+}
+
+impl RunCache {
+    pub fn new(root: &Path) -> RunCache {
+        RunCache { root: root.to_path_buf(), dir: root.join("out").join("exercises").join("runs") }
+    }
+
+    /// A path relative to the course root when inside it.
+    pub fn show(&self, path: &Path) -> String {
+        path.strip_prefix(&self.root).unwrap_or(path).display().to_string()
+    }
+}
 
 pub struct CachedRun {
     /// The run's output folder (dataset, policy, metrics.json, rollouts.json).
@@ -56,7 +75,7 @@ pub fn describe(cfg: &RunConfig) -> String {
 
 /// The run of `cfg`, reused from the cache or made now; prints one progress line.
 pub fn cached_or_run(
-    ctx: &Context,
+    cache: &RunCache,
     cfg: &RunConfig,
     model: &mut LazyModel,
     out: &mut dyn Write,
@@ -64,12 +83,12 @@ pub fn cached_or_run(
 ) -> Result<CachedRun> {
     cfg.validate()?;
     let versions = pipeline::versions(model.menagerie_ref());
-    let dir = ctx.runs_dir().join(run_key(cfg, &versions));
+    let dir = cache.dir.join(run_key(cfg, &versions));
     if let Some(metrics) = finished_run(&dir, cfg, &versions) {
         writeln!(
             out,
             "{step}: reusing the run in {} ({}; same model ref and versions)... ok",
-            ctx.show(&dir),
+            cache.show(&dir),
             describe(cfg)
         )?;
         return Ok(CachedRun { dir, metrics, reused: true });

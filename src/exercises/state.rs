@@ -1,4 +1,4 @@
-//! The learner's progress, in the git-ignored `out/exercises/state.json`.
+//! The learner's progress in one chapter, in the git-ignored `out/exercises/<chapter id>/state.json`.
 
 use std::collections::BTreeMap;
 use std::path::Path;

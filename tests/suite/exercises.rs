@@ -1,13 +1,18 @@
-//! The learner's exercises through the real binary, each in a throw-away project root
-//! (COURSE_CHECK_ROOT) holding a copy of the chapter's exercises and solutions, so the real
-//! learner state and files are never touched. Runs of the loop use small settings.
+//! The learner's exercises through the real binary, each in a throw-away course root
+//! (COURSE_CHECK_ROOT) holding a copy of the chapter (chapter.toml, exercises, solutions), so
+//! the real learner state and files are never touched. Runs of the loop use small settings.
 
+use std::io::BufRead;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::Duration;
 
 use tempfile::TempDir;
 
 const CHAPTER: &str = "chapters/ch5.8_real_loop";
+/// The learner's workspace of the chapter: working copies, state, backups, builds.
+const WORKSPACE: &str = "out/exercises/ch5.8";
 /// Enough to train a clone that reaches (a few seconds per run), not the chapter's settings.
 const SMALL: [&str; 4] = ["--epochs", "40", "--eval-episodes", "10"];
 /// The pan line of the reference solution; the planted mistakes replace it.
@@ -22,10 +27,16 @@ fn mirror() -> String {
         .unwrap_or_else(|_| manifest().join("../shared/menagerie").to_string_lossy().into_owned())
 }
 
-/// A project root with the chapter's exercises and solutions, and nothing else.
+/// A course root with the chapter's chapter.toml, exercises and solutions, and nothing else.
 fn project() -> TempDir {
     let root = tempfile::tempdir().unwrap();
-    std::fs::write(root.path().join("course.toml"), "").unwrap();
+    std::fs::copy(manifest().join("course.toml"), root.path().join("course.toml")).unwrap();
+    std::fs::create_dir_all(root.path().join(CHAPTER)).unwrap();
+    std::fs::copy(
+        manifest().join(CHAPTER).join("chapter.toml"),
+        root.path().join(CHAPTER).join("chapter.toml"),
+    )
+    .unwrap();
     for sub in ["exercises", "solutions"] {
         let from = manifest().join(CHAPTER).join(sub);
         let to = root.path().join(CHAPTER).join(sub);
@@ -99,19 +110,32 @@ fn rate(m: &serde_json::Value, key: &str) -> String {
 #[test]
 fn ex3_on_the_stub_says_not_yet_implemented() {
     let root = project();
-    let learner = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
-    let before = std::fs::read_to_string(&learner).unwrap();
+    let stub = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
+    let before = std::fs::read_to_string(&stub).unwrap();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    assert!(!learner.exists());
     let r = course_check(root.path(), &["ex3"]);
     assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    // The first run makes the learner's copy from the chapter's stub, and says where.
+    assert_eq!(path_after(root.path(), &r.stdout, "Created your copy of the exercise at "), learner);
+    assert_eq!(std::fs::read_to_string(&learner).unwrap(), before);
+    assert!(r.stdout.contains(&format!("Your file: {WORKSPACE}/ex3_expert.rs")), "{}", r.stdout);
     assert!(
         r.stdout.contains("ex3 step 1/3: compiling your file on its own (rustc --edition 2021 -O)... ok")
     );
     assert!(r.stdout.contains("against the reference... not yet implemented"), "{}", r.stdout);
     assert!(r.stdout.contains("Your expert still hits the todo!()"), "{}", r.stdout);
     assert!(!r.stdout.contains("step 3/3"), "no loop runs for an unfinished expert");
-    assert_eq!(std::fs::read_to_string(&learner).unwrap(), before, "the learner's file is never written");
-    let state = metrics(&root.path().join("out/exercises/state.json"));
+    assert_eq!(std::fs::read_to_string(&stub).unwrap(), before, "the chapter's stub is never written");
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
     assert_eq!(state["exercises"]["ex3"]["last_result"], "not yet implemented");
+
+    // The learner's edits are kept: a second run checks the copy as it is, and makes nothing.
+    std::fs::write(&learner, before.replace("todo!(", "let _ = (box_x, box_y); unimplemented!(")).unwrap();
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 1);
+    assert!(!r.stdout.contains("Created your copy"), "{}", r.stdout);
+    assert!(r.stdout.contains("against the reference... panics"), "{}", r.stdout);
 }
 
 #[test]
@@ -128,7 +152,7 @@ fn ex3_reference_solution_passes_end_to_end() {
         "{}",
         r.stdout
     );
-    let m = metrics(&root.path().join("out/exercises/ex3-run/metrics.json"));
+    let m = metrics(&root.path().join(WORKSPACE).join("run/ex3/metrics.json"));
     assert_eq!(m["config"]["epochs"], 40);
     assert_eq!(number_after(&r.stdout, "  clone "), rate(&m, "clone"));
     assert!(m["clone_success_rate"].as_f64().unwrap() >= 0.9);
@@ -214,8 +238,9 @@ fn ex3_planted_mistakes_each_fail_with_their_own_message() {
     }
     // Only the two compile errors share their headline.
     assert_eq!(headlines.len(), cases.len() - 1, "{headlines:?}");
-    let state = root.path().join("out/exercises/state.json");
+    let state = root.path().join(WORKSPACE).join("state.json");
     assert!(!state.exists(), "--file checks do not count as the learner's attempts");
+    assert!(!root.path().join(WORKSPACE).join("ex3_expert.rs").exists(), "--file makes no copy");
 }
 
 #[test]
@@ -224,21 +249,35 @@ fn ex3_hint_and_reset_keep_a_backup() {
     let r = course_check(root.path(), &["ex3", "--hint"]);
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(r.stdout.contains("Hint:") && r.stdout.contains("atan2 takes y first"), "{}", r.stdout);
+    assert!(r.stdout.contains(&format!("Your file: {WORKSPACE}/ex3_expert.rs")), "{}", r.stdout);
 
-    let learner = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
-    let stub = std::fs::read_to_string(&learner).unwrap();
+    let chapter_stub = root.path().join(CHAPTER).join("exercises/ex3_expert.rs");
+    let stub = std::fs::read_to_string(&chapter_stub).unwrap();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    // Without a copy yet, reset makes one and has nothing to back up.
+    let r = course_check(root.path(), &["ex3", "--reset"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.starts_with("Restored the stub"), "{}", r.stdout);
+    assert_eq!(std::fs::read_to_string(&learner).unwrap(), stub);
+
     let work = stub.replace("todo!(", "let _ = (box_x, box_y); unimplemented!(");
     std::fs::write(&learner, &work).unwrap();
     let r = course_check(root.path(), &["ex3", "--reset"]);
     assert_eq!(r.code, 0, "{}", r.stderr);
     let backup = path_after(root.path(), &r.stdout, "Kept your file as ");
-    assert!(backup.starts_with(root.path().join("out/exercises/backup")), "{}", backup.display());
+    assert!(backup.starts_with(root.path().join(WORKSPACE).join("backup")), "{}", backup.display());
     assert!(backup.file_name().unwrap().to_str().unwrap().starts_with("ex3_expert.rs."));
     assert_eq!(std::fs::read_to_string(&backup).unwrap(), work);
     assert_eq!(std::fs::read_to_string(&learner).unwrap(), stub);
+    assert!(
+        r.stdout.contains(&format!("Restored the stub ({CHAPTER}/exercises/ex3_expert.rs)")),
+        "{}",
+        r.stdout
+    );
     let r = course_check(root.path(), &["ex3", "--reset"]);
     assert!(r.stdout.contains("already the untouched stub"), "{}", r.stdout);
     assert_eq!(std::fs::read_dir(backup.parent().unwrap()).unwrap().count(), 1);
+    assert_eq!(std::fs::read_to_string(&chapter_stub).unwrap(), stub, "the chapter's stub is never written");
 }
 
 #[test]
@@ -249,6 +288,119 @@ fn ex3_usage_errors_exit_2() {
     assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
     let r = course_check(root.path(), &["ex3", "--solution", "--file", "x.rs"]);
     assert_eq!(r.code, 2);
+}
+
+/// `course-check ex3 --watch`, killed if the test fails before it exits.
+struct Watch {
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Watch {
+    fn start(root: &Path) -> Watch {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_course-check"))
+            .args(with(&["ex3", "--watch"], &SMALL))
+            .env("COURSE_CHECK_ROOT", root)
+            .env("COURSE_CHECK_MIRROR", mirror())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, lines) = channel();
+        for stream in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for line in std::io::BufReader::new(stream).lines() {
+                    let Ok(line) = line else { break };
+                    if tx.send(line).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        Watch { child, lines, seen: Vec::new() }
+    }
+
+    /// Every line up to and including the next one that contains `needle`. The limit only
+    /// keeps a hung watch from hanging the suite; nothing here measures time.
+    fn until(&mut self, needle: &str) -> String {
+        let mut got = Vec::new();
+        loop {
+            match self.lines.recv_timeout(Duration::from_secs(900)) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    let done = line.contains(needle);
+                    got.push(line);
+                    if done {
+                        return got.join("\n");
+                    }
+                }
+                Err(e) => panic!("no {needle:?} ({e}) in\n{}", self.seen.join("\n")),
+            }
+        }
+    }
+}
+
+impl Drop for Watch {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn ex3_watch_checks_again_on_every_save_and_exits_0_when_it_passes() {
+    let root = project();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let mut watch = Watch::start(root.path());
+    let first = watch.until("Watching ");
+    assert!(first.contains("Created your copy of the exercise at"), "{first}");
+    assert!(first.contains("against the reference... not yet implemented"), "{first}");
+    assert!(
+        first.contains(&format!("Watching {WORKSPACE}/ex3_expert.rs: save it to check again")),
+        "{first}"
+    );
+
+    // A compile error is reported, and the watch goes on.
+    std::fs::write(&learner, solution.replace(PAN_LINE, "let pan = -atan2(box_y, box_x) / PAN_GAIN;"))
+        .unwrap();
+    let second = watch.until("Watching ");
+    assert!(second.contains("ex3_expert.rs changed; checking it again"), "{second}");
+    assert!(
+        second.contains("... does not compile") && second.contains("cannot find function `atan2`"),
+        "{second}"
+    );
+    assert!(second.contains("and save it: the watch checks it again."), "{second}");
+
+    // A mistake that compiles: its own message, and the watch still goes on.
+    std::fs::write(&learner, solution.replace(PAN_LINE, "let pan = box_y.atan2(box_x) / PAN_GAIN;")).unwrap();
+    let third = watch.until("Watching ");
+    assert!(third.contains("mirrored reach"), "{third}");
+
+    std::fs::write(&learner, &solution).unwrap();
+    let last = watch.until("the watch ends");
+    assert!(last.contains("The loop closes") && last.contains("ex3 passed."), "{last}");
+    let status = watch.child.wait().unwrap();
+    assert_eq!(status.code(), Some(0), "{}", watch.seen.join("\n"));
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
+    assert_eq!(state["exercises"]["ex3"]["passed"], true);
+    assert!(state["exercises"]["ex3"]["attempts"].as_u64().unwrap() >= 4, "{state}");
+}
+
+#[test]
+fn ex3_watch_does_not_go_with_reset_or_solution() {
+    let root = project();
+    for other in ["--reset", "--solution"] {
+        let r = course_check(root.path(), &["ex3", "--watch", other]);
+        assert_eq!(r.code, 2, "{}", r.stderr);
+    }
 }
 
 // ---- ex1 and ex2 -----------------------------------------------------------------------
@@ -291,7 +443,7 @@ fn invalid_predictions_are_a_one_line_usage_error() {
     let r = course_check(root.path(), &["ex2", "--predict", "C", "--break", "obs_swap"]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("drop --break"), "{}", r.stderr);
-    assert!(!root.path().join("out/exercises/state.json").exists(), "no prediction recorded");
+    assert!(!root.path().join(WORKSPACE).join("state.json").exists(), "no prediction recorded");
 }
 
 #[test]
@@ -326,7 +478,7 @@ fn ex1_right_and_wrong_predictions_from_one_real_run() {
     assert!(r.stdout.contains("running the loop") && !r.stdout.contains("reusing"), "{}", r.stdout);
     assert_eq!(metrics(&file), m.clone().tap_seconds(&metrics(&file)));
 
-    let state = metrics(&root.path().join("out/exercises/state.json"));
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
     let letters: Vec<&str> = state["exercises"]["ex1"]["predictions"]
         .as_array()
         .unwrap()
@@ -341,7 +493,7 @@ fn ex2_compares_a_clean_and_a_broken_run() {
     let root = project();
     let r = run_args(root.path(), &with(&["ex2", "--predict", "C"], &SMALL));
     assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
-    assert!(r.stdout.contains("ex2 step 2/3 (obs_swap): running the loop (seed 0: 64 demos, 40 epochs, 10 held-out placements, --break obs_swap)"));
+    assert!(r.stdout.contains("ex2 step 2/3 (--break obs_swap): running the loop (seed 0: 64 demos, 40 epochs, 10 held-out placements, --break obs_swap)"));
     assert!(r.stdout.contains("Right: you predicted C, and the run shows C."), "{}", r.stdout);
     let clean = metrics(&path_after(root.path(), &r.stdout, "clean run: "));
     let broken = metrics(&path_after(root.path(), &r.stdout, "--break obs_swap: "));

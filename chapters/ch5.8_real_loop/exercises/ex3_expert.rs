@@ -22,8 +22,9 @@
 //! Check your answer with `course-check ex3`: it compiles this file on its own (it is not part
 //! of the toolkit), compares your targets with the reference at 25 box positions, then records
 //! demonstrations with your expert, trains a clone on them and deploys it.
+//! `course-check ex3 --watch` checks it again every time you save it, until it passes.
 //! Stuck: `course-check ex3 --hint`. Start over: `course-check ex3 --reset` (your current file
-//! is backed up first).
+//! is backed up first, then the chapter's stub is written over it).
 
 /// shoulder_lift, elbow_flex, wrist_flex, wrist_roll, gripper: the same for every box.
 pub const REACH_POSE: [f64; 5] = [0.2, 0.3, 0.7, 0.0, 0.3];

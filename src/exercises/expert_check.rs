@@ -1,56 +1,21 @@
-//! ex3, code completion: the learner writes the scripted expert's target for a box position
-//! (the shoulder_pan line is the point). Three steps: compile the learner's file on its own
-//! (see [`super::harness`]), compare it with [`crate::expert::target`] at a grid of box
-//! positions over the reset range without MuJoCo, then record with it, train, deploy and
-//! evaluate, and say whether the loop closes. Mistakes are diagnosed from the learner's
-//! numbers, each with its own message.
+//! The check of a learner's scripted expert (`"check": "expert_target"`): the learner writes
+//! `pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64>`, the joint targets for a box
+//! position (the shoulder_pan line is the point). Its answers at a grid of box positions over
+//! the reset range are compared with [`crate::expert::target`] without MuJoCo, and each
+//! mistake is diagnosed from the learner's numbers, with its own message.
 
-use std::fmt;
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
-
-use anyhow::{Result, bail};
-
-use super::harness::{self, Build, Harness, Reply, Stopped};
-use super::predict::FAR_ABOVE;
-use super::runs::describe;
-use super::spec::Catalog;
-use super::{Context, LazyModel, ModelSpec, Outcome, header, state, wrapped};
-use crate::config::RunConfig;
+use super::harness::{self, Reply, Stopped};
 use crate::expert::{self, PAN_GAIN, REACH_POSE};
-use crate::pipeline;
 use crate::sim::{BOX_X, BOX_Y, JOINTS};
 
-/// The untouched exercise file, as `--reset` restores it.
-pub const STUB: &str = include_str!("stubs/ex3_expert.rs");
 /// Points per axis of the check grid over the reset range (GRID x GRID positions).
 pub const GRID: usize = 5;
 /// How close every target must be to the reference, in radians.
 pub const TOL: f64 = 1e-9;
 /// The loop closes when the clone reaches at least this share of held-out placements
-/// (the chapter's `direction` claim, `clone_min`), and beats the baselines by `FAR_ABOVE`.
+/// (the chapter's `direction` claim, `clone_min`), and beats the baselines by
+/// [`super::evidence::FAR_ABOVE`].
 pub const CLONE_MIN: f64 = 0.9;
-
-pub enum Ex3Action {
-    /// Check the learner's file, or another one.
-    Check {
-        file: Option<PathBuf>,
-    },
-    /// Check the reference solution (for CI and authors).
-    Solution,
-    Hint,
-    /// Restore the stub, after keeping a backup of the current file.
-    Reset {
-        file: Option<PathBuf>,
-    },
-}
-
-pub struct Ex3Request {
-    pub action: Ex3Action,
-    pub config: RunConfig,
-    pub model: ModelSpec,
-}
 
 /// The box positions step 2 checks: a GRID x GRID grid over x in BOX_X, y in BOX_Y.
 pub fn grid() -> Vec<(f64, f64)> {
@@ -241,7 +206,7 @@ impl Mistake {
                 ]
             }
             Mistake::SwappedArguments { samples } => vec![
-                "Your shoulder_pan uses box_x where the azimuth needs box_y and the other way round: f64::atan2 is called as y.atan2(x), that is atan2(y, x), y first. (Chapter 5.8 breaks the deployed loop in exactly this way on purpose: --break obs_swap.)".into(),
+                "Your shoulder_pan uses box_x where the azimuth needs box_y and the other way round: f64::atan2 is called as y.atan2(x), that is atan2(y, x), y first. (The chapter's --break obs_swap breaks the deployed loop in exactly this way on purpose.)".into(),
                 table(samples),
             ],
             Mistake::WrongPan { samples } => vec![
@@ -369,295 +334,6 @@ pub fn diagnose_pan(points: &[(f64, f64)], pans: &[f64]) -> Option<Mistake> {
     Some(Mistake::WrongPan { samples })
 }
 
-/// The learner-side failure of a query during the end-to-end run.
-#[derive(Debug)]
-struct LearnerFault(Mistake);
-
-impl fmt::Display for LearnerFault {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "the learner's expert: {}", self.0.headline())
-    }
-}
-
-impl std::error::Error for LearnerFault {}
-
-fn ask(h: &mut Harness, x: f64, y: f64) -> std::result::Result<Reply, Mistake> {
-    h.query(x, y).map_err(|how| Mistake::Stopped { x, y, how })
-}
-
-pub fn ex3(ctx: &Context, req: &Ex3Request, out: &mut dyn Write) -> Result<Outcome> {
-    let catalog = Catalog::load(&ctx.exercises)?;
-    let ex = catalog.get("ex3")?;
-    let learner_file = ctx.exercises.join(ex.file.as_deref().unwrap_or("ex3_expert.rs"));
-    match &req.action {
-        Ex3Action::Hint => {
-            header(out, ex)?;
-            writeln!(out, "Hint:")?;
-            wrapped(out, "  ", &ex.hint)?;
-            writeln!(out, "Your file: {}", ctx.show(&learner_file))?;
-            Ok(Outcome::Pass)
-        }
-        Ex3Action::Reset { file } => reset(ctx, file.as_deref().unwrap_or(&learner_file), out),
-        Ex3Action::Check { file } => {
-            if req.config.break_.is_some() {
-                bail!("ex3 closes the clean loop with your expert; --break does not apply");
-            }
-            req.config.validate()?;
-            let (path, is_learners) = match file {
-                Some(f) => (f.clone(), false),
-                None => (learner_file.clone(), true),
-            };
-            if !path.is_file() {
-                if is_learners {
-                    bail!("{} is missing; `course-check ex3 --reset` restores the stub", ctx.show(&path));
-                }
-                bail!("--file {}: no such file", path.display());
-            }
-            header(out, ex)?;
-            writeln!(out, "Your file: {}", ctx.show(&path))?;
-            writeln!(out)?;
-            let again = match file {
-                Some(f) => format!("course-check ex3 --file {}", f.display()),
-                None => "course-check ex3".to_string(),
-            };
-            let outcome = check_file(ctx, req, &path, &again, out)?;
-            if is_learners {
-                state::update(&ctx.state_file(), "ex3", |s| {
-                    s.attempts += 1;
-                    s.passed |= outcome.0 == Outcome::Pass;
-                    s.last_result = Some(outcome.1.clone());
-                })?;
-            }
-            Ok(outcome.0)
-        }
-        Ex3Action::Solution => {
-            if req.config.break_.is_some() {
-                bail!("ex3 closes the clean loop with the expert; --break does not apply");
-            }
-            req.config.validate()?;
-            let path = ctx.solutions.join(ex.file.as_deref().unwrap_or("ex3_expert.rs"));
-            header(out, ex)?;
-            writeln!(out, "Checking the reference solution: {}", ctx.show(&path))?;
-            writeln!(out)?;
-            Ok(check_file(ctx, req, &path, "course-check ex3 --solution", out)?.0)
-        }
-    }
-}
-
-/// The three steps on one file; returns the outcome and a word for the state file.
-fn check_file(
-    ctx: &Context,
-    req: &Ex3Request,
-    path: &Path,
-    again: &str,
-    out: &mut dyn Write,
-) -> Result<(Outcome, String)> {
-    let fail = |out: &mut dyn Write, m: &Mistake| -> Result<(Outcome, String)> {
-        writeln!(out, " {}", m.headline())?;
-        writeln!(out)?;
-        for paragraph in m.explain() {
-            if paragraph.contains('\n') {
-                writeln!(out, "{paragraph}")?;
-            } else {
-                wrapped(out, "  ", &paragraph)?;
-            }
-        }
-        writeln!(out)?;
-        writeln!(out, "Edit {} and run `{again}` again.", ctx.show(path))?;
-        writeln!(out, "Stuck? course-check ex3 --hint")?;
-        Ok((Outcome::NotYet, m.headline()))
-    };
-
-    write!(out, "ex3 step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
-    out.flush()?;
-    let build_dir = ctx.state_dir.join("ex3-build");
-    let binary = match harness::build(path, &build_dir)? {
-        Build::Built(b) => b,
-        Build::CompileError(stderr) => {
-            let in_harness = stderr.contains("harness.rs");
-            let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
-            return fail(out, &Mistake::DoesNotCompile { stderr, in_harness });
-        }
-    };
-    writeln!(out, " ok")?;
-
-    let points = grid();
-    write!(
-        out,
-        "ex3 step 2/3: checking your expert at {} box positions against the reference...",
-        points.len()
-    )?;
-    out.flush()?;
-    let mut h = Harness::start(&binary)?;
-    let mut replies = Vec::with_capacity(points.len());
-    for &(x, y) in &points {
-        match ask(&mut h, x, y) {
-            Ok(r) => replies.push(r),
-            Err(m) => return fail(out, &m),
-        }
-    }
-    if let Err(m) = check_answers(&points, &replies) {
-        let m = match m {
-            Mistake::Panics { x, y, message } => Mistake::Panics { x, y, message: tidy(&message, ctx, path) },
-            other => other,
-        };
-        return fail(out, &m);
-    }
-    writeln!(out, " ok")?;
-    writeln!(
-        out,
-        "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
-    )?;
-    if !h.printed.is_empty() {
-        writeln!(out, "  (your expert printed on stdout, first line: {:?})", h.printed[0])?;
-    }
-
-    let cfg = &req.config;
-    write!(out, "ex3 step 3/3: closing the loop with your expert ({})...", describe(cfg))?;
-    out.flush()?;
-    let mut model = LazyModel::new(&req.model);
-    let model = model.get()?;
-    let dir = ctx.state_dir.join("ex3-run");
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir)?;
-    }
-    let t = Instant::now();
-    let mut stage_err = Ok(());
-    let mut learner = |x: f64, y: f64| -> Result<[f64; 6]> {
-        let fault = |m: Mistake| anyhow::Error::new(LearnerFault(m));
-        match ask(&mut h, x, y).map_err(fault)? {
-            Reply::Panic(message) => Err(fault(Mistake::Panics { x, y, message: tidy(&message, ctx, path) })),
-            Reply::Values(v) if v.len() != 6 => Err(fault(Mistake::WrongLength { x, y, len: v.len() })),
-            Reply::Values(v) => match v.iter().position(|a| !a.is_finite()) {
-                Some(joint) => Err(fault(Mistake::NotFinite { x, y, joint, value: v[joint] })),
-                None => Ok([v[0], v[1], v[2], v[3], v[4], v[5]]),
-            },
-        }
-    };
-    let result =
-        pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |e| {
-            let pipeline::Event::Stage(stage) = e else { return };
-            let name = stage.verb();
-            if !name.is_empty() && stage_err.is_ok() {
-                stage_err = write!(out, " {name}").and_then(|_| out.flush());
-            }
-        });
-    stage_err?;
-    let output = match result {
-        Ok(o) => o,
-        Err(e) => match e.downcast_ref::<LearnerFault>() {
-            Some(LearnerFault(m)) => {
-                write!(out, "...")?;
-                return fail(out, m);
-            }
-            None => return Err(e),
-        },
-    };
-    writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;
-    let r = &output.metrics.rates;
-    let n = cfg.eval_episodes;
-    let count = |rate: f64| (rate * n as f64).round() as usize;
-    writeln!(
-        out,
-        "  clone {:.3} ({} of {n})   no-op {:.3}   random {:.3}   (metrics: {})",
-        r.clone,
-        count(r.clone),
-        r.noop,
-        r.random,
-        ctx.show(&dir.join("metrics.json"))
-    )?;
-    writeln!(out)?;
-    let margin = r.clone - r.noop.max(r.random);
-    if r.clone >= CLONE_MIN && margin >= FAR_ABOVE {
-        wrapped(
-            out,
-            "",
-            &format!(
-                "The loop closes: a clone trained only on demonstrations from your expert reached {} of {n} held-out placements ({:.3}, at least {CLONE_MIN} needed), {margin:.3} above the better baseline (at least {FAR_ABOVE}). Your one line of geometry is what every demonstration, every gradient step and every deployed reach rested on.",
-                count(r.clone),
-                r.clone
-            ),
-        )?;
-        writeln!(out)?;
-        writeln!(out, "ex3 passed.")?;
-        Ok((Outcome::Pass, "passed".into()))
-    } else {
-        wrapped(
-            out,
-            "",
-            &format!(
-                "The loop does not close: the clone reached {} of {n} held-out placements ({:.3}; the loop closes at {CLONE_MIN} or more, at least {FAR_ABOVE} above the better baseline, here {margin:.3}). Your expert matches the reference at every checked box, so look at the run's settings (for instance far too few --epochs) or run `course-check run` with the same flags.",
-                count(r.clone),
-                r.clone
-            ),
-        )?;
-        Ok((Outcome::NotYet, "the loop does not close".into()))
-    }
-}
-
-/// Absolute paths in messages, shown as the learner knows them.
-fn tidy(text: &str, ctx: &Context, learner: &Path) -> String {
-    let mut t = text.to_string();
-    if let Ok(abs) = learner.canonicalize() {
-        t = t.replace(&abs.to_string_lossy().into_owned(), &ctx.show(learner));
-    }
-    t
-}
-
-/// rustc's error blocks only (warnings dropped), paths tidied, at most 40 lines.
-fn tidy_compiler_output(stderr: &str, ctx: &Context, learner: &Path, build_dir: &Path) -> String {
-    let blocks: Vec<&str> = stderr.split("\n\n").filter(|b| b.trim_start().starts_with("error")).collect();
-    let text = if blocks.is_empty() { stderr.to_string() } else { blocks.join("\n\n") };
-    let text = tidy(&text, ctx, learner)
-        .replace(&build_dir.join("harness.rs").to_string_lossy().into_owned(), "<checker>/harness.rs");
-    let lines: Vec<&str> = text.lines().collect();
-    if lines.len() > 40 {
-        format!("{}\n... ({} more lines)", lines[..40].join("\n"), lines.len() - 40)
-    } else {
-        text
-    }
-}
-
-/// Keeps a backup of `file` (unless it is the untouched stub), then writes the stub there.
-fn reset(ctx: &Context, file: &Path, out: &mut dyn Write) -> Result<Outcome> {
-    match std::fs::read_to_string(file) {
-        Ok(current) if current == STUB => {
-            writeln!(
-                out,
-                "{} is already the untouched stub; nothing to back up or restore.",
-                ctx.show(file)
-            )?;
-            return Ok(Outcome::Pass);
-        }
-        Ok(_) | Err(_) if file.exists() => {
-            let backup_dir = ctx.state_dir.join("backup");
-            std::fs::create_dir_all(&backup_dir)?;
-            let name =
-                file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or("ex3_expert.rs".into());
-            let stamp = super::unix_time();
-            let mut backup = backup_dir.join(format!("{name}.{stamp}"));
-            let mut k = 1;
-            while backup.exists() {
-                backup = backup_dir.join(format!("{name}.{stamp}-{k}"));
-                k += 1;
-            }
-            std::fs::copy(file, &backup)?;
-            writeln!(out, "Kept your file as {}", ctx.show(&backup))?;
-        }
-        _ => {}
-    }
-    if let Some(dir) = file.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    std::fs::write(file, STUB)?;
-    writeln!(
-        out,
-        "Restored the stub at {}. Run `course-check ex3` when you have filled it in.",
-        ctx.show(file)
-    )?;
-    Ok(Outcome::Pass)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -756,18 +432,5 @@ mod tests {
         let heads: std::collections::BTreeSet<String> = all.iter().map(|m| m.headline()).collect();
         assert_eq!(heads.len(), all.len());
         assert!(all.iter().all(|m| !m.explain().is_empty()));
-    }
-
-    #[test]
-    fn the_stub_is_the_chapters_exercise_file_at_head() {
-        // The learner edits the working copy; the committed file must stay the stub.
-        let root = env!("CARGO_MANIFEST_DIR");
-        let committed = std::process::Command::new("git")
-            .args(["-C", root, "show", "HEAD:chapters/ch5.8_real_loop/exercises/ex3_expert.rs"])
-            .output();
-        match committed {
-            Ok(o) if o.status.success() => assert_eq!(String::from_utf8_lossy(&o.stdout), STUB),
-            _ => eprintln!("no git history here; skipping"),
-        }
     }
 }

@@ -1,0 +1,297 @@
+//! Code completion: the learner fills in their working copy of the chapter's stub (see
+//! [`super::workspace`]), and the exercise's check judges it in three steps: compile the file
+//! on its own (see [`super::harness`]), compare its answers with the reference without MuJoCo
+//! ([`super::expert_check`]), then record with it, train, deploy and evaluate, and say whether
+//! the loop closes. `--watch` repeats the check on every save ([`super::watch`]).
+
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+
+use super::evidence::FAR_ABOVE;
+use super::expert_check::{CLONE_MIN, Mistake, TOL, check_answers, grid};
+use super::harness::{self, Build, Harness, Reply};
+use super::runs::describe;
+use super::spec::{Code, CodeCheck, Exercise};
+use super::{Context, LazyModel, Outcome, Request, header, state, watch, workspace, wrapped};
+use crate::expert::PAN_GAIN;
+use crate::pipeline;
+
+/// One check of one file: what it needs besides the file.
+struct Check<'a> {
+    ctx: &'a Context,
+    ex: &'a Exercise,
+    req: &'a Request,
+    /// What the failure message tells the learner to do next.
+    again: String,
+}
+
+pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut dyn Write) -> Result<Outcome> {
+    // The one check there is; a second kind of learner file would dispatch here.
+    match code.check {
+        CodeCheck::ExpertTarget => {}
+    }
+    let name = ex.name.as_str();
+    let command = req.command_for(ctx, name);
+    let stub = ctx.exercises.join(&code.file);
+    let learner = ctx.workspace.join(&code.file);
+    if req.hint {
+        header(out, ex)?;
+        writeln!(out, "Hint:")?;
+        wrapped(out, "  ", &ex.hint)?;
+        writeln!(out, "Your file: {}", ctx.show(&learner))?;
+        return Ok(Outcome::Pass);
+    }
+    if req.reset {
+        return workspace::reset(ctx, &stub, req.file.as_deref().unwrap_or(&learner), &command, out);
+    }
+    if req.config.break_.is_some() {
+        bail!("{name} closes the clean loop with your expert; --break does not apply");
+    }
+    req.config.validate()?;
+    let mut model = LazyModel::new(&req.model);
+    if req.solution {
+        let path = ctx.solutions.join(&code.file);
+        if !path.is_file() {
+            bail!("{} is missing: the reference solution of {name}", ctx.show(&path));
+        }
+        header(out, ex)?;
+        writeln!(out, "Checking the reference solution: {}", ctx.show(&path))?;
+        writeln!(out)?;
+        let check = Check { ctx, ex, req, again: format!("run `{command} --solution` again") };
+        return Ok(check_file(&check, &path, &mut model, out)?.0);
+    }
+    let (path, is_learners) = match &req.file {
+        Some(f) if !f.is_file() => bail!("--file {}: no such file", f.display()),
+        Some(f) => (f.clone(), false),
+        None => {
+            workspace::ensure(ctx, &stub, &learner, out)?;
+            (learner.clone(), true)
+        }
+    };
+    let again = match (&req.file, req.watch) {
+        (_, true) => "save it: the watch checks it again".to_string(),
+        (Some(f), false) => format!("run `{command} --file {}` again", f.display()),
+        (None, false) => format!("run `{command}` again"),
+    };
+    let check = Check { ctx, ex, req, again };
+    let mut once = |out: &mut dyn Write| -> Result<Outcome> {
+        header(out, ex)?;
+        writeln!(out, "Your file: {}", ctx.show(&path))?;
+        writeln!(out)?;
+        let (outcome, word) = check_file(&check, &path, &mut model, out)?;
+        if is_learners {
+            state::update(&ctx.state_file(), name, |s| {
+                s.attempts += 1;
+                s.passed |= outcome == Outcome::Pass;
+                s.last_result = Some(word);
+            })?;
+        }
+        Ok(outcome)
+    };
+    if req.watch { watch::watch(&path, &ctx.show(&path), out, &mut once) } else { once(out) }
+}
+
+/// The learner-side failure of a query during the end-to-end run.
+#[derive(Debug)]
+struct LearnerFault(Mistake);
+
+impl fmt::Display for LearnerFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "the learner's expert: {}", self.0.headline())
+    }
+}
+
+impl std::error::Error for LearnerFault {}
+
+fn ask(h: &mut Harness, x: f64, y: f64) -> std::result::Result<Reply, Mistake> {
+    h.query(x, y).map_err(|how| Mistake::Stopped { x, y, how })
+}
+
+/// The three steps on one file; returns the outcome and a word for the state file.
+fn check_file(
+    check: &Check,
+    path: &Path,
+    model: &mut LazyModel,
+    out: &mut dyn Write,
+) -> Result<(Outcome, String)> {
+    let Check { ctx, ex, req, again } = check;
+    let name = ex.name.as_str();
+    let command = req.command_for(ctx, name);
+    let fail = |out: &mut dyn Write, m: &Mistake| -> Result<(Outcome, String)> {
+        writeln!(out, " {}", m.headline())?;
+        writeln!(out)?;
+        for paragraph in m.explain() {
+            if paragraph.contains('\n') {
+                writeln!(out, "{paragraph}")?;
+            } else {
+                wrapped(out, "  ", &paragraph)?;
+            }
+        }
+        writeln!(out)?;
+        writeln!(out, "Edit {} and {again}.", ctx.show(path))?;
+        writeln!(out, "Stuck? {command} --hint")?;
+        Ok((Outcome::NotYet, m.headline()))
+    };
+
+    write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
+    out.flush()?;
+    let build_dir = build_dir(ctx, name);
+    let binary = match harness::build(path, &build_dir)? {
+        Build::Built(b) => b,
+        Build::CompileError(stderr) => {
+            let in_harness = stderr.contains("harness.rs");
+            let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
+            return fail(out, &Mistake::DoesNotCompile { stderr, in_harness });
+        }
+    };
+    writeln!(out, " ok")?;
+
+    let points = grid();
+    write!(
+        out,
+        "{name} step 2/3: checking your expert at {} box positions against the reference...",
+        points.len()
+    )?;
+    out.flush()?;
+    let mut h = Harness::start(&binary)?;
+    let mut replies = Vec::with_capacity(points.len());
+    for &(x, y) in &points {
+        match ask(&mut h, x, y) {
+            Ok(r) => replies.push(r),
+            Err(m) => return fail(out, &m),
+        }
+    }
+    if let Err(m) = check_answers(&points, &replies) {
+        let m = match m {
+            Mistake::Panics { x, y, message } => Mistake::Panics { x, y, message: tidy(&message, ctx, path) },
+            other => other,
+        };
+        return fail(out, &m);
+    }
+    writeln!(out, " ok")?;
+    writeln!(
+        out,
+        "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
+    )?;
+    if !h.printed.is_empty() {
+        writeln!(out, "  (your expert printed on stdout, first line: {:?})", h.printed[0])?;
+    }
+
+    let cfg = &req.config;
+    write!(out, "{name} step 3/3: closing the loop with your expert ({})...", describe(cfg))?;
+    out.flush()?;
+    let model = model.get()?;
+    let dir = run_dir(ctx, name);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir)?;
+    }
+    let t = Instant::now();
+    let mut stage_err = Ok(());
+    let mut learner = |x: f64, y: f64| -> Result<[f64; 6]> {
+        let fault = |m: Mistake| anyhow::Error::new(LearnerFault(m));
+        match ask(&mut h, x, y).map_err(fault)? {
+            Reply::Panic(message) => Err(fault(Mistake::Panics { x, y, message: tidy(&message, ctx, path) })),
+            Reply::Values(v) if v.len() != 6 => Err(fault(Mistake::WrongLength { x, y, len: v.len() })),
+            Reply::Values(v) => match v.iter().position(|a| !a.is_finite()) {
+                Some(joint) => Err(fault(Mistake::NotFinite { x, y, joint, value: v[joint] })),
+                None => Ok([v[0], v[1], v[2], v[3], v[4], v[5]]),
+            },
+        }
+    };
+    let result =
+        pipeline::run_with_expert(cfg, &model, &req.model.menagerie_ref, &dir, &mut learner, &mut |e| {
+            let pipeline::Event::Stage(stage) = e else { return };
+            let name = stage.verb();
+            if !name.is_empty() && stage_err.is_ok() {
+                stage_err = write!(out, " {name}").and_then(|_| out.flush());
+            }
+        });
+    stage_err?;
+    let output = match result {
+        Ok(o) => o,
+        Err(e) => match e.downcast_ref::<LearnerFault>() {
+            Some(LearnerFault(m)) => {
+                write!(out, "...")?;
+                return fail(out, m);
+            }
+            None => return Err(e),
+        },
+    };
+    writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;
+    let r = &output.metrics.rates;
+    let n = cfg.eval_episodes;
+    let count = |rate: f64| (rate * n as f64).round() as usize;
+    writeln!(
+        out,
+        "  clone {:.3} ({} of {n})   no-op {:.3}   random {:.3}   (metrics: {})",
+        r.clone,
+        count(r.clone),
+        r.noop,
+        r.random,
+        ctx.show(&dir.join("metrics.json"))
+    )?;
+    writeln!(out)?;
+    let margin = r.clone - r.noop.max(r.random);
+    if r.clone >= CLONE_MIN && margin >= FAR_ABOVE {
+        wrapped(
+            out,
+            "",
+            &format!(
+                "The loop closes: a clone trained only on demonstrations from your expert reached {} of {n} held-out placements ({:.3}, at least {CLONE_MIN} needed), {margin:.3} above the better baseline (at least {FAR_ABOVE}). Your one line of geometry is what every demonstration, every gradient step and every deployed reach rested on.",
+                count(r.clone),
+                r.clone
+            ),
+        )?;
+        writeln!(out)?;
+        writeln!(out, "{name} passed.")?;
+        Ok((Outcome::Pass, "passed".into()))
+    } else {
+        wrapped(
+            out,
+            "",
+            &format!(
+                "The loop does not close: the clone reached {} of {n} held-out placements ({:.3}; the loop closes at {CLONE_MIN} or more, at least {FAR_ABOVE} above the better baseline, here {margin:.3}). Your expert matches the reference at every checked box, so look at the run's settings (for instance far too few --epochs) or run `course-check run` with the same flags.",
+                count(r.clone),
+                r.clone
+            ),
+        )?;
+        Ok((Outcome::NotYet, "the loop does not close".into()))
+    }
+}
+
+/// Where the harness around the learner's file is compiled.
+pub fn build_dir(ctx: &Context, name: &str) -> PathBuf {
+    ctx.workspace.join("build").join(name)
+}
+
+/// Where step 3's run of the loop writes (dataset, policy, metrics.json).
+pub fn run_dir(ctx: &Context, name: &str) -> PathBuf {
+    ctx.workspace.join("run").join(name)
+}
+
+/// Absolute paths in messages, shown as the learner knows them.
+fn tidy(text: &str, ctx: &Context, learner: &Path) -> String {
+    let mut t = text.to_string();
+    if let Ok(abs) = learner.canonicalize() {
+        t = t.replace(&abs.to_string_lossy().into_owned(), &ctx.show(learner));
+    }
+    t
+}
+
+/// rustc's error blocks only (warnings dropped), paths tidied, at most 40 lines.
+fn tidy_compiler_output(stderr: &str, ctx: &Context, learner: &Path, build_dir: &Path) -> String {
+    let blocks: Vec<&str> = stderr.split("\n\n").filter(|b| b.trim_start().starts_with("error")).collect();
+    let text = if blocks.is_empty() { stderr.to_string() } else { blocks.join("\n\n") };
+    let text = tidy(&text, ctx, learner)
+        .replace(&build_dir.join("harness.rs").to_string_lossy().into_owned(), "<checker>/harness.rs");
+    let lines: Vec<&str> = text.lines().collect();
+    if lines.len() > 40 {
+        format!("{}\n... ({} more lines)", lines[..40].join("\n"), lines.len() - 40)
+    } else {
+        text
+    }
+}
