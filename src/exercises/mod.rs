@@ -353,6 +353,34 @@ mod tests {
         ModelSpec { cache: None, mirror: None, menagerie_ref: "unused".into() }
     }
 
+    /// The code knows evidence kinds and checks; which exercises a chapter has is its data.
+    #[test]
+    fn no_exercise_or_chapter_is_named_outside_the_tests() {
+        let (_root, chapter) = course();
+        let mut names: Vec<String> =
+            Context::new(&chapter).catalog().unwrap().exercises.into_iter().map(|e| e.name).collect();
+        names.push(chapter.id.clone());
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/exercises");
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let text = std::fs::read_to_string(&path).unwrap();
+            let code = text.split("#[cfg(test)]").next().unwrap();
+            for (i, line) in code.lines().enumerate() {
+                if line.trim_start().starts_with("//") {
+                    continue;
+                }
+                for name in &names {
+                    assert!(
+                        !line.contains(name.as_str()),
+                        "{}:{}: names {name}: {line}",
+                        path.display(),
+                        i + 1
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn list_shows_kind_status_and_command_from_the_state() {
         let (_root, chapter) = course();
