@@ -11,7 +11,7 @@ use course_check::config::{Break, LossSpace, RunConfig};
 use std::sync::Arc;
 
 use course_check::chapter::{self, Chapter};
-use course_check::exercises::{self, ex3::Ex3Action, predict::PredictRequest};
+use course_check::exercises;
 use course_check::progress::{self, RunProgress};
 use course_check::{fetch, pipeline, verify, wallclock};
 use mujoco_rs::prelude::MjModel;
@@ -175,6 +175,13 @@ enum DatasetCommand {
     },
 }
 
+/// `course-check <exercise> ...`: the flags of `exercise` without the chapter and the name.
+#[derive(Parser)]
+struct ExerciseAlias {
+    #[command(flatten)]
+    args: ExerciseArgs,
+}
+
 #[derive(Args, Clone)]
 struct ExerciseArgs {
     /// Predict-then-run: commit to an answer (A, B or C); the run and the answer are revealed
@@ -184,16 +191,18 @@ struct ExerciseArgs {
     /// Show the hint.
     #[arg(long, conflicts_with_all = ["reset", "solution"])]
     hint: bool,
-    /// Code completion: check this file instead of your working copy.
+    /// Code completion: check this file instead of your copy
+    /// (out/exercises/<chapter>/<file>, made from the chapter's stub on first use).
     #[arg(long, value_name = "PATH")]
     file: Option<PathBuf>,
-    /// Code completion: restore your working copy from the chapter's stub (after a backup).
+    /// Code completion: restore your copy from the chapter's stub, after keeping a backup
+    /// under out/exercises/<chapter>/backup/.
     #[arg(long, conflicts_with = "solution")]
     reset: bool,
     /// Code completion: run every check on the reference solution (for CI and authors).
     #[arg(long, conflicts_with = "file")]
     solution: bool,
-    /// Code completion: re-check on every save of your file until it passes.
+    /// Code completion: check again on every save of your file, until it passes.
     #[arg(long, conflicts_with_all = ["reset", "solution", "hint"])]
     watch: bool,
     #[command(flatten)]
@@ -470,7 +479,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             run(course, &model, &config, &out, output, &sources)
         }
         Command::Exercise { chapter, name, args } => {
-            exercise(course, &course.chapter(&chapter)?, &name, args)
+            exercise(course, &course.chapter(&chapter)?, &name, args, None)
         }
         Command::Exercises { chapter } => exercises_list(&course.chapter(&chapter)?),
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
@@ -491,7 +500,17 @@ fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
     } else {
         let owners: Vec<&Chapter> = chapters.iter().filter(|c| has_exercise(c, &name)).collect();
         match owners[..] {
-            [one] => argv.extend(["exercise".into(), one.id.clone().into(), name.clone().into()]),
+            [one] => {
+                // Parsed here rather than re-dispatched, so its messages name what was typed.
+                let typed = format!("course-check {name}");
+                let mut words: Vec<OsString> = vec![typed.clone().into()];
+                words.extend(rest.iter().cloned());
+                let args = match ExerciseAlias::try_parse_from(words) {
+                    Ok(a) => a.args,
+                    Err(e) => e.exit(),
+                };
+                return exercise(course, one, &name, args, Some(typed));
+            }
             [] => {
                 let ids: Vec<&str> = chapters.iter().map(|c| c.id.as_str()).collect();
                 bail!(
@@ -607,16 +626,16 @@ fn compare_with_clean(
     broken: &course_check::report::Metrics,
     output: OutputArgs,
 ) -> Result<()> {
-    let ctx = exercises::Context::new(course.root()?);
+    let cache = exercises::runs::RunCache::new(course.root()?);
     let clean_cfg = RunConfig { break_: None, ..cfg.clone() };
     let spec = model.spec(course)?;
     let mut lazy = exercises::LazyModel::new(&spec);
     let mut log: Box<dyn std::io::Write> =
         if output.quiet { Box::new(std::io::sink()) } else { Box::new(std::io::stderr()) };
     let clean =
-        exercises::runs::cached_or_run(&ctx, &clean_cfg, &mut lazy, &mut log, "clean run to compare")?;
+        exercises::runs::cached_or_run(&cache, &clean_cfg, &mut lazy, &mut log, "clean run to compare")?;
     println!();
-    println!("--break obs_swap next to a clean run of seed {} ({}):", cfg.seed, ctx.show(&clean.dir));
+    println!("--break obs_swap next to a clean run of seed {} ({}):", cfg.seed, cache.show(&clean.dir));
     print!("{}", course_check::report::break_comparison(&clean.metrics, broken));
     Ok(())
 }
@@ -721,47 +740,26 @@ fn regions(chapters: &[Chapter], write: bool) -> Result<ExitCode> {
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
-fn exercise(course: &Course, chapter: &Chapter, name: &str, args: ExerciseArgs) -> Result<ExitCode> {
+/// `typed` is the alias the learner typed (`course-check ex3`), for the messages.
+fn exercise(
+    course: &Course,
+    chapter: &Chapter,
+    name: &str,
+    args: ExerciseArgs,
+    typed: Option<String>,
+) -> Result<ExitCode> {
     let model = args.model.for_chapter(chapter);
-    let config = args.config.over(&chapter.run);
-    let ctx = exercises::Context::new(&chapter.root);
-    let out = &mut std::io::stdout().lock();
-    let outcome = match name {
-        "ex1" | "ex2" => {
-            let req = PredictRequest {
-                prediction: args.predict,
-                hint: args.hint,
-                config,
-                model: model.spec(course)?,
-            };
-            if name == "ex1" {
-                exercises::predict::ex1(&ctx, &req, out)?
-            } else {
-                exercises::predict::ex2(&ctx, &req, out)?
-            }
-        }
-        _ => {
-            let action = if args.hint {
-                Ex3Action::Hint
-            } else if args.reset {
-                Ex3Action::Reset { file: args.file }
-            } else if args.solution {
-                Ex3Action::Solution
-            } else {
-                Ex3Action::Check { file: args.file }
-            };
-            let req = exercises::ex3::Ex3Request { action, config, model: model.spec(course)? };
-            exercises::ex3::ex3(&ctx, &req, out)?
-        }
-    };
+    let mut req = exercises::Request::new(model.spec(course)?, args.config.over(&chapter.run));
+    (req.predict, req.hint, req.reset, req.solution, req.watch, req.file) =
+        (args.predict, args.hint, args.reset, args.solution, args.watch, args.file);
+    req.command = typed;
+    let ctx = exercises::Context::new(chapter);
+    let outcome = exercises::run(&ctx, name, &req, &mut std::io::stdout().lock())?;
     Ok(ExitCode::from(outcome.exit_code()))
 }
 
 fn exercises_list(chapter: &Chapter) -> Result<ExitCode> {
-    let catalog = exercises::spec::Catalog::load(&chapter.exercises_dir())?;
-    for ex in &catalog.exercises {
-        println!("{:<6} {:<18} {}", ex.id, ex.kind, ex.title);
-    }
+    exercises::list(chapter, &mut std::io::stdout().lock())?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -121,6 +121,17 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     assert_eq!(r.code, Some(1), "{}", r.stderr);
     assert!(r.stderr.contains("error: claim 'reaches' failed: seed 0: clone 1.000 < 1.5"), "{}", r.stderr);
 
+    // Its one exercise, from its own catalog with its own letters.
+    let r = course_check(&root, &["exercises", "ch0.1"]);
+    assert!(r.stdout.contains("0 of 1 exercises done") && r.stdout.contains("--predict <X|Y>"), "{}", r.stdout);
+    let r = course_check(&root, &["guess", "--predict", "Y", "--cache", cache]);
+    assert_eq!(r.code, Some(1), "{}\n{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("What Y missed"), "{}", r.stdout);
+    let r = course_check(&root, &["exercise", "ch0.1", "guess", "--predict", "X", "--cache", cache]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("Right: you predicted X"), "{}", r.stdout);
+    assert!(course_check(&root, &["exercises", "ch0.1"]).stdout.contains("1 of 1 exercises done"));
+
     // Rendered: its page, with its title, its regions and its claims.
     let r = course_check(&root, &["page", "ch0.1"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
