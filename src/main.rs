@@ -184,8 +184,8 @@ struct ExerciseAlias {
 
 #[derive(Args, Clone)]
 struct ExerciseArgs {
-    /// Predict-then-run: commit to an answer (A, B or C); the run and the answer are revealed
-    /// only then.
+    /// Predict-then-run: commit to an answer (one of the question's letters); the run and
+    /// the answer are revealed only then.
     #[arg(long, value_name = "LETTER", conflicts_with_all = ["reset", "solution", "file", "watch"])]
     predict: Option<String>,
     /// Show the hint.

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fuzz one target for a bounded time and print what happened:
 #
-#     tests/fuzz/run.sh TARGET SECONDS      # TARGET: dataset_reader regions_scan page_directives claims_registry, or all
+#     tests/fuzz/run.sh TARGET SECONDS      # TARGET: dataset_reader regions_scan page_directives claims_registry chapter_toml, or all
 #
 # Builds the fuzz crate (nightly + cargo-fuzz, installed from crates.io if missing), seeds the
 # corpus from the course's own files, runs libFuzzer for SECONDS, and prints one line per target:
@@ -11,7 +11,7 @@ set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-targets=(dataset_reader regions_scan page_directives claims_registry)
+targets=(dataset_reader regions_scan page_directives claims_registry chapter_toml)
 
 if [ $# -lt 2 ]; then
   echo "usage: $0 TARGET|all SECONDS [CRASH_FILE]   (targets: ${targets[*]})" >&2
@@ -52,6 +52,7 @@ case "$target" in
   regions_scan) cp "$root"/src/*.rs "$corpus"/ ;;
   page_directives) cp "$root"/chapters/*/chapter.md "$corpus"/ ;;
   claims_registry) cp "$root"/checks/*.json "$corpus"/ ;;
+  chapter_toml) for f in "$root"/chapters/*/chapter.toml "$root"/tests/fixtures/chapters/*/chapter.toml; do cp "$f" "$corpus/$(basename "$(dirname "$f")").toml"; done ;;
   dataset_reader) printf '\001\001' >"$corpus/patch-info" ; printf '\000\001' >"$corpus/patch-data" ;;
 esac
 
