@@ -54,7 +54,13 @@ $(LEROBOT_VENV)/.onnxruntime: $(LEROBOT_VENV)/.done
 	$(LEROBOT_VENV)/bin/pip install --quiet onnxruntime==1.31.1
 	touch $@
 
-lerobot: $(LEROBOT_VENV)/.done $(LEROBOT_VENV)/.onnxruntime
+# mujoco's Python bindings (the same MuJoCo as the Rust side), for the Python loop that
+# `course-check bench` times side by side (tests/bench_loop.py).
+$(LEROBOT_VENV)/.mujoco: $(LEROBOT_VENV)/.done
+	$(LEROBOT_VENV)/bin/pip install --quiet mujoco==3.17.0
+	touch $@
+
+lerobot: $(LEROBOT_VENV)/.done $(LEROBOT_VENV)/.onnxruntime $(LEROBOT_VENV)/.mujoco
 
 # The rerun CLI (PyPI rerun-sdk), for the test that opens `run --rerun` recordings. Only the
 # wheel: its `rerun` script runs the bundled binary and needs no numpy/pyarrow. The stamp

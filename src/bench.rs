@@ -80,6 +80,26 @@ fn interop_python(root: &std::path::Path) -> Option<std::path::PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// Runs a bench script of tests/ with the interop venv's python: its last stdout line as
+/// JSON, or why it could not run.
+fn python_json(
+    root: &std::path::Path,
+    script: &str,
+    args: &[&std::ffi::OsStr],
+) -> Result<serde_json::Value, String> {
+    let py = interop_python(root).ok_or("no interop venv (make lerobot)")?;
+    let out = std::process::Command::new(&py)
+        .arg(root.join("tests").join(script))
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot start {}: {e}", py.display()))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or("")).map_err(|_| {
+        let err = String::from_utf8_lossy(&out.stderr);
+        format!("{script} failed: {}", err.lines().last().unwrap_or("no output"))
+    })
+}
+
 /// The same training in eager PyTorch (tests/bench_train.py) on the run's dataset: seconds
 /// of its training loop, or why it could not run.
 fn python_training_seconds(
@@ -87,22 +107,69 @@ fn python_training_seconds(
     dataset: &std::path::Path,
     threads: usize,
 ) -> Result<(f64, String), String> {
-    let py = interop_python(root).ok_or("no interop venv (make lerobot)")?;
-    let script = root.join("tests/bench_train.py");
-    let out = std::process::Command::new(&py)
-        .arg(&script)
-        .arg(dataset)
-        .args(["--threads", &threads.to_string()])
-        .output()
-        .map_err(|e| format!("cannot start {}: {e}", py.display()))?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().last().unwrap_or("");
-    let v: serde_json::Value = serde_json::from_str(line).map_err(|_| {
-        let err = String::from_utf8_lossy(&out.stderr);
-        format!("bench_train.py failed: {}", err.lines().last().unwrap_or("no output"))
-    })?;
+    let t = threads.to_string();
+    let v = python_json(root, "bench_train.py", &[dataset.as_os_str(), "--threads".as_ref(), t.as_ref()])?;
     let secs = v["seconds"].as_f64().ok_or("bench_train.py printed no seconds")?;
     Ok((secs, v["torch"].as_str().unwrap_or("?").to_string()))
+}
+
+/// The whole loop in Python (tests/bench_loop.py: mujoco + lerobot + eager torch) on the model
+/// folder, or why it could not run (no venv, or a venv without mujoco: `make lerobot`).
+fn python_loop(
+    root: &std::path::Path,
+    model_dir: &std::path::Path,
+    threads: usize,
+) -> Result<serde_json::Value, String> {
+    let py = interop_python(root).ok_or("no interop venv (make lerobot)")?;
+    let has_mujoco = std::process::Command::new(&py)
+        .args(["-c", "import mujoco"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_mujoco {
+        return Err(format!("{} has no mujoco (make lerobot installs it)", py.display()));
+    }
+    if !model_dir.join(crate::fetch::SCENE).is_file() {
+        return Err(format!("no {} in {}", crate::fetch::SCENE, model_dir.display()));
+    }
+    let t = threads.to_string();
+    python_json(root, "bench_loop.py", &[model_dir.as_os_str(), "--threads".as_ref(), t.as_ref()])
+}
+
+/// The Python loop's stages next to the run's, and the ratio the issue asks about.
+fn side_by_side(o: &mut String, py: &serde_json::Value, run: &crate::report::Metrics, load: &str) {
+    let (p, s) = (&py["seconds"], &run.seconds);
+    let _ = writeln!(
+        o,
+        "python side by side (tests/bench_loop.py: mujoco {} + lerobot + torch {} eager, {} thread), load average {load} at its start:",
+        py["mujoco"].as_str().unwrap_or("?"),
+        py["torch"].as_str().unwrap_or("?"),
+        py["threads"]
+    );
+    let _ = writeln!(o, "  {:<8} {:>8} {:>13} {:>7}", "stage", "python", "course-check", "ratio");
+    for k in ["record", "train", "eval", "total"] {
+        let (a, b) = (p[k].as_f64().unwrap_or(f64::NAN), s[k]);
+        let _ = writeln!(o, "  {k:<8} {a:>8.2} {b:>13.2} {:>7.2}", b / a);
+    }
+    let startup = p["startup"].as_f64().unwrap_or(f64::NAN);
+    let r = &py["rates"];
+    let rate = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    let _ = writeln!(
+        o,
+        "  python rates: clone {:.3}, obs_swap clone {:.3}, no-op {:.3}, random {:.3}, expert {:.3}; final loss {:.3e}",
+        rate("clone"),
+        rate("obs_swap"),
+        rate("noop"),
+        rate("random"),
+        rate("expert"),
+        py["final_loss"].as_f64().unwrap_or(f64::NAN)
+    );
+    let total = p["total"].as_f64().unwrap_or(f64::NAN);
+    let _ = writeln!(
+        o,
+        "  course-check run = {:.2} of python's loop ({:.2} counting python's {startup:.1} s of interpreter start and imports)",
+        s["total"] / total,
+        s["total"] / (total + startup)
+    );
 }
 
 /// `root` is the course (for the interop venv and the Python script).
@@ -201,26 +268,39 @@ pub fn bench(
     );
     let _ = writeln!(
         o,
-        "  rates: clone {:.3}, no-op {:.3}, random {:.3}; final loss {:.3e}",
-        run.metrics.rates.clone, run.metrics.rates.noop, run.metrics.rates.random, run.metrics.final_loss
+        "  rates: clone {:.3}, obs_swap clone {:.3}, no-op {:.3}, random {:.3}, expert {:.3}; final loss {:.3e}",
+        run.metrics.rates.clone,
+        run.metrics.rates.obs_swap_clone,
+        run.metrics.rates.noop,
+        run.metrics.rates.random,
+        run.metrics.rates.expert,
+        run.metrics.final_loss
     );
     let threads = cfg.torch_threads;
-    match python_training_seconds(root, &out.join("dataset"), threads) {
-        Ok((py, version)) => {
-            let _ = writeln!(
-                o,
-                "python side by side (torch {version} eager, {threads} thread; the training alone, {} epochs over {} frames, since the venv has no mujoco):",
-                cfg.epochs, run.metrics.frames
-            );
-            let _ = writeln!(
-                o,
-                "  python train {py:.2} s; course-check train {:.2} s = {:.2}x python's",
-                s["train"],
-                s["train"] / py
-            );
-        }
+    let model_dir = crate::fetch::default_cache(root).join(menagerie_ref).join(crate::fetch::MODEL_DIR);
+    let py_load = load_average();
+    match python_loop(root, &model_dir, threads) {
+        Ok(py) => side_by_side(&mut o, &py, &run.metrics, &py_load),
         Err(why) => {
-            let _ = writeln!(o, "python side by side: skipped ({why})");
+            let _ = writeln!(o, "python loop side by side: skipped ({why})");
+            match python_training_seconds(root, &out.join("dataset"), threads) {
+                Ok((py, version)) => {
+                    let _ = writeln!(
+                        o,
+                        "python training side by side (torch {version} eager, {threads} thread; {} epochs over {} frames):",
+                        cfg.epochs, run.metrics.frames
+                    );
+                    let _ = writeln!(
+                        o,
+                        "  python train {py:.2} s; course-check train {:.2} s = {:.2}x python's",
+                        s["train"],
+                        s["train"] / py
+                    );
+                }
+                Err(why) => {
+                    let _ = writeln!(o, "python training side by side: skipped ({why})");
+                }
+            }
         }
     }
     Ok(o)
