@@ -208,3 +208,42 @@ fn lerobot_tools_accept_our_recording() {
         }
     }
 }
+
+/// tests/bench_loop.py (the loop `bench` times side by side) runs end to end on a tiny setting:
+/// its JSON has every stage, its expert reaches on its env (the same semantics as src/sim.rs),
+/// and the dataset it wrote through lerobot's own API passes the same check as ours.
+#[test]
+fn python_loop_runs_and_writes_a_real_dataset() {
+    let Some(py) = common::lerobot_python() else { return };
+    let has_mujoco = std::process::Command::new(&py).args(["-c", "import mujoco"]).status().unwrap();
+    if !has_mujoco.success() {
+        eprintln!("skipped: {} has no mujoco (make lerobot installs it)", py.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mirror = common::mirror().join("robotstudio_so101");
+    let ds = dir.path().join("ds");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bench_loop.py");
+    let out = std::process::Command::new(&py)
+        .arg(script)
+        .arg(&mirror)
+        .args(["--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--out"])
+        .arg(&ds)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench_loop.py failed: {stderr}");
+    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or("").to_string();
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line}"));
+    for k in ["startup", "record", "train", "eval", "total"] {
+        assert!(v["seconds"][k].as_f64().is_some_and(|s| s > 0.0), "{k}: {line}");
+    }
+    assert_eq!(v["frames"], 120, "{line}");
+    assert_eq!(v["rates"]["expert"], 1.0, "{line}");
+    for k in ["clone", "obs_swap", "noop", "random"] {
+        assert!(v["rates"][k].as_f64().is_some_and(|r| (0.0..=1.0).contains(&r)), "{k}: {line}");
+    }
+    let text = lerobot_check(&py, &ds);
+    assert!(text.contains("120 frames, 2 episodes"), "{text}");
+    assert!(text.contains("stats match lerobot"), "{text}");
+}
