@@ -140,8 +140,9 @@ fn side_by_side(o: &mut String, py: &serde_json::Value, run: &crate::report::Met
     let (p, s) = (&py["seconds"], &run.seconds);
     let _ = writeln!(
         o,
-        "python side by side (tests/bench_loop.py: mujoco {} + lerobot + torch {} eager, {} thread), load average {load} at its start:",
+        "python side by side (tests/bench_loop.py: mujoco {} + lerobot {} + torch {} eager, {} thread; record includes the dataset write), load average {load} at its start:",
         py["mujoco"].as_str().unwrap_or("?"),
+        py["lerobot"].as_str().unwrap_or("?"),
         py["torch"].as_str().unwrap_or("?"),
         py["threads"]
     );

@@ -30,6 +30,7 @@ _tmp = tempfile.mkdtemp(prefix="bench_loop_")
 os.environ.setdefault("HF_HOME", os.path.join(_tmp, "hf"))
 
 import argparse  # noqa: E402
+import importlib.metadata  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import shutil  # noqa: E402
@@ -209,6 +210,7 @@ def main():
     print(json.dumps({
         "seconds": secs, "rates": rates, "final_loss": final_loss, "frames": frames,
         "threads": a.threads, "torch": torch.__version__, "mujoco": mujoco.__version__,
+        "lerobot": importlib.metadata.version("lerobot"),
     }))
 
 
