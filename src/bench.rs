@@ -174,9 +174,11 @@ fn side_by_side(o: &mut String, py: &serde_json::Value, run: &crate::report::Met
 }
 
 /// `root` is the course (for the interop venv and the Python script).
+/// `model_dir` is the fetched `robotstudio_so101` folder, which the Python loop loads too.
 pub fn bench(
     root: &std::path::Path,
     model: &Arc<MjModel>,
+    model_dir: &std::path::Path,
     menagerie_ref: &str,
     out: &std::path::Path,
 ) -> Result<String> {
@@ -278,9 +280,8 @@ pub fn bench(
         run.metrics.final_loss
     );
     let threads = cfg.torch_threads;
-    let model_dir = crate::fetch::default_cache(root).join(menagerie_ref).join(crate::fetch::MODEL_DIR);
     let py_load = load_average();
-    match python_loop(root, &model_dir, threads) {
+    match python_loop(root, model_dir, threads) {
         Ok(py) => side_by_side(&mut o, &py, &run.metrics, &py_load),
         Err(why) => {
             let _ = writeln!(o, "python loop side by side: skipped ({why})");

@@ -435,9 +435,13 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Check { chapter, args } => check(course, &course.chapter(&chapter)?, args),
         Command::Bench { model, out, check_seeds, chapter } => {
             let out = course.out(&out, "bench")?;
-            let (scene, _) = model.load(course)?;
+            let (scene, fetched) = model.load(course)?;
             let reference = model.reference(None);
-            print!("{}", course_check::bench::bench(course.root()?, &scene, &reference, &out.join("run"))?);
+            let root = course.root()?;
+            print!(
+                "{}",
+                course_check::bench::bench(root, &scene, &fetched.model_dir, &reference, &out.join("run"))?
+            );
             if !check_seeds.is_empty() {
                 let chapter = match chapter {
                     Some(id) => course.chapter(&id)?,

@@ -123,7 +123,11 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
 
     // Its one exercise, from its own catalog with its own letters.
     let r = course_check(&root, &["exercises", "ch0.1"]);
-    assert!(r.stdout.contains("0 of 1 exercises done") && r.stdout.contains("--predict <X|Y>"), "{}", r.stdout);
+    assert!(
+        r.stdout.contains("0 of 1 exercises done") && r.stdout.contains("--predict <X|Y>"),
+        "{}",
+        r.stdout
+    );
     let r = course_check(&root, &["guess", "--predict", "Y", "--cache", cache]);
     assert_eq!(r.code, Some(1), "{}\n{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("What Y missed"), "{}", r.stdout);
