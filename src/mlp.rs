@@ -171,24 +171,34 @@ impl Mlp {
     }
 }
 
-/// Adam with PyTorch's defaults (betas 0.9 and 0.999, eps 1e-8, no weight decay), as seven
-/// in-place ops over the flat buffers. tch 0.26 does not expose `_fused_adam_`.
+/// Adam with PyTorch's defaults (betas 0.9 and 0.999, eps 1e-8, no weight decay), fused into
+/// one pass over the flat buffers (tch 0.26 does not expose `_fused_adam_`; seven in-place
+/// libtorch ops cost seven dispatches and seven trips through memory per step).
 struct Adam {
     lr: f64,
     t: i32,
+    n: usize,
     m: Tensor,
     v: Tensor,
-    tmp: Tensor,
 }
 
 const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const EPS: f64 = 1e-8;
 
+/// The f32 elements of a contiguous CPU tensor of `n` elements.
+///
+/// SAFETY: the caller guarantees `t` is a contiguous f32 CPU tensor with exactly `n` elements
+/// and that nothing else reads or writes its storage while the slice lives.
+unsafe fn elems<'a>(t: &'a Tensor, n: usize) -> &'a mut [f32] {
+    debug_assert!(t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n);
+    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+}
+
 impl Adam {
     fn new(n: i64, lr: f64) -> Adam {
         let z = || Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
-        Adam { lr, t: 0, m: z(), v: z(), tmp: z() }
+        Adam { lr, t: 0, n: n as usize, m: z(), v: z() }
     }
 
     /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps), PyTorch's update, with the
@@ -197,18 +207,24 @@ impl Adam {
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t);
         let c2 = (1.0 - BETA2.powi(self.t)).sqrt();
-        let _ = self.m.lerp_(g, 1.0 - BETA1);
-        let _ = g.mul_out(&self.tmp, g);
-        let _ = self.v.lerp_(&self.tmp, 1.0 - BETA2);
-        // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
-        // eps * c2 (>= 3.2e-10), so the sum below is bit-identical to PyTorch's formula; the
-        // clamp keeps sqrt off zeros and subnormals (dead units' moments), which take 10 to 30
-        // times longer per element on these CPUs.
-        let _ = self.v.clamp_min_out(&self.tmp, f32::MIN_POSITIVE as f64);
-        let _ = self.tmp.sqrt_();
-        let _ = self.tmp.g_add_scalar_(EPS * c2);
-        let _ = self.tmp.g_mul_scalar_(-bc1 / (self.lr * c2));
-        let _ = p.addcdiv_(&self.m, &self.tmp);
+        let (w1, w2) = ((1.0 - BETA1) as f32, (1.0 - BETA2) as f32);
+        let eps = (EPS * c2) as f32;
+        let k = (-bc1 / (self.lr * c2)) as f32;
+        assert!(p.numel() == self.n && g.numel() == self.n && p.is_contiguous() && g.is_contiguous());
+        // SAFETY: four distinct flat f32 buffers of n elements this trainer owns (params,
+        // grads, m, v); the layer views into params and grads are not used during the loop.
+        let (ps, gs, ms, vs) =
+            unsafe { (elems(p, self.n), elems(g, self.n), elems(&self.m, self.n), elems(&self.v, self.n)) };
+        for (((p, &g), m), v) in ps.iter_mut().zip(gs.iter()).zip(ms.iter_mut()).zip(vs.iter_mut()) {
+            // torch.lerp's formula for weights below one half.
+            *m += w1 * (g - *m);
+            *v += w2 * (g * g - *v);
+            // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
+            // eps * c2 (>= 3.2e-10); the clamp keeps sqrt off zeros and subnormals (dead units'
+            // moments), which take 10 to 30 times longer per element on these CPUs.
+            let v_safe = if *v > f32::MIN_POSITIVE { *v } else { f32::MIN_POSITIVE };
+            *p += *m / ((v_safe.sqrt() + eps) * k);
+        }
     }
 }
 
