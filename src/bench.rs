@@ -100,19 +100,6 @@ fn python_json(
     })
 }
 
-/// The same training in eager PyTorch (tests/bench_train.py) on the run's dataset: seconds
-/// of its training loop, or why it could not run.
-fn python_training_seconds(
-    root: &std::path::Path,
-    dataset: &std::path::Path,
-    threads: usize,
-) -> Result<(f64, String), String> {
-    let t = threads.to_string();
-    let v = python_json(root, "bench_train.py", &[dataset.as_os_str(), "--threads".as_ref(), t.as_ref()])?;
-    let secs = v["seconds"].as_f64().ok_or("bench_train.py printed no seconds")?;
-    Ok((secs, v["torch"].as_str().unwrap_or("?").to_string()))
-}
-
 /// The whole loop in Python (tests/bench_loop.py: mujoco + lerobot + eager torch) on the model
 /// folder, or why it could not run (no venv, or a venv without mujoco: `make lerobot`).
 fn python_loop(
@@ -285,24 +272,6 @@ pub fn bench(
         Ok(py) => side_by_side(&mut o, &py, &run.metrics, &py_load),
         Err(why) => {
             let _ = writeln!(o, "python loop side by side: skipped ({why})");
-            match python_training_seconds(root, &out.join("dataset"), threads) {
-                Ok((py, version)) => {
-                    let _ = writeln!(
-                        o,
-                        "python training side by side (torch {version} eager, {threads} thread; {} epochs over {} frames):",
-                        cfg.epochs, run.metrics.frames
-                    );
-                    let _ = writeln!(
-                        o,
-                        "  python train {py:.2} s; course-check train {:.2} s = {:.2}x python's",
-                        s["train"],
-                        s["train"] / py
-                    );
-                }
-                Err(why) => {
-                    let _ = writeln!(o, "python training side by side: skipped ({why})");
-                }
-            }
         }
     }
     Ok(o)

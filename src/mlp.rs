@@ -186,13 +186,10 @@ const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const EPS: f64 = 1e-8;
 
-/// The f32 elements of a contiguous CPU tensor of `n` elements.
-///
-/// SAFETY: the caller guarantees `t` is a contiguous f32 CPU tensor with exactly `n` elements
-/// and that nothing else reads or writes its storage while the slice lives.
-unsafe fn elems<'a>(t: &'a Tensor, n: usize) -> &'a mut [f32] {
-    debug_assert!(t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n);
-    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+/// The first f32 element of a contiguous f32 CPU tensor of `n` elements.
+fn f32_ptr(t: &Tensor, n: usize) -> *mut f32 {
+    assert!(t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n && t.device() == tch::Device::Cpu);
+    t.data_ptr() as *mut f32
 }
 
 impl Adam {
@@ -210,11 +207,18 @@ impl Adam {
         let (w1, w2) = ((1.0 - BETA1) as f32, (1.0 - BETA2) as f32);
         let eps = (EPS * c2) as f32;
         let k = (-bc1 / (self.lr * c2)) as f32;
-        assert!(p.numel() == self.n && g.numel() == self.n && p.is_contiguous() && g.is_contiguous());
-        // SAFETY: four distinct flat f32 buffers of n elements this trainer owns (params,
-        // grads, m, v); the layer views into params and grads are not used during the loop.
-        let (ps, gs, ms, vs) =
-            unsafe { (elems(p, self.n), elems(g, self.n), elems(&self.m, self.n), elems(&self.v, self.n)) };
+        let n = self.n;
+        let (pp, gp, mp, vp) = (f32_ptr(p, n), f32_ptr(g, n), f32_ptr(&self.m, n), f32_ptr(&self.v, n));
+        // SAFETY: four distinct flat f32 buffers of n elements (checked above) that this
+        // trainer owns (params, grads, m, v); no other view of them is used during the loop.
+        let (ps, gs, ms, vs) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(pp, n),
+                std::slice::from_raw_parts(gp as *const f32, n),
+                std::slice::from_raw_parts_mut(mp, n),
+                std::slice::from_raw_parts_mut(vp, n),
+            )
+        };
         for (((p, &g), m), v) in ps.iter_mut().zip(gs.iter()).zip(ms.iter_mut()).zip(vs.iter_mut()) {
             // torch.lerp's formula for weights below one half.
             *m += w1 * (g - *m);

@@ -8,7 +8,7 @@ SO101_DIR is the fetched `robotstudio_so101/` folder (it holds scene_box.xml). W
 reader of chapter 5.8 would write it with the chapter's tools: mujoco's Python bindings on the
 same model, the scripted expert, a real LeRobotDataset v3.0 through lerobot's own API
 (create, add_frame, save_episode, finalize), training read back from that dataset in eager
-torch (nn.Sequential, loss.item() per step, as tests/bench_train.py), then the clone, no-op,
+torch (nn.Sequential, loss.item() per step, the way a reader writes it), then the clone, no-op,
 random, obs_swap clone and expert deployed one episode at a time on the held-out placements.
 Same semantics as course-check (src/sim.rs, src/expert.rs, src/eval.rs), not the same bits:
 the box placements and shuffles come from numpy/torch RNGs, not course-check's SplitMix64.
