@@ -80,6 +80,11 @@ fn marker(line: &str) -> Option<Marker<'_>> {
     }
 }
 
+/// Whether `line` opens or closes a region: such lines are never part of a region's bytes.
+pub fn is_marker(line: &str) -> bool {
+    matches!(marker(line), Some(Marker::Start(_) | Marker::End(_)))
+}
+
 /// Regions of one source text; `file` is only used for locations and messages.
 /// Errors come back one line each, `file:line: what`.
 pub fn scan_source(file: &Path, text: &str) -> Result<Vec<Region>, Vec<String>> {
@@ -132,7 +137,7 @@ fn scan_one(file: &Path, text: &str) -> (Vec<Region>, Vec<String>) {
                     }
                     let body: String = text[content_start..line_start]
                         .split_inclusive('\n')
-                        .filter(|l| !matches!(marker(l), Some(Marker::Start(_) | Marker::End(_))))
+                        .filter(|l| !is_marker(l))
                         .collect();
                     regions.push(Region {
                         name: name.to_string(),

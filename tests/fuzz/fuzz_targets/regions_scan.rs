@@ -1,5 +1,6 @@
 //! The region-marker scanner on arbitrary source text: never panics, and what it returns
-//! is consistent with the text (each region's body is the text between its markers).
+//! is consistent with the text (each region's body is the text between its markers, less the
+//! marker lines of regions nested in it).
 #![no_main]
 
 use std::path::Path;
@@ -14,7 +15,11 @@ fuzz_target!(|data: &[u8]| {
             for r in &regions {
                 assert!(r.start_line >= 2 && r.start_line <= r.end_line + 1, "{r:?}");
                 assert!(r.end_line < lines.len(), "{r:?}");
-                let body: String = lines[r.start_line - 1..r.end_line].concat();
+                let body: String = lines[r.start_line - 1..r.end_line]
+                    .iter()
+                    .filter(|l| !course_check::regions::is_marker(l))
+                    .copied()
+                    .collect();
                 assert_eq!(body, r.text, "region {} body", r.name);
                 assert!(course_check::regions::valid_name(&r.name));
             }
