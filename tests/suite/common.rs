@@ -17,21 +17,28 @@ pub fn mirror() -> PathBuf {
 /// The lerobot venv's python (`COURSE_CHECK_LEROBOT_PYTHON`, set by `make test`). A missing
 /// venv fails the test; `COURSE_CHECK_SKIP_INTEROP=1` skips it on a machine without one.
 pub fn lerobot_python() -> Option<PathBuf> {
-    if std::env::var_os("COURSE_CHECK_SKIP_INTEROP").is_some() {
-        return None;
-    }
-    let py = std::env::var_os("COURSE_CHECK_LEROBOT_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".native/lerobot-venv/bin/python"));
-    assert!(
-        py.exists(),
-        "no lerobot venv at {}: run `make lerobot` (or set COURSE_CHECK_SKIP_INTEROP=1)",
-        py.display()
-    );
-    Some(py)
+    interop_tool("COURSE_CHECK_LEROBOT_PYTHON", ".native/lerobot-venv/bin/python", "make lerobot")
 }
 
 /// The SO-101 scene fetched from the offline mirror into `dir/cache`, compiled.
+/// An interop tool at `$var`, else at `default` under the crate: a missing one fails the
+/// test (saying which `make` target installs it); COURSE_CHECK_SKIP_INTEROP=1 skips instead.
+pub fn interop_tool(var: &str, default: &str, make: &str) -> Option<PathBuf> {
+    if std::env::var_os("COURSE_CHECK_SKIP_INTEROP").is_some() {
+        return None;
+    }
+    let tool = std::env::var_os(var)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(default));
+    assert!(
+        tool.exists(),
+        "no {} at {}: run `{make}` (or set COURSE_CHECK_SKIP_INTEROP=1)",
+        default,
+        tool.display()
+    );
+    Some(tool)
+}
+
 pub fn model(dir: &std::path::Path) -> Arc<mujoco_rs::prelude::MjModel> {
     let mirror = mirror();
     let cache = dir.join("cache");

@@ -13,18 +13,7 @@ use course_check::{expert, pipeline, rerun_log, train};
 /// The venv's `rerun` (`COURSE_CHECK_RERUN`, set by `make test`). A missing CLI fails the test;
 /// `COURSE_CHECK_SKIP_INTEROP=1` skips it on a machine without one.
 fn rerun_cli() -> Option<PathBuf> {
-    if std::env::var_os("COURSE_CHECK_SKIP_INTEROP").is_some() {
-        return None;
-    }
-    let cli = std::env::var_os("COURSE_CHECK_RERUN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".native/rerun-venv/bin/rerun"));
-    assert!(
-        cli.exists(),
-        "no rerun CLI at {}: run `make rerun` (or set COURSE_CHECK_SKIP_INTEROP=1)",
-        cli.display()
-    );
-    Some(cli)
+    common::interop_tool("COURSE_CHECK_RERUN", ".native/rerun-venv/bin/rerun", "make rerun")
 }
 
 /// Runs the CLI with stdin closed (with no path it would read a stream from stdin) and no
