@@ -287,7 +287,6 @@ pub fn bench_check(
     chapter: &crate::chapter::Chapter,
     seeds: &[u64],
 ) -> Result<String> {
-    let registry = crate::claims::Registry::load(&chapter.registry_path())?;
     let opts = crate::verify::VerifyOptions {
         seeds: seeds.to_vec(),
         jobs: crate::wallclock::cores(),
@@ -303,7 +302,8 @@ pub fn bench_check(
     let wall = report.seconds["wall"];
     let one = report.seconds["one_run_alone"];
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
-    let names: Vec<&String> = registry.runs.keys().collect();
+    let names: std::collections::BTreeSet<&String> =
+        report.per_seed.iter().flat_map(|s| s.runs.keys()).collect();
     let mut stage: std::collections::BTreeMap<&str, f64> = Default::default();
     for s in &report.per_seed {
         for k in ["record", "train", "eval", "report"] {

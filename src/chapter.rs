@@ -91,7 +91,7 @@ impl Chapter {
     /// Reads `<dir>/chapter.toml`; every error names the file.
     pub fn load(root: &Path, dir: &Path) -> Result<Chapter> {
         let path = dir.join(FILE);
-        let origin = show(root, &path);
+        let origin = crate::root::show(root, &path);
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
         Chapter::parse(root, dir, &text, &origin)
     }
@@ -194,15 +194,11 @@ impl Chapter {
     }
     /// A path as messages show it: relative to the course root when inside it.
     pub fn show(&self, path: &Path) -> String {
-        show(&self.root, path)
+        crate::root::show(&self.root, path)
     }
     pub fn tier_ids(&self) -> Vec<&str> {
         self.tiers.iter().map(|t| t.id.as_str()).collect()
     }
-}
-
-fn show(root: &Path, path: &Path) -> String {
-    path.strip_prefix(root).unwrap_or(path).display().to_string()
 }
 
 /// One line, `file:LINE: message`: toml's own Display spans several lines with a caret.
@@ -235,7 +231,12 @@ pub fn all(root: &Path) -> Result<Vec<Chapter>> {
     let chapters = folders.iter().map(|f| Chapter::load(root, f)).collect::<Result<Vec<_>>>()?;
     for (i, a) in chapters.iter().enumerate() {
         if let Some(b) = chapters[i + 1..].iter().find(|b| b.id == a.id) {
-            bail!("chapter id '{}' is used by both {} and {}", a.id, show(root, &a.dir), show(root, &b.dir));
+            bail!(
+                "chapter id '{}' is used by both {} and {}",
+                a.id,
+                crate::root::show(root, &a.dir),
+                crate::root::show(root, &b.dir)
+            );
         }
     }
     Ok(chapters)

@@ -110,33 +110,24 @@ impl RunConfig {
         &self,
         overrides: &serde_json::Map<String, serde_json::Value>,
     ) -> anyhow::Result<RunConfig> {
-        let serde_json::Value::Object(mut merged) = serde_json::to_value(self)? else {
+        let serde_json::Value::Object(base) = serde_json::to_value(self)? else {
             unreachable!("a RunConfig serializes to an object")
         };
+        let mut cfg = self.clone();
         for (key, value) in overrides {
             if key == "seed" {
                 anyhow::bail!("'seed' cannot be set here: the check chooses the seeds");
             }
-            if !merged.contains_key(key) {
-                let known: Vec<&str> = merged.keys().map(String::as_str).filter(|k| *k != "seed").collect();
+            if !base.contains_key(key) {
+                let known: Vec<&str> = base.keys().map(String::as_str).filter(|k| *k != "seed").collect();
                 anyhow::bail!("unknown setting '{key}' (known: {})", known.join(", "));
             }
-            merged.insert(key.clone(), value.clone());
+            // One setting at a time, so a value that does not deserialize is named.
+            let mut merged = serde_json::to_value(&cfg)?;
+            merged[key.as_str()] = value.clone();
+            cfg = serde_json::from_value(merged)
+                .map_err(|e| anyhow::anyhow!("setting '{key}' = {value} is not valid ({e})"))?;
         }
-        let cfg: RunConfig =
-            serde_json::from_value(serde_json::Value::Object(merged.clone())).map_err(|e| {
-                let bad = overrides.keys().find(|k| {
-                    let mut one = serde_json::to_value(self).unwrap();
-                    one[k.as_str()] = overrides[k.as_str()].clone();
-                    serde_json::from_value::<RunConfig>(one).is_err()
-                });
-                match bad {
-                    Some(k) => {
-                        anyhow::anyhow!("setting '{k}' = {} is not valid ({e})", overrides[k.as_str()])
-                    }
-                    None => anyhow::anyhow!("{e}"),
-                }
-            })?;
         cfg.validate()?;
         Ok(cfg)
     }

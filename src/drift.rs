@@ -36,7 +36,7 @@ pub fn check(chapter: &Chapter, write: bool) -> Result<Outcome> {
         let missing: Vec<String> = refs
             .iter()
             .filter(|r| !found.iter().any(|f| &f.name == *r))
-            .map(|r| format!("region '{r}' is referenced by {page} but no source file defines it"))
+            .map(|r| regions::Problem::UnknownReference { name: r.clone(), page: page.clone() }.to_string())
             .collect();
         if !missing.is_empty() {
             return Ok(Outcome { ok: false, lines: Vec::new(), problems: missing });

@@ -175,21 +175,32 @@ enum DatasetCommand {
     },
 }
 
-/// `course-check <exercise> ...`: the flags of `exercise` without the chapter and the name.
+// `course-check <chapter> ...`: the flags of `check` without the chapter.
 #[derive(Parser)]
+#[command(about = "Verify every claim of this chapter over seeds; exits non-zero if a claim fails.")]
+struct CheckAlias {
+    #[command(flatten)]
+    args: CheckArgs,
+}
+
+// `course-check <exercise> ...`: the flags of `exercise` without the chapter and the name.
+#[derive(Parser)]
+#[command(about = "Do this exercise of the chapter that has it.")]
 struct ExerciseAlias {
     #[command(flatten)]
     args: ExerciseArgs,
 }
 
+// Which flags fit together depends on the exercise's kind, so the library judges them (one
+// line each), not clap.
 #[derive(Args, Clone)]
 struct ExerciseArgs {
     /// Predict-then-run: commit to an answer (one of the question's letters); the run and
     /// the answer are revealed only then.
-    #[arg(long, value_name = "LETTER", conflicts_with_all = ["reset", "solution", "file", "watch"])]
+    #[arg(long, value_name = "LETTER")]
     predict: Option<String>,
     /// Show the hint.
-    #[arg(long, conflicts_with_all = ["reset", "solution"])]
+    #[arg(long)]
     hint: bool,
     /// Code completion: check this file instead of your copy
     /// (out/exercises/<chapter>/<file>, made from the chapter's stub on first use).
@@ -197,13 +208,13 @@ struct ExerciseArgs {
     file: Option<PathBuf>,
     /// Code completion: restore your copy from the chapter's stub, after keeping a backup
     /// under out/exercises/<chapter>/backup/.
-    #[arg(long, conflicts_with = "solution")]
+    #[arg(long)]
     reset: bool,
     /// Code completion: run every check on the reference solution (for CI and authors).
-    #[arg(long, conflicts_with = "file")]
+    #[arg(long)]
     solution: bool,
     /// Code completion: check again on every save of your file, until it passes.
-    #[arg(long, conflicts_with_all = ["reset", "solution", "hint"])]
+    #[arg(long)]
     watch: bool,
     #[command(flatten)]
     model: ModelArgs,
@@ -361,18 +372,15 @@ impl ConfigArgs {
 }
 
 impl ModelArgs {
-    /// The Menagerie ref: the flag, else the chapter's, else the pinned default.
-    fn reference(&self, chapter: Option<&Chapter>) -> String {
-        match (&self.menagerie_ref, chapter) {
-            (Some(r), _) => r.clone(),
-            (None, Some(c)) => c.model.menagerie_ref.clone(),
-            (None, None) => fetch::DEFAULT_REF.to_string(),
-        }
+    /// The Menagerie ref: the flag, else the pinned default (see `for_chapter`).
+    fn reference(&self) -> String {
+        self.menagerie_ref.clone().unwrap_or_else(|| fetch::DEFAULT_REF.to_string())
     }
 
     /// These flags with the chapter's ref filled in where none was given.
     fn for_chapter(&self, chapter: &Chapter) -> ModelArgs {
-        ModelArgs { menagerie_ref: Some(self.reference(Some(chapter))), ..self.clone() }
+        let menagerie_ref = self.menagerie_ref.clone().or_else(|| Some(chapter.model.menagerie_ref.clone()));
+        ModelArgs { menagerie_ref, ..self.clone() }
     }
 
     fn cache(&self, course: &Course) -> Result<PathBuf> {
@@ -386,7 +394,7 @@ impl ModelArgs {
         Ok(exercises::ModelSpec {
             cache: Some(self.cache(course)?),
             mirror: self.mirror.clone(),
-            menagerie_ref: self.reference(None),
+            menagerie_ref: self.reference(),
         })
     }
 
@@ -400,7 +408,7 @@ impl ModelArgs {
         on_file: &mut dyn FnMut(usize, usize, &str),
     ) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
         let cache = self.cache(course)?;
-        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.reference(None), on_file)
+        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.reference(), on_file)
     }
 }
 
@@ -436,7 +444,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Bench { model, out, check_seeds, chapter } => {
             let out = course.out(&out, "bench")?;
             let (scene, fetched) = model.load(course)?;
-            let reference = model.reference(None);
+            let reference = model.reference();
             let root = course.root()?;
             print!(
                 "{}",
@@ -496,44 +504,33 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
 /// so a new chapter's id and exercises work the same way.
 fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
     let name = words.first().map(|w| w.to_string_lossy().into_owned()).unwrap_or_default();
-    let rest = &words[1..];
     let chapters = chapter::all(course.root()?)?;
-    let mut argv: Vec<OsString> = vec!["course-check".into()];
-    if chapters.iter().any(|c| c.id == name) {
-        argv.extend(["check".into(), name.clone().into()]);
-    } else {
-        let owners: Vec<&Chapter> = chapters.iter().filter(|c| has_exercise(c, &name)).collect();
-        match owners[..] {
-            [one] => {
-                // Parsed here rather than re-dispatched, so its messages name what was typed.
-                let typed = format!("course-check {name}");
-                let mut words: Vec<OsString> = vec![typed.clone().into()];
-                words.extend(rest.iter().cloned());
-                let args = match ExerciseAlias::try_parse_from(words) {
-                    Ok(a) => a.args,
-                    Err(e) => e.exit(),
-                };
-                return exercise(course, one, &name, args, Some(typed));
-            }
-            [] => {
-                let ids: Vec<&str> = chapters.iter().map(|c| c.id.as_str()).collect();
-                bail!(
-                    "unrecognized command '{name}': not a command, a chapter ({}) or an exercise of one; see course-check --help",
-                    ids.join(", ")
-                )
-            }
-            _ => bail!(
-                "'{name}' is an exercise of several chapters ({}); write course-check exercise <chapter> {name}",
-                owners.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
-            ),
-        }
+    // The rest is parsed here, under the name typed, so usage and messages say what was typed.
+    let typed = format!("course-check {name}");
+    let argv = || std::iter::once(OsString::from(&typed)).chain(words[1..].iter().cloned());
+    if let Some(ch) = chapters.iter().find(|c| c.id == name) {
+        return check(course, ch, parse_or_exit::<CheckAlias>(argv()).args);
     }
-    argv.extend(rest.iter().cloned());
-    let cli = match Cli::try_parse_from(argv) {
-        Ok(cli) => cli,
-        Err(e) => e.exit(),
-    };
-    dispatch(course, cli.command)
+    let owners: Vec<&Chapter> = chapters.iter().filter(|c| has_exercise(c, &name)).collect();
+    match owners[..] {
+        [one] => exercise(course, one, &name, parse_or_exit::<ExerciseAlias>(argv()).args, Some(typed)),
+        [] => {
+            let ids: Vec<&str> = chapters.iter().map(|c| c.id.as_str()).collect();
+            bail!(
+                "unrecognized command '{name}': not a command, a chapter ({}) or an exercise of one; see course-check --help",
+                ids.join(", ")
+            )
+        }
+        _ => bail!(
+            "'{name}' is an exercise of several chapters ({}); write course-check exercise <chapter> {name}",
+            owners.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
+/// Clap's own usage error (or help) and exit, as for any other command.
+fn parse_or_exit<P: Parser>(argv: impl Iterator<Item = OsString>) -> P {
+    P::try_parse_from(argv).unwrap_or_else(|e| e.exit())
 }
 
 /// Whether the chapter's exercises.json lists an exercise `name` (read loosely: a broken
@@ -562,7 +559,7 @@ fn run(
     let (scene, _) = model.load_watched(course, &mut |done, total, path| shown.file(done, total, path))?;
     let fetch_s = t.elapsed().as_secs_f64();
     let on_event = &mut |e| shown.event(e);
-    let reference = model.reference(None);
+    let reference = model.reference();
     let (r, menagerie) = (reference.as_str(), &scene);
     let metrics = match (&sources.policy, &sources.dataset) {
         (Some(file), _) => pipeline::run_policy_file(&cfg, menagerie, r, &out, file, on_event),
@@ -676,7 +673,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         out: out.clone(),
         registry,
         tier: tier.clone(),
-        menagerie_ref: model.reference(Some(chapter)),
+        menagerie_ref: model.reference(),
         progress: true,
         time_one_run_alone: args.record_wallclock,
     };

@@ -36,6 +36,11 @@ pub fn find_from(start: &Path) -> Result<PathBuf> {
     }
 }
 
+/// A path as messages show it: relative to the course root when inside it.
+pub fn show(root: &Path, path: &Path) -> String {
+    path.strip_prefix(root).unwrap_or(path).display().to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -81,7 +81,7 @@ impl Context {
 
     /// A path as the learner should read it: relative to the course root when inside it.
     pub fn show(&self, path: &Path) -> String {
-        path.strip_prefix(&self.root).unwrap_or(path).display().to_string()
+        crate::root::show(&self.root, path)
     }
 
     pub fn state_file(&self) -> PathBuf {

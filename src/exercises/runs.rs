@@ -30,7 +30,7 @@ impl RunCache {
 
     /// A path relative to the course root when inside it.
     pub fn show(&self, path: &Path) -> String {
-        path.strip_prefix(&self.root).unwrap_or(path).display().to_string()
+        crate::root::show(&self.root, path)
     }
 }
 

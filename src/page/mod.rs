@@ -222,8 +222,8 @@ fn first_seed_runs(
         }
         let origin = chapter.show(&path);
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
-        let broken = inputs::parse_json::<crate::report::Metrics>(&text, &origin)?.config.break_.is_some();
-        Ok(Some((RunFigures::read(&text, &origin)?, broken)))
+        let metrics = inputs::parse_json::<crate::report::Metrics>(&text, &origin)?;
+        Ok(Some((RunFigures::from_metrics(&metrics, &origin)?, metrics.config.break_.is_some())))
     };
     let (clean, _) = load(format!("seed-{seed}"))?
         .with_context(|| format!("{} has no seed-{seed}/metrics.json{hint}", chapter.show(report_dir)))?;
