@@ -90,10 +90,12 @@ run: build
 # The test suite, then what course CI runs: the region fingerprints, the chapter's claims
 # over five seeds, the page rendered from that report, and a short fuzz of every parser of
 # untrusted input. `cargo test` builds the binary too (with the tests' feature set), so the
-# steps after it reuse that build instead of compiling every crate a second time.
+# steps after it reuse that build instead of compiling every crate a second time. Two test
+# threads on two cores: each test's runs get one core (COURSE_CHECK_CORES), so training's
+# second lane never fights the other test for it; the tests that need two cores say so.
 test: native lerobot rerun chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
-	  COURSE_CHECK_RERUN=$(RERUN_VENV)/bin/rerun \
+	  COURSE_CHECK_RERUN=$(RERUN_VENV)/bin/rerun COURSE_CHECK_CORES=1 \
 	  $(CARGO) test --release --no-fail-fast -- --test-threads=2
 	$(BIN) regions
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8

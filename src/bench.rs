@@ -8,20 +8,28 @@ use std::time::Instant;
 use anyhow::Result;
 use mujoco_rs::prelude::*;
 
+use crate::config::EVAL_SEED_BASE;
 use crate::config::RunConfig;
+use crate::expert;
 use crate::pipeline;
-use crate::sim::{HOME, PHYSICS_STEPS_PER_ACTION, ReachEnv};
+use crate::sim::{PHYSICS_STEPS_PER_ACTION, ReachEnv};
 
-/// Seconds per `mj_step` on the box scene, measured over `steps` steps of a held pose.
-pub fn seconds_per_mj_step(model: &Arc<MjModel>, steps: usize) -> Result<f64> {
+/// Seconds per `mj_step` on the box scene while the expert reaches, one thread, over
+/// `episodes` episodes of `steps` actions: what recording steps through, and most of
+/// evaluation. (A held pose steps about twice as fast, so it would set a floor too low.)
+pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize) -> Result<f64> {
     let mut env = ReachEnv::new(model.clone())?;
-    env.reset(0);
-    let per_call = steps / PHYSICS_STEPS_PER_ACTION;
-    let t = Instant::now();
-    for _ in 0..per_call {
-        env.step(&HOME);
+    let mut elapsed = 0.0;
+    for e in 0..episodes {
+        let obs = env.reset(EVAL_SEED_BASE + e as u64);
+        let target = expert::target(obs[6] as f64, obs[7] as f64);
+        let t = Instant::now();
+        for _ in 0..steps {
+            env.step(&target);
+        }
+        elapsed += t.elapsed().as_secs_f64();
     }
-    Ok(t.elapsed().as_secs_f64() / (per_call * PHYSICS_STEPS_PER_ACTION) as f64)
+    Ok(elapsed / (episodes * steps * PHYSICS_STEPS_PER_ACTION) as f64)
 }
 
 /// f32 GEMM throughput of libtorch's matmul here, in FLOP/s: [m, k] x [k, n] with `threads`
@@ -101,12 +109,13 @@ fn python_json(
 }
 
 /// The whole loop in Python (tests/bench_loop.py: mujoco + lerobot + eager torch) on the model
-/// folder, or why it could not run (no venv, or a venv without mujoco: `make lerobot`).
+/// folder, with the process's wall time from outside, or why it could not run (no venv, or a
+/// venv without mujoco: `make lerobot`).
 fn python_loop(
     root: &std::path::Path,
     model_dir: &std::path::Path,
     threads: usize,
-) -> Result<serde_json::Value, String> {
+) -> Result<(serde_json::Value, f64), String> {
     let py = interop_python(root).ok_or("no interop venv (make lerobot)")?;
     let has_mujoco = std::process::Command::new(&py)
         .args(["-c", "import mujoco"])
@@ -119,15 +128,35 @@ fn python_loop(
         return Err(format!("no {} in {}", crate::fetch::SCENE, model_dir.display()));
     }
     let t = threads.to_string();
-    python_json(root, "bench_loop.py", &[model_dir.as_os_str(), "--threads".as_ref(), t.as_ref()])
+    let started = Instant::now();
+    let out = python_json(root, "bench_loop.py", &[model_dir.as_os_str(), "--threads".as_ref(), t.as_ref()])?;
+    Ok((out, started.elapsed().as_secs_f64()))
 }
 
-/// The Python loop's stages next to the run's, and the ratio the issue asks about.
-fn side_by_side(o: &mut String, py: &serde_json::Value, run: &crate::report::Metrics, load: &str) {
+/// Wall seconds of a whole `course-check run` process, or why it failed.
+fn whole_run(mut cmd: std::process::Command) -> Result<f64, String> {
+    let started = Instant::now();
+    let out = cmd.output().map_err(|e| format!("cannot start course-check run: {e}"))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(format!("course-check run failed: {}", err.lines().last().unwrap_or("no output")));
+    }
+    Ok(started.elapsed().as_secs_f64())
+}
+
+/// The Python loop's stages next to the run's, and the ratios the issue asks about: stage
+/// time against stage time, and whole process against whole process.
+fn side_by_side(
+    o: &mut String,
+    (py, py_wall): (&serde_json::Value, f64),
+    run: &crate::report::Metrics,
+    run_wall: Result<f64, String>,
+    load: &str,
+) {
     let (p, s) = (&py["seconds"], &run.seconds);
     let _ = writeln!(
         o,
-        "python side by side (tests/bench_loop.py: mujoco {} + lerobot {} + torch {} eager, {} thread; record includes the dataset write), load average {load} at its start:",
+        "python side by side (tests/bench_loop.py: mujoco {} + lerobot {} + torch {} eager, torch threads {}; record includes the dataset write), load average {load} at its start:",
         py["mujoco"].as_str().unwrap_or("?"),
         py["lerobot"].as_str().unwrap_or("?"),
         py["torch"].as_str().unwrap_or("?"),
@@ -154,10 +183,21 @@ fn side_by_side(o: &mut String, py: &serde_json::Value, run: &crate::report::Met
     let total = p["total"].as_f64().unwrap_or(f64::NAN);
     let _ = writeln!(
         o,
-        "  course-check run = {:.2} of python's loop ({:.2} counting python's {startup:.1} s of interpreter start and imports)",
+        "  stages: course-check run = {:.2} of python's loop (python's {startup:.1} s of interpreter start and imports not counted)",
         s["total"] / total,
-        s["total"] / (total + startup)
     );
+    match run_wall {
+        Ok(w) => {
+            let _ = writeln!(
+                o,
+                "  whole processes, start to exit (fetch check and model compile, or interpreter and imports, included): course-check run {w:.2} s, python {py_wall:.2} s = {:.2}",
+                w / py_wall
+            );
+        }
+        Err(why) => {
+            let _ = writeln!(o, "  whole processes: not timed ({why})");
+        }
+    }
 }
 
 /// `root` is the course (for the interop venv and the Python script).
@@ -168,10 +208,11 @@ pub fn bench(
     model_dir: &std::path::Path,
     menagerie_ref: &str,
     out: &std::path::Path,
+    whole: std::process::Command,
 ) -> Result<String> {
     let cfg = RunConfig::default();
     let load = load_average();
-    let mj = seconds_per_mj_step(model, 20_000)?;
+    let mj = seconds_per_mj_step(model, 20, cfg.steps)?;
     let h = cfg.hidden_dim as i64;
     let big = (1024, 1024, 1024);
     let peak_one = gemm_flops(1, big, 10);
@@ -202,7 +243,7 @@ pub fn bench(
         crate::wallclock::cpu_model(),
         crate::wallclock::cores()
     );
-    let _ = writeln!(o, "  mj_step: {:.2} us", mj * 1e6);
+    let _ = writeln!(o, "  mj_step: {:.2} us (one thread, the expert reaching)", mj * 1e6);
     let _ = writeln!(
         o,
         "  f32 GEMM, libtorch {} matmul ({}), one thread, GFLOP/s:",
@@ -214,12 +255,30 @@ pub fn bench(
     for ((name, (m, k, n)), f) in shapes.iter().zip(&shape_flops) {
         let _ = writeln!(o, "    {:>5.0}  [{m} x {k}] x [{k} x {n}], {name}", f / 1e9);
     }
-    let _ = writeln!(o, "    peak used for the training floor: {:.0} GFLOP/s (the best above)", peak / 1e9);
-    let _ = writeln!(o, "run --seed 0 (default settings, torch threads {}):", cfg.torch_threads);
+    let _ = writeln!(
+        o,
+        "    peak: {:.0} GFLOP/s on one core (the best above), {:.0} on all cores",
+        peak / 1e9,
+        peak_all.max(peak) / 1e9
+    );
+    // Each stage's floor is the machine's: its work spread over every core the run has.
+    // Recording and evaluation split their episodes over the cores; training runs on
+    // `lanes` threads, so its floor takes the GEMM rate of that many cores.
+    let cores = crate::budget::cores();
+    let lanes = pipeline::train_config(&cfg).lanes;
+    let _ = writeln!(
+        o,
+        "run --seed 0 (default settings; {cores} cores: episodes split over them, training on {lanes} lane{}, libtorch threads {} per lane):",
+        if lanes == 1 { "" } else { "s" },
+        cfg.torch_threads
+    );
     let _ = writeln!(o, "  {:<8} {:>8} {:>8} {:>7}  floor is", "stage", "seconds", "floor", "ratio");
-    let rec_floor = (cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
-    let eval_floor = (5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION) as f64 * mj;
-    let train_floor = flops / peak;
+    let rec_steps = cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION;
+    let eval_steps = 5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION;
+    let rec_floor = rec_steps as f64 * mj / cores as f64;
+    let eval_floor = eval_steps as f64 * mj / cores as f64;
+    let train_peak = if lanes > 1 { peak_all.max(peak) } else { peak };
+    let train_floor = flops / train_peak;
     let row = |o: &mut String, name: &str, secs: f64, floor: f64, why: String| {
         let _ = writeln!(o, "  {name:<8} {secs:>8.2} {floor:>8.2} {:>6.2}x  {why}", secs / floor);
     };
@@ -228,25 +287,34 @@ pub fn bench(
         "record",
         s["record"],
         rec_floor,
-        format!("{} physics steps x {:.2} us", cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION, mj * 1e6),
+        format!("{rec_steps} physics steps x {:.2} us / {cores} cores", mj * 1e6),
     );
     row(
         &mut o,
         "train",
         s["train"],
         train_floor,
-        format!("{flops:.2e} FLOPs / {:.0} GFLOP/s ({:.2} s on all cores)", peak / 1e9, flops / peak_all),
+        if lanes > 1 {
+            format!(
+                "{flops:.2e} FLOPs / {:.0} GFLOP/s, all cores ({:.2} s at one core's {:.0})",
+                train_peak / 1e9,
+                flops / peak,
+                peak / 1e9
+            )
+        } else {
+            format!(
+                "{flops:.2e} FLOPs / {:.0} GFLOP/s, one core ({:.2} s on all cores)",
+                peak / 1e9,
+                flops / peak_all
+            )
+        },
     );
     row(
         &mut o,
         "eval",
         s["eval"],
         eval_floor,
-        format!(
-            "{} physics steps x {:.2} us",
-            5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION,
-            mj * 1e6
-        ),
+        format!("{eval_steps} physics steps x {:.2} us / {cores} cores", mj * 1e6),
     );
     let _ = writeln!(o, "  {:<8} {:>8.2}", "report", s["report"]);
     row(
@@ -266,10 +334,12 @@ pub fn bench(
         run.metrics.rates.expert,
         run.metrics.final_loss
     );
-    let threads = cfg.torch_threads;
+    // The Python loop gets what the run gets: every core, for torch (its default).
+    let threads = cores;
+    let run_wall = whole_run(whole);
     let py_load = load_average();
     match python_loop(root, model_dir, threads) {
-        Ok(py) => side_by_side(&mut o, &py, &run.metrics, &py_load),
+        Ok((py, wall)) => side_by_side(&mut o, (&py, wall), &run.metrics, run_wall, &py_load),
         Err(why) => {
             let _ = writeln!(o, "python loop side by side: skipped ({why})");
         }

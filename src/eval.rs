@@ -1,6 +1,8 @@
 //! Deploying a controller on the held-out placements and measuring how often it reaches.
 
+use std::ops::Range;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Result;
 use mujoco_rs::prelude::MjModel;
@@ -28,6 +30,12 @@ impl BatchPolicy for Policy {
 pub enum Controller<'a> {
     /// The trained clone; `obs_swap` feeds it box_x and box_y in swapped order.
     Clone { policy: &'a dyn BatchPolicy, obs_swap: bool },
+    /// A baseline or the expert: needs no policy, so any thread can run it.
+    Scripted(Scripted),
+}
+
+#[derive(Clone, Copy, Debug)]
+pub enum Scripted {
     /// Hold HOME: what "doing nothing" scores.
     NoOp,
     /// A fresh uniform target inside ctrlrange every step, RNG seeded by seed * 1000 + e.
@@ -48,15 +56,20 @@ pub struct EpisodeOutcome {
     pub success: bool,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug)]
 pub struct Evaluation {
     pub rate: f64,
     pub episodes: Vec<EpisodeOutcome>,
 }
 
-// ANCHOR: deploy
-/// Runs all held-out episodes side by side (one env each) so the clone answers one batch
-/// per step. Success: final tip-to-box distance under `tol`.
+impl Evaluation {
+    fn of(episodes: Vec<EpisodeOutcome>) -> Evaluation {
+        let rate = episodes.iter().filter(|o| o.success).count() as f64 / episodes.len().max(1) as f64;
+        Evaluation { rate, episodes }
+    }
+}
+
+/// Held-out episodes 0..episodes. Success: final tip-to-box distance under `tol`.
 pub fn evaluate(
     model: &Arc<MjModel>,
     controller: &Controller,
@@ -64,12 +77,28 @@ pub fn evaluate(
     steps: usize,
     tol: f64,
 ) -> Result<Evaluation> {
-    let mut envs = (0..episodes).map(|_| ReachEnv::new(model.clone())).collect::<Result<Vec<_>>>()?;
-    let seeds: Vec<u64> = (0..episodes as u64).map(|e| EVAL_SEED_BASE + e).collect();
+    Ok(Evaluation::of(run_episodes(model, controller, 0..episodes, steps, tol)?))
+}
+
+// ANCHOR: deploy
+/// Runs held-out episodes side by side (one env each) so the clone answers one batch per
+/// step. Episode e's placement comes from environment seed EVAL_SEED_BASE + e alone, so a
+/// range of episodes gives the same outcomes as the same episodes inside a longer run.
+pub fn run_episodes(
+    model: &Arc<MjModel>,
+    controller: &Controller,
+    episodes: Range<usize>,
+    steps: usize,
+    tol: f64,
+) -> Result<Vec<EpisodeOutcome>> {
+    let seeds: Vec<u64> = episodes.clone().map(|e| EVAL_SEED_BASE + e as u64).collect();
+    let mut envs = seeds.iter().map(|_| ReachEnv::new(model.clone())).collect::<Result<Vec<_>>>()?;
     let mut obs: Vec<Obs> = envs.iter_mut().zip(&seeds).map(|(env, s)| env.reset(*s)).collect();
     let boxes: Vec<[f64; 3]> = envs.iter().map(|e| e.box_pos()).collect();
     let mut rngs: Vec<Rng> = match controller {
-        Controller::Random { seed } => (0..episodes as u64).map(|e| Rng::new(seed * 1000 + e)).collect(),
+        Controller::Scripted(Scripted::Random { seed }) => {
+            episodes.clone().map(|e| Rng::new(seed * 1000 + e as u64)).collect()
+        }
         _ => Vec::new(),
     };
     let targets: Vec<Action> = obs.iter().map(|o| expert::target(o[6] as f64, o[7] as f64)).collect();
@@ -90,8 +119,8 @@ pub fn evaluate(
                     .collect();
                 policy.act_batch(&seen)?
             }
-            Controller::NoOp => vec![HOME; episodes],
-            Controller::Random { .. } => envs
+            Controller::Scripted(Scripted::NoOp) => vec![HOME; envs.len()],
+            Controller::Scripted(Scripted::Random { .. }) => envs
                 .iter()
                 .zip(rngs.iter_mut())
                 .map(|(env, rng)| {
@@ -103,7 +132,7 @@ pub fn evaluate(
                     a
                 })
                 .collect(),
-            Controller::Expert => targets.clone(),
+            Controller::Scripted(Scripted::Expert) => targets.clone(),
         };
         for (i, env) in envs.iter_mut().enumerate() {
             obs[i] = env.step(&actions[i]);
@@ -111,7 +140,7 @@ pub fn evaluate(
             dists[i].push(env.distance());
         }
     }
-    let outcomes: Vec<EpisodeOutcome> = envs
+    Ok(envs
         .iter()
         .enumerate()
         .map(|(i, env)| {
@@ -125,9 +154,7 @@ pub fn evaluate(
                 success: final_distance < tol,
             }
         })
-        .collect();
-    let rate = outcomes.iter().filter(|o| o.success).count() as f64 / episodes.max(1) as f64;
-    Ok(Evaluation { rate, episodes: outcomes })
+        .collect())
 }
 // ANCHOR_END: deploy
 
@@ -145,20 +172,67 @@ pub struct Evaluations {
     pub expert: Evaluation,
 }
 
-/// The clone (clean and swapped) next to no-op, random and the expert, each once: the same
-/// evaluations `pipeline::run` makes, for any policy.
-pub fn evaluate_all(model: &Arc<MjModel>, policy: &dyn BatchPolicy, cfg: &RunConfig) -> Result<Evaluations> {
+/// Episodes per piece of a baseline's evaluation that a worker thread takes at a time.
+const EPISODES_PER_PIECE: usize = 5;
+
+/// The clone (clean and swapped) next to no-op, random and the expert, each once: the
+/// evaluations every run makes, for any policy. The policy's two run on the calling thread
+/// (a tch policy is not `Sync`); the three scripted ones are cut into pieces of episodes that
+/// `threads - 1` workers, then the caller, take in turn. The outcomes do not depend on
+/// `threads`: each episode is a function of its index alone. `on_done(done, 5)` is told as
+/// each evaluation completes.
+pub fn evaluate_all(
+    model: &Arc<MjModel>,
+    policy: &dyn BatchPolicy,
+    cfg: &RunConfig,
+    threads: usize,
+    on_done: &mut dyn FnMut(usize, usize),
+) -> Result<Evaluations> {
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
-    let clone_with = |obs_swap| evaluate(model, &Controller::Clone { policy, obs_swap }, n, steps, tol);
-    let clean = clone_with(false)?;
-    let obs_swap = clone_with(true)?;
+    let scripted = [Scripted::NoOp, Scripted::Random { seed: cfg.seed }, Scripted::Expert];
+    let total = 2 + scripted.len();
+    let pieces: Vec<(usize, Range<usize>)> = (0..scripted.len())
+        .flat_map(|k| {
+            (0..n).step_by(EPISODES_PER_PIECE).map(move |e| (k, e..(e + EPISODES_PER_PIECE).min(n)))
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    // Takes pieces until none is left; returns (piece index, outcomes) for each one taken.
+    let work = || {
+        let mut done = Vec::new();
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some((k, range)) = pieces.get(i) else { return done };
+            let controller = Controller::Scripted(scripted[*k]);
+            done.push((i, run_episodes(model, &controller, range.clone(), steps, tol)));
+        }
+    };
+    let (clean, obs_swap, mut finished) = std::thread::scope(|scope| {
+        let workers: Vec<_> = (1..threads.max(1)).map(|_| scope.spawn(work)).collect();
+        let clean = evaluate(model, &Controller::Clone { policy, obs_swap: false }, n, steps, tol);
+        on_done(1, total);
+        let obs_swap = evaluate(model, &Controller::Clone { policy, obs_swap: true }, n, steps, tol);
+        on_done(2, total);
+        let mut finished = work();
+        for w in workers {
+            match w.join() {
+                Ok(part) => finished.extend(part),
+                Err(_) => finished.push((usize::MAX, Err(anyhow::anyhow!("an evaluation thread panicked")))),
+            }
+        }
+        (clean, obs_swap, finished)
+    });
+    let (clean, obs_swap) = (clean?, obs_swap?);
+    finished.sort_by_key(|(i, _)| *i);
+    let mut outcomes: [Vec<EpisodeOutcome>; 3] = Default::default();
+    for (i, part) in finished {
+        let part = part?;
+        if let Some((k, _)) = pieces.get(i) {
+            outcomes[*k].extend(part);
+        }
+    }
+    let [noop, random, expert] = outcomes.map(Evaluation::of);
+    on_done(total, total);
     let clone = if cfg.break_ == Some(Break::ObsSwap) { obs_swap.clone() } else { clean.clone() };
-    Ok(Evaluations {
-        clone,
-        clean,
-        obs_swap,
-        noop: evaluate(model, &Controller::NoOp, n, steps, tol)?,
-        random: evaluate(model, &Controller::Random { seed: cfg.seed }, n, steps, tol)?,
-        expert: evaluate(model, &Controller::Expert, n, steps, tol)?,
-    })
+    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert })
 }

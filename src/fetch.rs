@@ -264,6 +264,18 @@ pub fn fetch_watched(
 }
 // ANCHOR_END: fetch
 
+/// Every pinned file's path and sha256: what the verified model folder holds, byte for byte.
+fn pinned_sources() -> String {
+    FILES.iter().map(|p| format!("{} {}\n", p.sha256, p.path)).collect()
+}
+
+impl FetchReport {
+    /// Where compiled copies of this model go (`crate::compiled`): beside its folder.
+    pub fn compiled_dir(&self) -> PathBuf {
+        self.model_dir.parent().map_or_else(|| self.model_dir.join("compiled"), |p| p.join("compiled"))
+    }
+}
+
 /// Where a course caches the model: `<course root>/cache/menagerie`, git-ignored.
 pub fn default_cache(course_root: &Path) -> PathBuf {
     course_root.join("cache").join("menagerie")
@@ -275,14 +287,16 @@ pub fn fetch_and_load(
     mirror: Option<&str>,
     menagerie_ref: &str,
 ) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
-    fetch_and_load_watched(cache, mirror, menagerie_ref, &mut |_, _, _| {})
+    fetch_and_load_watched(cache, mirror, menagerie_ref, false, &mut |_, _, _| {})
 }
 
-/// [`fetch_and_load`] with per-file progress (see [`fetch_watched`]).
+/// [`fetch_and_load`] with per-file progress (see [`fetch_watched`]). With `compile`, the XML
+/// is compiled even when a matching compiled copy is kept (`crate::compiled`).
 pub fn fetch_and_load_watched(
     cache: Option<&Path>,
     mirror: Option<&str>,
     menagerie_ref: &str,
+    compile: bool,
     on_file: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<(std::sync::Arc<mujoco_rs::prelude::MjModel>, FetchReport)> {
     let cache = match cache {
@@ -291,7 +305,11 @@ pub fn fetch_and_load_watched(
     };
     let source = Source::from_mirror(mirror)?;
     let report = fetch_watched(&cache, &source, menagerie_ref, &Retry::default(), on_file)?;
-    let model = crate::sim::load_scene(&report.scene)?;
+    let model = if compile {
+        crate::compiled::compile(&report.compiled_dir(), &report.scene, &pinned_sources())?
+    } else {
+        crate::compiled::load(&report.compiled_dir(), &report.scene, &pinned_sources())?
+    };
     Ok((model, report))
 }
 

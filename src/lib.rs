@@ -4,8 +4,10 @@
 //! (deploy) -> report, with `pipeline` running that loop once.
 
 pub mod bench;
+pub mod budget;
 pub mod chapter;
 pub mod claims;
+pub mod compiled;
 pub mod config;
 pub mod dataset;
 pub mod drift;

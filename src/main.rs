@@ -398,24 +398,43 @@ impl ModelArgs {
         })
     }
 
-    fn load(&self, course: &Course) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
-        self.load_watched(course, &mut |_, _, _| {})
+    /// The same flags, for a child `course-check` (bench times a whole `run` process).
+    fn as_flags(&self, course: &Course) -> Result<Vec<std::ffi::OsString>> {
+        let mut flags: Vec<std::ffi::OsString> = vec!["--cache".into(), self.cache(course)?.into()];
+        if let Some(m) = &self.mirror {
+            flags.extend(["--mirror".into(), m.into()]);
+        }
+        flags.extend(["--menagerie-ref".into(), self.reference().into()]);
+        Ok(flags)
     }
 
+    fn load(&self, course: &Course) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
+        self.load_watched(course, false, &mut |_, _, _| {})
+    }
+
+    /// With `compile`, from the XML even when a compiled copy is kept (`course-check fetch`).
     fn load_watched(
         &self,
         course: &Course,
+        compile: bool,
         on_file: &mut dyn FnMut(usize, usize, &str),
     ) -> Result<(Arc<MjModel>, fetch::FetchReport)> {
         let cache = self.cache(course)?;
-        fetch::fetch_and_load_watched(Some(&cache), self.mirror.as_deref(), &self.reference(), on_file)
+        fetch::fetch_and_load_watched(
+            Some(&cache),
+            self.mirror.as_deref(),
+            &self.reference(),
+            compile,
+            on_file,
+        )
     }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let course = Course { flag: cli.root, found: std::cell::OnceCell::new() };
-    match dispatch(&course, cli.command) {
+    // A bad COURSE_CHECK_CORES is said once, up front, not ignored deep inside a run.
+    match course_check::budget::process().and_then(|_| dispatch(&course, cli.command)) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -427,7 +446,7 @@ fn main() -> ExitCode {
 fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
     match command {
         Command::Fetch(model) => {
-            let (_, report) = model.load(course)?;
+            let (_, report) = model.load_watched(course, true, &mut |_, _, _| {})?;
             println!(
                 "{}: {} verified, {} fetched, {} repaired; MuJoCo compiles it (nu = 6, nq = 13)",
                 report.model_dir.display(),
@@ -446,9 +465,25 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let (scene, fetched) = model.load(course)?;
             let reference = model.reference();
             let root = course.root()?;
+            // A whole `run` process, timed from outside like the Python script beside it.
+            let mut whole = std::process::Command::new(std::env::current_exe()?);
+            whole
+                .arg("--root")
+                .arg(root)
+                .arg("run")
+                .args(model.as_flags(course)?)
+                .arg("--out")
+                .arg(out.join("whole"));
             print!(
                 "{}",
-                course_check::bench::bench(root, &scene, &fetched.model_dir, &reference, &out.join("run"))?
+                course_check::bench::bench(
+                    root,
+                    &scene,
+                    &fetched.model_dir,
+                    &reference,
+                    &out.join("run"),
+                    whole
+                )?
             );
             if !check_seeds.is_empty() {
                 let chapter = match chapter {
@@ -556,7 +591,8 @@ fn run(
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
     shown.begin("Fetch");
     let t = std::time::Instant::now();
-    let (scene, _) = model.load_watched(course, &mut |done, total, path| shown.file(done, total, path))?;
+    let (scene, _) =
+        model.load_watched(course, false, &mut |done, total, path| shown.file(done, total, path))?;
     let fetch_s = t.elapsed().as_secs_f64();
     let on_event = &mut |e| shown.event(e);
     let reference = model.reference();

@@ -1,35 +1,71 @@
 //! The policy's MLP written out for training speed: parameters, gradients and Adam's moments
-//! each live in one flat buffer, the forward and backward passes are a dozen `addmm`/`mm`
+//! each live in one flat buffer, the forward and backward passes are a dozen `mm`/`addmm`
 //! calls into preallocated tensors, and no autograd graph is built. The maths is exactly what
 //! `Policy::forward` + `mse_loss` + `backward` + `nn::Adam` compute (PyTorch's formulas); only
-//! the bookkeeping differs, and every op is a deterministic libtorch kernel, so a run stays a
-//! pure function of its seed and thread count.
+//! the bookkeeping differs, and every op is a deterministic single-threaded libtorch kernel,
+//! so a run stays a pure function of its seed.
+//!
+//! With two lanes, a second thread takes the work of a step that does not sit on the chain
+//! from the loss back to the input: the weight and bias gradients of every layer but the
+//! first (one of the two big GEMMs of a hidden layer's backward), then Adam over those
+//! layers. Each op runs the same kernel on the same data whichever thread runs it, so the
+//! bits do not depend on the lane count.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use tch::{Kind, Tensor};
 
 use crate::config::LossSpace;
 use crate::policy::Policy;
 
-/// Slices of a flat buffer, one (weight, bias) pair per layer, shaped like nn.Linear's, plus
-/// the transposed weight views the GEMMs take (views stay valid under in-place updates).
+/// Slices of a flat buffer, one (weight, bias) pair per layer. `w` is the weight as
+/// nn.Linear holds it, [out, in]; `wt` is its transpose, [in, out]. One of the two is the
+/// buffer's own layout and the other a view (views stay valid under in-place updates).
 struct Layers {
     w: Vec<Tensor>,
     wt: Vec<Tensor>,
     b: Vec<Tensor>,
+    /// The last layer's bias as a column, [out, 1], for its transposed output.
+    b_col: Tensor,
+}
+
+/// Whether layer (fan_in, fan_out) keeps its weight as [in, out]: its weight gradient is
+/// then the GEMM input^T x grad with the long side contiguous, which MKL runs in half the
+/// time of the [out, in] one when the input is narrow (the 9 observations: 10 us vs 27 us).
+fn stored_transposed(fan_in: i64, fan_out: i64) -> bool {
+    fan_in < fan_out
 }
 
 impl Layers {
     fn views(flat: &Tensor, dims: &[i64]) -> Layers {
-        let (mut w, mut b, mut at) = (Vec::new(), Vec::new(), 0);
+        let (mut w, mut wt, mut b, mut at) = (Vec::new(), Vec::new(), Vec::new(), 0);
         for d in dims.windows(2) {
             let (fan_in, fan_out) = (d[0], d[1]);
-            w.push(flat.narrow(0, at, fan_in * fan_out).view([fan_out, fan_in]));
+            let slab = flat.narrow(0, at, fan_in * fan_out);
+            if stored_transposed(fan_in, fan_out) {
+                let t = slab.view([fan_in, fan_out]);
+                w.push(t.tr());
+                wt.push(t);
+            } else {
+                let n = slab.view([fan_out, fan_in]);
+                wt.push(n.tr());
+                w.push(n);
+            }
             at += fan_in * fan_out;
             b.push(flat.narrow(0, at, fan_out));
             at += fan_out;
         }
-        let wt = w.iter().map(|w| w.tr()).collect();
-        Layers { w, wt, b }
+        let last = &b[b.len() - 1];
+        let b_col = last.view([last.numel() as i64, 1]);
+        Layers { w, wt, b, b_col }
+    }
+
+    fn shallow(&self) -> Layers {
+        let all = |v: &[Tensor]| v.iter().map(Tensor::shallow_clone).collect();
+        Layers { w: all(&self.w), wt: all(&self.wt), b: all(&self.b), b_col: self.b_col.shallow_clone() }
     }
 }
 
@@ -37,55 +73,265 @@ fn n_params(dims: &[i64]) -> i64 {
     dims.windows(2).map(|d| d[0] * d[1] + d[1]).sum()
 }
 
-/// Activations and their gradients for one batch size, allocated once. Index i is layer i's
-/// output: post-ReLU for hidden layers; for the last layer the output, then in place the
-/// loss's gradient w.r.t. it.
+/// A minibatch and the buffers of one batch size, allocated once. Index i is layer i's
+/// output: post-ReLU for hidden layers. The last layer writes its output transposed,
+/// [out, rows]: with 6 outputs that GEMM is W x h^T, which MKL runs 2.5 times faster than
+/// h x W^T; the loss's gradient then overwrites it in place.
 struct Work {
     rows: i64,
+    /// The step's input rows (a view the step points at its minibatch).
+    x: Tensor,
     h: Vec<Tensor>,
-    /// Gradient w.r.t. each layer's output (the last one aliases `h`'s last).
-    dh: Vec<Tensor>,
-    dh_t: Vec<Tensor>,
+    out_t: Tensor,
     out_flat: Tensor,
+    /// Gradient w.r.t. each layer's output, [rows, out] (the last one a view of `out_t`).
+    dh: Vec<Tensor>,
+    /// Their transposes, [out, rows].
+    dh_t: Vec<Tensor>,
 }
 
 impl Work {
     fn new(rows: i64, dims: &[i64]) -> Work {
         let f32 = (Kind::Float, tch::Device::Cpu);
-        let h: Vec<Tensor> = dims[1..].iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
-        let mut dh: Vec<Tensor> =
-            dims[1..dims.len() - 1].iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
-        let last = h[h.len() - 1].shallow_clone();
-        let out_flat = last.view([-1]);
-        dh.push(last);
+        let hidden = &dims[1..dims.len() - 1];
+        let h: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
+        let mut dh: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
+        let out_t = Tensor::zeros([dims[dims.len() - 1], rows], f32);
+        let out_flat = out_t.view([-1]);
+        dh.push(out_t.tr());
         let dh_t = dh.iter().map(|d| d.tr()).collect();
-        Work { rows, h, dh, dh_t, out_flat }
+        let x = Tensor::zeros([rows, dims[0]], f32);
+        Work { rows, x, h, out_t, out_flat, dh, dh_t }
+    }
+
+    fn shallow(&self) -> Work {
+        let all = |v: &[Tensor]| v.iter().map(Tensor::shallow_clone).collect();
+        Work {
+            rows: self.rows,
+            x: self.x.shallow_clone(),
+            h: all(&self.h),
+            out_t: self.out_t.shallow_clone(),
+            out_flat: self.out_flat.shallow_clone(),
+            dh: all(&self.dh),
+            dh_t: all(&self.dh_t),
+        }
+    }
+
+    /// Layer i's input: the minibatch for the first layer, else the layer below's output.
+    fn input(&self, i: usize) -> &Tensor {
+        if i == 0 { &self.x } else { &self.h[i - 1] }
+    }
+}
+
+/// Every buffer a step touches. Each lane holds its own handles to the same storage.
+struct Buffers {
+    dims: Vec<i64>,
+    params: Tensor,
+    grads: Tensor,
+    m: Tensor,
+    v: Tensor,
+    p: Layers,
+    g: Layers,
+    works: Vec<Work>,
+}
+
+/// Work a step can hand to the second lane; the first lane runs the same code inline.
+enum Job {
+    /// Layer `layer`'s output for minibatch rows [from, to).
+    Forward { work: usize, layer: usize, from: i64, to: i64 },
+    /// Layer `layer`'s weight and bias gradients, from its output gradient and its input.
+    Grads { work: usize, layer: usize },
+    /// Adam over elements [from, to) of the flat buffers.
+    Adam { from: usize, to: usize, step: AdamStep },
+}
+
+enum Msg {
+    Job(Job),
+    /// Buffers for a new batch size.
+    Work(Work),
+}
+
+impl Buffers {
+    fn shallow(&self) -> Buffers {
+        Buffers {
+            dims: self.dims.clone(),
+            params: self.params.shallow_clone(),
+            grads: self.grads.shallow_clone(),
+            m: self.m.shallow_clone(),
+            v: self.v.shallow_clone(),
+            p: self.p.shallow(),
+            g: self.g.shallow(),
+            works: self.works.iter().map(Work::shallow).collect(),
+        }
+    }
+
+    fn run(&self, job: &Job) {
+        match *job {
+            Job::Forward { work, layer, from, to } => self.forward_rows(work, layer, from, to),
+            Job::Grads { work, layer } => self.weight_grads(work, layer),
+            Job::Adam { from, to, step } => self.adam(from, to, step),
+        }
+    }
+
+    /// h_i = relu(h_{i-1} W_i^T + b_i) for rows [from, to), the bias and ReLU in one pass
+    /// after a plain GEMM (addmm's bias path costs more than the add).
+    fn forward_rows(&self, k: usize, i: usize, from: i64, to: i64) {
+        let wk = &self.works[k];
+        let rows = |t: &Tensor| t.narrow(0, from, to - from);
+        let mut h = rows(wk.input(i)).mm_out(&rows(&wk.h[i]), &self.p.wt[i]);
+        let _ = h.internal_add_relu_(&self.p.b[i]);
+    }
+
+    fn weight_grads(&self, k: usize, i: usize) {
+        let (wk, g) = (&self.works[k], &self.g);
+        let input = wk.input(i);
+        if stored_transposed(self.dims[i], self.dims[i + 1]) {
+            let _ = input.tr().mm_out(&g.wt[i], &wk.dh[i]);
+        } else {
+            let _ = wk.dh_t[i].mm_out(&g.w[i], input);
+        }
+        let _ = wk.dh[i].sum_intlist_out(&g.b[i], &[0i64][..], false, None::<Kind>);
+    }
+
+    /// Adam's update of elements [from, to): see [`AdamStep`].
+    fn adam(&self, from: usize, to: usize, s: AdamStep) {
+        let n = self.params.numel();
+        assert!(from <= to && to <= n);
+        let ptr = |t: &Tensor| {
+            assert!(
+                t.is_contiguous()
+                    && t.kind() == Kind::Float
+                    && t.numel() == n
+                    && t.device() == tch::Device::Cpu
+            );
+            // SAFETY: `from` is within the n elements just checked.
+            unsafe { (t.data_ptr() as *mut f32).add(from) }
+        };
+        let len = to - from;
+        // SAFETY: four distinct flat f32 buffers of n elements (checked above) that this
+        // trainer owns; each lane's range is its own, and no op reads them during Adam.
+        let (ps, gs, ms, vs) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(ptr(&self.params), len),
+                std::slice::from_raw_parts(ptr(&self.grads) as *const f32, len),
+                std::slice::from_raw_parts_mut(ptr(&self.m), len),
+                std::slice::from_raw_parts_mut(ptr(&self.v), len),
+            )
+        };
+        adam_update(ps, gs, ms, vs, s);
+    }
+}
+
+/// The second lane: a thread that runs jobs in the order sent. Both sides spin while they
+/// wait (a step hands off work three times within about half a millisecond, and a futex
+/// wake-up costs 25 to 30 us on these machines), so a second lane is only started when the
+/// run has two cores to itself (`crate::budget`); after a few milliseconds with nothing to
+/// do, the lane naps in 50 us steps instead.
+struct Helper {
+    shared: Arc<Lane>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+#[derive(Default)]
+struct Lane {
+    queue: Mutex<VecDeque<Msg>>,
+    /// Messages sent, and messages finished, so far.
+    sent: AtomicU64,
+    finished: AtomicU64,
+    stop: AtomicBool,
+}
+
+/// Waits until `ready()`: spinning for up to 200 us (the usual wait is a few tens), then
+/// yielding the core for up to 5 ms (so a machine with more runnable threads than cores runs
+/// the one being waited for), then napping.
+fn wait_until(ready: impl Fn() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        let waited = start.elapsed();
+        if waited < Duration::from_micros(200) {
+            std::hint::spin_loop();
+        } else if waited < Duration::from_millis(5) {
+            std::thread::yield_now();
+        } else {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+}
+
+impl Helper {
+    fn start(mut buffers: Buffers) -> Helper {
+        let shared = Arc::new(Lane::default());
+        let lane = shared.clone();
+        // libtorch's intra-op thread count is per thread: this lane's kernels get the
+        // first lane's, as they get its float mode.
+        let threads = tch::get_num_threads();
+        let thread = std::thread::spawn(move || {
+            tch::set_num_threads(threads);
+            let _ftz = FlushSubnormals::on();
+            let mut done = 0;
+            loop {
+                wait_until(|| lane.sent.load(Ordering::Acquire) > done || lane.stop.load(Ordering::Acquire));
+                if lane.sent.load(Ordering::Acquire) == done {
+                    return; // stopped, with nothing left to do
+                }
+                let msg = lane.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
+                match msg {
+                    Some(Msg::Job(job)) => buffers.run(&job),
+                    Some(Msg::Work(w)) => buffers.works.push(w),
+                    None => return,
+                }
+                done += 1;
+                lane.finished.store(done, Ordering::Release);
+            }
+        });
+        Helper { shared, thread: Some(thread) }
+    }
+
+    fn send(&self, msg: Msg) {
+        self.shared.queue.lock().unwrap_or_else(|e| e.into_inner()).push_back(msg);
+        self.shared.sent.fetch_add(1, Ordering::Release);
+    }
+
+    /// Returns once every message sent so far is finished.
+    fn sync(&self) {
+        let sent = self.shared.sent.load(Ordering::Acquire);
+        let alive = || self.thread.as_ref().is_some_and(|t| !t.is_finished());
+        wait_until(|| self.shared.finished.load(Ordering::Acquire) >= sent || !alive());
+        // A kernel that panicked on the lane is a bug here, not a user's mistake.
+        assert!(self.shared.finished.load(Ordering::Acquire) >= sent, "the training helper thread stopped");
+    }
+}
+
+impl Drop for Helper {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
 /// The MLP's parameters and gradients, and Adam's state, as flat f32 buffers.
 pub struct Mlp {
-    dims: Vec<i64>,
-    params: Tensor,
-    grads: Tensor,
-    p: Layers,
-    g: Layers,
+    buf: Buffers,
     loss: LossSpace,
-    /// Per-output scale from normalised to raw units (used by `LossSpace::Raw` only).
+    /// Per-output scale from normalised to raw units, as a column [out, 1] for the
+    /// transposed output (used by `LossSpace::Raw` only).
     raw_scale: Tensor,
-    works: Vec<Work>,
     adam: Adam,
+    helper: Option<Helper>,
 }
 
 impl Mlp {
-    /// Copies the policy's initial weights; `write_into` puts the trained ones back.
-    pub fn from_policy(policy: &Policy, loss: LossSpace, raw_scale: &[f32], lr: f64) -> Mlp {
+    /// Copies the policy's initial weights; `write_into` puts the trained ones back. `lanes`
+    /// is 1 or 2 threads (more are not used); it changes the time a step takes, not its bits.
+    pub fn from_policy(policy: &Policy, loss: LossSpace, raw_scale: &[f32], lr: f64, lanes: usize) -> Mlp {
         let layers = policy.layers();
         let mut dims = vec![layers[0].0.size()[1]];
         dims.extend(layers.iter().map(|(w, _)| w.size()[0]));
         let n = n_params(&dims);
-        let params = Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
-        let grads = Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
+        let z = || Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
+        let (params, grads) = (z(), z());
         let (p, g) = (Layers::views(&params, &dims), Layers::views(&grads, &dims));
         tch::no_grad(|| {
             for (i, (w, b)) in layers.iter().enumerate() {
@@ -93,35 +339,43 @@ impl Mlp {
                 p.b[i].shallow_clone().copy_(b);
             }
         });
+        let buf = Buffers { dims, params, grads, m: z(), v: z(), p, g, works: Vec::new() };
+        let helper = (lanes > 1).then(|| Helper::start(buf.shallow()));
         Mlp {
-            adam: Adam::new(n, lr),
-            dims,
-            params,
-            grads,
-            p,
-            g,
+            buf,
             loss,
-            raw_scale: Tensor::from_slice(raw_scale),
-            works: Vec::new(),
+            raw_scale: Tensor::from_slice(raw_scale).view([raw_scale.len() as i64, 1]),
+            adam: Adam { lr, t: 0 },
+            helper,
         }
     }
 
     pub fn write_into(&self, policy: &Policy) {
         tch::no_grad(|| {
             for (i, (w, b)) in policy.layers().iter().enumerate() {
-                w.shallow_clone().copy_(&self.p.w[i]);
-                b.shallow_clone().copy_(&self.p.b[i]);
+                w.shallow_clone().copy_(&self.buf.p.w[i]);
+                b.shallow_clone().copy_(&self.buf.p.b[i]);
             }
         });
     }
 
     fn work(&mut self, rows: i64) -> usize {
-        match self.works.iter().position(|w| w.rows == rows) {
-            Some(i) => i,
-            None => {
-                self.works.push(Work::new(rows, &self.dims));
-                self.works.len() - 1
-            }
+        if let Some(i) = self.buf.works.iter().position(|w| w.rows == rows) {
+            return i;
+        }
+        let w = Work::new(rows, &self.buf.dims);
+        if let Some(h) = &self.helper {
+            h.send(Msg::Work(w.shallow()));
+        }
+        self.buf.works.push(w);
+        self.buf.works.len() - 1
+    }
+
+    /// Runs `job` on the second lane if there is one, else here and now.
+    fn hand_off(&self, job: Job) {
+        match &self.helper {
+            Some(h) => h.send(Msg::Job(job)),
+            None => self.buf.run(&job),
         }
     }
 
@@ -131,22 +385,25 @@ impl Mlp {
     pub fn step(&mut self, x: &Tensor, y: &Tensor, sq_err: &Tensor) {
         let _ftz = FlushSubnormals::on();
         let k = self.work(x.size()[0]);
-        let wk = &self.works[k];
-        let (p, g) = (&self.p, &self.g);
+        let (wk, p) = (&self.buf.works[k], &self.buf.p);
         let last = p.w.len() - 1;
-        // Forward: h_i = relu(h_{i-1} W_i^T + b_i); the last layer has no ReLU.
-        for i in 0..=last {
-            let input = if i == 0 { x } else { &wk.h[i - 1] };
-            let mut h = p.b[i].addmm_out(&wk.h[i], input, &p.wt[i]);
-            if i < last {
-                let _ = h.relu_();
-            }
+        wk.x.shallow_clone().copy_(x);
+        // Forward. A hidden-to-hidden layer's GEMM (the first big one of three) is cut in two
+        // halves of rows, one per lane, cut the same way with one lane; the narrow first
+        // layer is not worth a hand-off. The last layer, without ReLU, as out^T = W h^T + b.
+        let rows = x.size()[0];
+        self.buf.forward_rows(k, 0, 0, rows);
+        for i in 1..last {
+            self.hand_off(Job::Forward { work: k, layer: i, from: rows / 2, to: rows });
+            self.buf.forward_rows(k, i, 0, rows / 2);
+            self.sync(); // the next layer reads every row
         }
+        let _ = p.b_col.addmm_out(&wk.out_t, &p.w[last], &wk.input(last).tr());
         // MSE = mean(d^2) with d = out - y (times the raw scale for the raw-space loss);
         // d(MSE)/d(out) = 2 d (scale) / count.
-        let mut d = wk.dh[last].shallow_clone();
+        let mut d = wk.out_t.shallow_clone();
         let count = d.numel() as f64;
-        let _ = d.g_sub_(y);
+        let _ = d.g_sub_(&y.tr());
         if self.loss == LossSpace::Raw {
             let _ = d.g_mul_(&self.raw_scale);
         }
@@ -155,19 +412,31 @@ impl Mlp {
             let _ = d.g_mul_(&self.raw_scale);
         }
         let _ = d.g_mul_scalar_(2.0 / count);
-        // Backward, last layer first.
-        for i in (0..=last).rev() {
-            let input = if i == 0 { x } else { &wk.h[i - 1] };
-            let _ = wk.dh_t[i].mm_out(&g.w[i], input);
-            let _ = wk.dh[i].sum_intlist_out(&g.b[i], &[0i64][..], false, None::<Kind>);
-            if i > 0 {
-                let dh = &wk.dh[i - 1];
-                let _ = wk.dh[i].mm_out(dh, &p.w[i]);
-                // ReLU's backward: keep the gradient where the activation was positive.
-                let _ = wk.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
-            }
+        // Backward, last layer first. The chain back to the input (each layer's input
+        // gradient, through ReLU) stays on this lane; the weight gradients off it go to the
+        // other lane as soon as their inputs exist, except the first layer's, which is last.
+        for i in (1..=last).rev() {
+            self.hand_off(Job::Grads { work: k, layer: i });
+            let dh = &wk.dh[i - 1];
+            let _ = wk.dh[i].mm_out(dh, &p.w[i]);
+            // ReLU's backward: keep the gradient where the activation was positive.
+            let _ = wk.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
         }
-        self.adam.step(&mut self.params, &self.grads);
+        self.buf.weight_grads(k, 0);
+        // Adam over each layer on the lane that computed its gradients, once the chain no
+        // longer reads the weights: the first layer here, the rest on the other lane.
+        let step = self.adam.next();
+        let (first, n) = (n_params(&self.buf.dims[..2]) as usize, self.buf.params.numel());
+        self.hand_off(Job::Adam { from: first, to: n, step });
+        self.buf.adam(0, first, step);
+        self.sync();
+    }
+
+    /// Returns once the other lane, if any, has finished what it was handed.
+    fn sync(&self) {
+        if let Some(h) = &self.helper {
+            h.sync();
+        }
     }
 }
 
@@ -177,58 +446,66 @@ impl Mlp {
 struct Adam {
     lr: f64,
     t: i32,
-    n: usize,
-    m: Tensor,
-    v: Tensor,
 }
 
 const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const EPS: f64 = 1e-8;
 
-/// The first f32 element of a contiguous f32 CPU tensor of `n` elements.
-fn f32_ptr(t: &Tensor, n: usize) -> *mut f32 {
-    assert!(t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n && t.device() == tch::Device::Cpu);
-    t.data_ptr() as *mut f32
+/// One step's coefficients: p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps),
+/// PyTorch's update, with the bias corrections folded into one divisor: sqrt(v) + eps * c2,
+/// times k = -bc1 / (lr * c2).
+#[derive(Clone, Copy)]
+struct AdamStep {
+    w1: f32,
+    w2: f32,
+    eps: f32,
+    k: f32,
 }
 
 impl Adam {
-    fn new(n: i64, lr: f64) -> Adam {
-        let z = || Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
-        Adam { lr, t: 0, n: n as usize, m: z(), v: z() }
-    }
-
-    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps), PyTorch's update, with the
-    /// bias corrections folded into one divisor: sqrt(v) + eps * c2, times -bc1 / (lr * c2).
-    fn step(&mut self, p: &mut Tensor, g: &Tensor) {
+    fn next(&mut self) -> AdamStep {
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t);
         let c2 = (1.0 - BETA2.powi(self.t)).sqrt();
-        let (w1, w2) = ((1.0 - BETA1) as f32, (1.0 - BETA2) as f32);
-        let eps = (EPS * c2) as f32;
-        let k = (-bc1 / (self.lr * c2)) as f32;
-        let n = self.n;
-        let (pp, gp, mp, vp) = (f32_ptr(p, n), f32_ptr(g, n), f32_ptr(&self.m, n), f32_ptr(&self.v, n));
-        // SAFETY: four distinct flat f32 buffers of n elements (checked above) that this
-        // trainer owns (params, grads, m, v); no other view of them is used during the loop.
-        let (ps, gs, ms, vs) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(pp, n),
-                std::slice::from_raw_parts(gp as *const f32, n),
-                std::slice::from_raw_parts_mut(mp, n),
-                std::slice::from_raw_parts_mut(vp, n),
-            )
-        };
-        for (((p, &g), m), v) in ps.iter_mut().zip(gs.iter()).zip(ms.iter_mut()).zip(vs.iter_mut()) {
-            // torch.lerp's formula for weights below one half.
-            *m += w1 * (g - *m);
-            *v += w2 * (g * g - *v);
-            // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
-            // eps * c2 (>= 3.2e-10); the clamp keeps sqrt off zeros and subnormals (dead units'
-            // moments), which take 10 to 30 times longer per element on these CPUs.
-            let v_safe = if *v > f32::MIN_POSITIVE { *v } else { f32::MIN_POSITIVE };
-            *p += *m / ((v_safe.sqrt() + eps) * k);
+        AdamStep {
+            w1: (1.0 - BETA1) as f32,
+            w2: (1.0 - BETA2) as f32,
+            eps: (EPS * c2) as f32,
+            k: (-bc1 / (self.lr * c2)) as f32,
         }
+    }
+}
+
+/// Adam's element-wise update. Compiled twice, for AVX2 and for the x86-64 baseline (SSE2),
+/// and picked at run time: the same IEEE operations in the same order on each element (no
+/// FMA contraction), so the bits are the same either way, 8 lanes at a time instead of 4.
+fn adam_update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { adam_update_avx2(p, g, m, v, s) };
+    }
+    adam_update_portable(p, g, m, v, s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn adam_update_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+    adam_update_portable(p, g, m, v, s)
+}
+
+#[inline(always)]
+fn adam_update_portable(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        // torch.lerp's formula for weights below one half.
+        *m += s.w1 * (g - *m);
+        *v += s.w2 * (g * g - *v);
+        // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
+        // eps * c2 (>= 3.2e-10); the clamp keeps sqrt off zeros and subnormals (dead units'
+        // moments), which take 10 to 30 times longer per element on these CPUs.
+        let v_safe = if *v > f32::MIN_POSITIVE { *v } else { f32::MIN_POSITIVE };
+        *p += *m / ((v_safe.sqrt() + s.eps) * s.k);
     }
 }
 
@@ -291,7 +568,7 @@ mod tests {
         for loss in [LossSpace::Normalised, LossSpace::Raw] {
             let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
             let (fast, reference) = (policy(3), policy(3));
-            let mut mlp = Mlp::from_policy(&fast, loss, &scale, 1e-2);
+            let mut mlp = Mlp::from_policy(&fast, loss, &scale, 1e-2, 1);
             let mut opt = tch::nn::Adam::default().build(&reference.vs, 1e-2).unwrap();
             let s = Tensor::from_slice(&scale);
             let sq = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
@@ -316,6 +593,38 @@ mod tests {
                     let err = (t - r).abs().max().double_value(&[]);
                     assert!(err < 1e-5, "{loss:?}: parameters differ by {err}");
                 }
+            }
+        }
+    }
+
+    /// Two lanes run the same kernels on the same data as one, in another order and on
+    /// another thread: every parameter bit and every loss bit must come out the same.
+    #[test]
+    fn two_lanes_give_the_bits_of_one() {
+        for loss in [LossSpace::Normalised, LossSpace::Raw] {
+            let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
+            let (one, two) = (policy(5), policy(5));
+            let mut a = Mlp::from_policy(&one, loss, &scale, 1e-2, 1);
+            let mut b = Mlp::from_policy(&two, loss, &scale, 1e-2, 2);
+            assert!(a.helper.is_none() && b.helper.is_some());
+            let f32 = (Kind::Float, tch::Device::Cpu);
+            let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
+            tch::manual_seed(11);
+            for (i, rows) in [64i64, 64, 7, 64, 7].into_iter().enumerate() {
+                let x = Tensor::rand([rows, OBS_DIM as i64], f32) * 2.0 - 1.0;
+                let y = Tensor::rand([rows, ACT_DIM as i64], f32) * 2.0 - 1.0;
+                a.step(&x, &y, &sa);
+                b.step(&x, &y, &sb);
+                assert_eq!(
+                    sa.double_value(&[]).to_bits(),
+                    sb.double_value(&[]).to_bits(),
+                    "{loss:?}: step {i}"
+                );
+            }
+            for (t, u) in [(&a.buf.params, &b.buf.params), (&a.buf.m, &b.buf.m), (&a.buf.v, &b.buf.v)] {
+                let (t, u): (Vec<f32>, Vec<f32>) = (t.try_into().unwrap(), u.try_into().unwrap());
+                let differ = t.iter().zip(&u).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
+                assert_eq!(differ, 0, "{loss:?}: {differ} of {} elements differ", t.len());
             }
         }
     }

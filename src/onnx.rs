@@ -311,5 +311,5 @@ impl BatchPolicy for OnnxPolicy {
 pub fn deploy_file(model: &Arc<MjModel>, cfg: &RunConfig, path: &Path) -> Result<Evaluations> {
     cfg.validate()?;
     let policy = load(path)?;
-    evaluate_all(model, &policy, cfg)
+    evaluate_all(model, &policy, cfg, crate::budget::cores(), &mut |_, _| {})
 }

@@ -8,9 +8,9 @@ use std::time::Instant;
 use anyhow::Result;
 use mujoco_rs::prelude::MjModel;
 
-use crate::config::{Break, FPS, REPO_ID, ROBOT_TYPE, RunConfig};
+use crate::config::{FPS, REPO_ID, ROBOT_TYPE, RunConfig};
 use crate::dataset::{self, DatasetMeta, LoadedDataset};
-use crate::eval::{BatchPolicy, Controller, Evaluation, Evaluations, evaluate};
+use crate::eval::{BatchPolicy, Evaluation, Evaluations, evaluate_all};
 use crate::expert;
 use crate::files::StagedDir;
 use crate::policy::Policy;
@@ -103,14 +103,18 @@ pub fn dataset_meta() -> DatasetMeta {
     }
 }
 
-pub fn versions(menagerie_ref: &str) -> Versions {
+/// The linked MuJoCo's version string.
+pub fn mujoco_version() -> String {
     // SAFETY: mj_versionString returns a pointer to a static NUL-terminated string.
-    let mujoco = unsafe { std::ffi::CStr::from_ptr(mujoco_rs::mujoco_c::mj_versionString()) }
+    unsafe { std::ffi::CStr::from_ptr(mujoco_rs::mujoco_c::mj_versionString()) }
         .to_string_lossy()
-        .into_owned();
+        .into_owned()
+}
+
+pub fn versions(menagerie_ref: &str) -> Versions {
     Versions {
         course_check: env!("CARGO_PKG_VERSION").to_string(),
-        mujoco,
+        mujoco: mujoco_version(),
         libtorch: env!("COURSE_CHECK_LIBTORCH_VERSION").to_string(),
         menagerie_ref: menagerie_ref.to_string(),
     }
@@ -123,7 +127,7 @@ pub fn record_dataset(
     dir: &Path,
     expert: &mut Expert,
 ) -> Result<LoadedDataset> {
-    let episodes = record_parallel(model, cfg.seed, cfg.demos, cfg.steps, expert, crate::wallclock::cores())?;
+    let episodes = record_parallel(model, cfg.seed, cfg.demos, cfg.steps, expert, crate::budget::cores())?;
     dataset::write_dataset(dir, &dataset_meta(), &episodes)?;
     dataset::read_dataset(dir)
 }
@@ -136,6 +140,8 @@ pub fn train_config(cfg: &RunConfig) -> TrainConfig {
         lr: cfg.lr,
         hidden_dim: cfg.hidden_dim,
         loss: cfg.loss,
+        // Lanes beside libtorch's own threads would only fight them for the cores.
+        lanes: if cfg.torch_threads > 1 { 1 } else { crate::budget::cores() },
     }
 }
 
@@ -324,37 +330,25 @@ fn deploy_and_report(
 ) -> Result<(Metrics, Evaluations)> {
     progress(Event::Stage(Stage::Eval));
     let t = Instant::now();
-    let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
-    let deployed_swapped = cfg.break_ == Some(Break::ObsSwap);
-    let evaluations = 5;
-    let mut done = 0;
-    let mut eval = |controller: &Controller| -> Result<Evaluation> {
-        let e = evaluate(model, controller, n, steps, tol)?;
-        done += 1;
-        progress(Event::Evaluated { done, total: evaluations });
-        Ok(e)
-    };
-    // The clone as this run deploys it, and the other way round: same weights, same boxes.
-    let clone = eval(&Controller::Clone { policy, obs_swap: deployed_swapped })?;
-    let other = eval(&Controller::Clone { policy, obs_swap: !deployed_swapped })?;
-    let (clean, obs_swap) = if deployed_swapped { (other, clone.clone()) } else { (clone.clone(), other) };
-    let noop = eval(&Controller::NoOp)?;
-    let random = eval(&Controller::Random { seed: cfg.seed })?;
-    let expert_eval = eval(&Controller::Expert)?;
+    let (n, tol) = (cfg.eval_episodes, cfg.success_tol);
+    let ev = evaluate_all(model, policy, cfg, crate::budget::cores(), &mut |done, total| {
+        progress(Event::Evaluated { done, total })
+    })?;
+    let Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval } = &ev;
     seconds.insert("eval".to_string(), t.elapsed().as_secs_f64());
 
     progress(Event::Stage(Stage::Report));
     let t = Instant::now();
     let finals = |e: &Evaluation| e.episodes.iter().map(|o| o.final_distance).collect::<Vec<_>>();
     let mut final_distances = BTreeMap::new();
-    final_distances.insert("clone".to_string(), finals(&clone));
-    final_distances.insert("noop".to_string(), finals(&noop));
-    final_distances.insert("random".to_string(), finals(&random));
-    final_distances.insert("expert".to_string(), finals(&expert_eval));
-    final_distances.insert("obs_swap_clone".to_string(), finals(&obs_swap));
-    write_rollouts(&paths.rollouts, tol, &clean, &obs_swap)?;
+    final_distances.insert("clone".to_string(), finals(clone));
+    final_distances.insert("noop".to_string(), finals(noop));
+    final_distances.insert("random".to_string(), finals(random));
+    final_distances.insert("expert".to_string(), finals(expert_eval));
+    final_distances.insert("obs_swap_clone".to_string(), finals(obs_swap));
+    write_rollouts(&paths.rollouts, tol, clean, obs_swap)?;
     if let Some(rrd) = extras.rerun {
-        write_rerun(rrd, &training.step_loss, &clean, &obs_swap, tol)?;
+        write_rerun(rrd, &training.step_loss, clean, obs_swap, tol)?;
     }
     seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
     seconds.insert("total".to_string(), started.elapsed().as_secs_f64());
@@ -388,5 +382,5 @@ fn deploy_and_report(
         versions: versions(menagerie_ref),
     };
     write_json(&paths.metrics, &metrics)?;
-    Ok((metrics, Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval }))
+    Ok((metrics, ev))
 }

@@ -43,6 +43,12 @@ pub type Action = [f64; ACT_DIM];
 pub fn load_scene(scene_xml: &Path) -> Result<Arc<MjModel>> {
     let model = MjModel::from_xml(scene_xml)
         .map_err(|e| anyhow::anyhow!("MuJoCo could not compile {}: {e:?}", scene_xml.display()))?;
+    check_scene(&model, scene_xml)?;
+    Ok(Arc::new(model))
+}
+
+/// The SO-101 box scene's shape: 6 actuators, 13 position coordinates (arm + free box).
+pub fn check_scene(model: &MjModel, scene_xml: &Path) -> Result<()> {
     let (nu, nq) = (model.ffi().nu, model.ffi().nq);
     if nu != 6 || nq != 13 {
         bail!(
@@ -50,7 +56,7 @@ pub fn load_scene(scene_xml: &Path) -> Result<Arc<MjModel>> {
             scene_xml.display()
         );
     }
-    Ok(Arc::new(model))
+    Ok(())
 }
 
 // ANCHOR: env

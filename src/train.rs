@@ -18,6 +18,8 @@ pub struct TrainConfig {
     pub lr: f64,
     pub hidden_dim: usize,
     pub loss: LossSpace,
+    /// Threads a step may use (1 or 2): the time it takes, not its bits.
+    pub lanes: usize,
 }
 
 pub struct Trained {
@@ -67,7 +69,7 @@ pub fn train_watched(
     let policy = Policy::new(cfg.hidden_dim, obs_norm, act_norm, cfg.seed);
     // The same MLP, Adam (PyTorch's defaults) and MSE, with a flat parameter buffer and the
     // backward pass written out (src/mlp.rs) so a step is a few GEMMs and nothing else.
-    let mut mlp = Mlp::from_policy(&policy, cfg.loss, &raw_scale(&policy.act_norm), cfg.lr);
+    let mut mlp = Mlp::from_policy(&policy, cfg.loss, &raw_scale(&policy.act_norm), cfg.lr, cfg.lanes);
     let mut rng = Rng::new(cfg.seed ^ 0x5EED_5411_FF1E);
     let mut order: Vec<i64> = (0..n as i64).collect();
     let mut batches = Batches::new(&x, &y, cfg.batch_size);

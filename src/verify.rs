@@ -479,8 +479,11 @@ fn run_pool(
     let queue = Mutex::new(tasks.iter().cloned().collect::<VecDeque<_>>());
     let done: Mutex<BTreeMap<Task, RunOutput>> = Mutex::new(BTreeMap::new());
     let failed: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let workers = opts.jobs.max(1).min(tasks.len());
+    // The jobs share the machine's cores.
+    let share = crate::budget::cores() / workers.max(1);
     std::thread::scope(|scope| {
-        for _ in 0..opts.jobs.max(1).min(tasks.len()) {
+        for _ in 0..workers {
             scope.spawn(|| {
                 loop {
                     if failed.lock().unwrap().is_some() {
@@ -499,7 +502,10 @@ fn run_pool(
                             board.set(&task, stage)
                         }
                     };
-                    match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
+                    let run = crate::budget::with(share, || {
+                        pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress)
+                    });
+                    match run {
                         Ok(out) => {
                             done.lock().unwrap().insert(task, out);
                         }

@@ -187,3 +187,41 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
     assert!(err.contains("observation.state names") && err.contains("'box_y' vs 'box_x'"), "{err}");
     assert!(!dir.path().join("refused").exists(), "nothing is written for a dataset that does not fit");
 }
+
+/// COURSE_CHECK_CORES caps a process's cores; a value that is not a core count is one line
+/// naming the variable, before any work, and a good one gives the same bits as none.
+#[test]
+fn a_bad_core_count_is_one_line_and_a_good_one_changes_no_bits() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("course.toml"), "").unwrap();
+    for bad in ["0", "two", "-1", ""] {
+        let out = std::process::Command::new(common::bin())
+            .env("COURSE_CHECK_ROOT", dir.path())
+            .env("COURSE_CHECK_CORES", bad)
+            .args(["run", "--mirror"])
+            .arg(common::mirror())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bad:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{bad:?}: {err}");
+        assert!(err.contains("COURSE_CHECK_CORES") && err.contains("whole number"), "{bad:?}: {err}");
+    }
+    assert!(!dir.path().join("cache").exists(), "a bad core count still started fetching");
+    let run = |cores: &str, out: &str| {
+        let o = std::process::Command::new(common::bin())
+            .env("COURSE_CHECK_ROOT", dir.path())
+            .env("COURSE_CHECK_CORES", cores)
+            .args(["run", "--demos", "4", "--epochs", "3", "--eval-episodes", "6", "--mirror"])
+            .arg(common::mirror())
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let mut m = metrics_of(&dir.path().join(out));
+        m.as_object_mut().unwrap().remove("seconds");
+        m
+    };
+    assert_eq!(run("1", "one"), run("2", "two"));
+}

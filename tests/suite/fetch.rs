@@ -192,3 +192,58 @@ fn a_mirror_without_the_model_is_named() {
     let err = Source::from_mirror(Some(empty.path().to_str().unwrap())).unwrap_err();
     assert!(err.to_string().contains("scene_box.xml"), "{err}");
 }
+
+/// The compiled copy kept beside the model: a second load reads it instead of compiling, steps
+/// the arm exactly as the XML does, and a damaged copy is compiled again and replaced.
+#[test]
+fn a_kept_compiled_model_steps_like_the_xml_and_a_damaged_one_is_replaced() {
+    use course_check::record::record;
+    use std::os::unix::fs::MetadataExt;
+
+    let cache = tempfile::tempdir().unwrap();
+    let mirror = common::mirror();
+    let load =
+        || fetch::fetch_and_load(Some(cache.path()), Some(mirror.to_str().unwrap()), "testref").unwrap();
+    let (compiled, report) = load();
+    let kept: Vec<_> = fs::read_dir(report.compiled_dir()).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    let mjb = kept[0].clone();
+    assert_eq!(mjb.extension().unwrap(), "mjb");
+    let inode = fs::metadata(&mjb).unwrap().ino();
+
+    let (loaded, _) = load();
+    assert_eq!(
+        fs::metadata(&mjb).unwrap().ino(),
+        inode,
+        "the second load wrote the file again instead of reading it"
+    );
+    let xml = course_check::sim::load_scene(&report.scene).unwrap();
+    let demos = |m| {
+        record(m, 3, 2, 30, &mut |x, y| Ok(course_check::expert::target(x, y)))
+            .unwrap()
+            .into_iter()
+            .map(|e| [e.state, e.action].map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>()))
+            .collect::<Vec<_>>()
+    };
+    let want = demos(&xml);
+    assert_eq!(demos(&compiled), want);
+    assert_eq!(demos(&loaded), want, "the kept MJB steps differently from the XML");
+
+    // One flipped byte in the middle: not trusted, compiled again, the file replaced whole.
+    let mut bytes = fs::read(&mjb).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    fs::write(&mjb, &bytes).unwrap();
+    let (repaired, _) = load();
+    assert_eq!(demos(&repaired), want);
+    let fixed = fs::read(&mjb).unwrap();
+    assert_ne!(fixed[mid], bytes[mid], "the damaged copy was left in place");
+    assert_eq!(fixed.len(), bytes.len());
+
+    // Other sources (or another MuJoCo) name another file: never the old one's bytes.
+    let scene = &report.scene;
+    assert_ne!(
+        course_check::compiled::path(&report.compiled_dir(), scene, "a"),
+        course_check::compiled::path(&report.compiled_dir(), scene, "b")
+    );
+}

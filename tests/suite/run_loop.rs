@@ -59,6 +59,57 @@ fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
     assert_eq!(da, db, "the dataset's data files differ between two runs of one seed");
 }
 
+/// However many cores a run is given (recording and evaluation split their episodes, training
+/// runs on two lanes), it writes the same bits: the budget changes the schedule only.
+#[test]
+fn a_run_writes_the_same_bits_on_one_core_and_on_two() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = RunConfig { demos: 6, epochs: 4, eval_episodes: 7, ..RunConfig::default() };
+    let one = course_check::budget::with(1, || run(&cfg, a.path()));
+    let two = course_check::budget::with(2, || run(&cfg, b.path()));
+    assert_eq!(one.metrics.without_timings(), two.metrics.without_timings());
+    let files = |d: &Path| data_files(&d.join("run/dataset")).unwrap();
+    assert!(!files(a.path()).is_empty());
+    assert_eq!(files(a.path()), files(b.path()));
+    let read = |d: &Path| std::fs::read(d.join("run/rollouts.json")).unwrap();
+    assert_eq!(read(a.path()), read(b.path()), "rollouts.json differs");
+}
+
+/// The evaluations cut over threads give each episode exactly what one evaluation alone gives.
+#[test]
+fn evaluation_outcomes_do_not_depend_on_the_thread_count() {
+    use course_check::eval::{Controller, Scripted, evaluate, evaluate_all};
+    use course_check::policy::{MinMax, Policy};
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let norm = |d: usize| MinMax { min: vec![-1.0; d], max: vec![1.0; d] };
+    let policy = Policy::new(16, norm(9), norm(6), 3);
+    let cfg = RunConfig { eval_episodes: 7, steps: 20, seed: 4, ..RunConfig::default() };
+    let all = |threads| {
+        let mut told = Vec::new();
+        let e = evaluate_all(&model, &policy, &cfg, threads, &mut |done, total| told.push((done, total)))
+            .unwrap();
+        (e, told)
+    };
+    let ((one, told_one), (three, told_three)) = (all(1), all(3));
+    let json = |e: &course_check::eval::Evaluation| serde_json::to_string(&e.episodes).unwrap();
+    for (a, b) in [
+        (&one.clean, &three.clean),
+        (&one.obs_swap, &three.obs_swap),
+        (&one.noop, &three.noop),
+        (&one.random, &three.random),
+        (&one.expert, &three.expert),
+    ] {
+        assert_eq!(a.episodes.len(), 7);
+        assert_eq!((a.rate, json(a)), (b.rate, json(b)));
+    }
+    assert_eq!(told_one, told_three);
+    assert_eq!(told_one.last(), Some(&(5, 5)));
+    let random = Controller::Scripted(Scripted::Random { seed: cfg.seed });
+    let alone = evaluate(&model, &random, 7, 20, cfg.success_tol).unwrap();
+    assert_eq!(json(&alone), json(&three.random), "pieces of episodes differ from one whole evaluation");
+}
+
 #[test]
 fn obs_swap_keeps_the_loss_to_the_bit_and_collapses_success() {
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
