@@ -5,17 +5,57 @@
 //! training and evaluation give the same bits for any budget (a test holds them to it).
 
 use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 thread_local! {
     /// 0: not set on this thread, so the machine's core count.
     static BUDGET: Cell<usize> = const { Cell::new(0) };
+    /// A pool this thread works in: its cores are shared by its busy workers.
+    static POOL: std::cell::RefCell<Option<Arc<Pool>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Workers sharing a budget of cores. Each asks at the start of each stage, so when a
+/// worker runs out of tasks the ones still busy take its cores from their next stage on.
+pub struct Pool {
+    cores: usize,
+    busy: AtomicUsize,
+}
+
+impl Pool {
+    /// A pool over this thread's budget, with `workers` of them busy to begin with.
+    pub fn new(workers: usize) -> Arc<Pool> {
+        Arc::new(Pool { cores: cores(), busy: AtomicUsize::new(workers.max(1)) })
+    }
+
+    /// Runs `f` as one of the pool's workers, on this thread; the worker counts as busy until
+    /// `f` returns.
+    pub fn work<T>(self: &Arc<Pool>, f: impl FnOnce() -> T) -> T {
+        struct Leave(Arc<Pool>);
+        impl Drop for Leave {
+            fn drop(&mut self) {
+                self.0.busy.fetch_sub(1, Ordering::AcqRel);
+                POOL.with(|p| *p.borrow_mut() = None);
+            }
+        }
+        POOL.with(|p| *p.borrow_mut() = Some(self.clone()));
+        let _leave = Leave(self.clone());
+        f()
+    }
+
+    fn share(&self) -> usize {
+        (self.cores / self.busy.load(Ordering::Acquire).max(1)).max(1)
+    }
 }
 
 /// The variable that caps a process's cores.
 pub const VAR: &str = "COURSE_CHECK_CORES";
 
-/// This thread's budget: what [`with`] set, else the process's.
+/// This thread's budget: its pool's share, else what [`with`] set, else the process's.
 pub fn cores() -> usize {
+    if let Some(share) = POOL.with(|p| p.borrow().as_ref().map(|p| p.share())) {
+        return share;
+    }
     match BUDGET.get() {
         0 => process().unwrap_or(None).unwrap_or_else(crate::wallclock::cores),
         n => n,
@@ -57,5 +97,21 @@ mod tests {
         assert_eq!(super::with(0, super::cores), 1, "a budget is at least one core");
         assert_eq!(super::with(3, || super::with(2, super::cores)), 2);
         assert_eq!(super::cores(), machine);
+    }
+
+    #[test]
+    fn a_pool_shares_its_cores_among_the_busy_workers() {
+        super::with(4, || {
+            let pool = super::Pool::new(2);
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::scope(|s| {
+                let p = pool.clone();
+                s.spawn(move || p.work(|| tx.send(super::cores()).unwrap()));
+                assert_eq!(rx.recv().unwrap(), 2, "two busy workers share four cores");
+            });
+            // The other worker has left: this one gets all four, and none once it leaves.
+            assert_eq!(pool.work(super::cores), 4);
+            assert_eq!(super::cores(), 4, "the pool's share outlived its worker");
+        });
     }
 }

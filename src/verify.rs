@@ -480,41 +480,43 @@ fn run_pool(
     let done: Mutex<BTreeMap<Task, RunOutput>> = Mutex::new(BTreeMap::new());
     let failed: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let workers = opts.jobs.max(1).min(tasks.len());
-    // The jobs share the machine's cores.
-    let share = crate::budget::cores() / workers.max(1);
+    // The jobs share the machine's cores; one that runs out of tasks leaves its cores to the
+    // ones still running.
+    let pool = crate::budget::Pool::new(workers);
+    let (queue, done_ref, failed_ref) = (&queue, &done, &failed);
     std::thread::scope(|scope| {
         for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    if failed.lock().unwrap().is_some() {
-                        return;
-                    }
-                    let Some(task) = queue.lock().unwrap().pop_front() else { return };
-                    let cfg = match task.config(&opts.base, registry) {
-                        Ok(c) => c,
-                        Err(e) => {
-                            *failed.lock().unwrap() = Some(e.context(task.label()));
+            let pool = pool.clone();
+            scope.spawn(move || {
+                pool.work(|| {
+                    loop {
+                        if failed_ref.lock().unwrap().is_some() {
                             return;
                         }
-                    };
-                    let mut progress = |e: Event| {
-                        if let Event::Stage(stage) = e {
-                            board.set(&task, stage)
-                        }
-                    };
-                    let run = crate::budget::with(share, || {
-                        pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress)
-                    });
-                    match run {
-                        Ok(out) => {
-                            done.lock().unwrap().insert(task, out);
-                        }
-                        Err(e) => {
-                            *failed.lock().unwrap() = Some(e.context(task.label()));
-                            return;
+                        let Some(task) = queue.lock().unwrap().pop_front() else { return };
+                        let cfg = match task.config(&opts.base, registry) {
+                            Ok(c) => c,
+                            Err(e) => {
+                                *failed_ref.lock().unwrap() = Some(e.context(task.label()));
+                                return;
+                            }
+                        };
+                        let mut progress = |e: Event| {
+                            if let Event::Stage(stage) = e {
+                                board.set(&task, stage)
+                            }
+                        };
+                        match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
+                            Ok(out) => {
+                                done_ref.lock().unwrap().insert(task, out);
+                            }
+                            Err(e) => {
+                                *failed_ref.lock().unwrap() = Some(e.context(task.label()));
+                                return;
+                            }
                         }
                     }
-                }
+                })
             });
         }
     });
