@@ -38,6 +38,8 @@ pub fn load(dir: &Path, scene: &Path, sources: &str) -> Result<Arc<MjModel>> {
 /// fetch`, whose job is to prove the files compile).
 pub fn compile(dir: &Path, scene: &Path, sources: &str) -> Result<Arc<MjModel>> {
     let mjb = path(dir, scene, sources);
+    // A process killed while writing the MJB left a hidden part file of tens of MB.
+    crate::files::sweep_stale(&mjb);
     let model = crate::sim::load_scene(scene)?;
     let mut bytes = vec![0u8; model.size()];
     if model.save_to_buffer(&mut bytes).is_ok() {
