@@ -137,8 +137,8 @@ struct Buffers {
 
 /// Work a step can hand to the second lane; the first lane runs the same code inline.
 enum Job {
-    /// Layer `layer`'s output for minibatch rows [from, to).
-    Forward { work: usize, layer: usize, from: i64, to: i64 },
+    /// Every hidden layer's output for minibatch rows [from, to).
+    Forward { work: usize, from: i64, to: i64 },
     /// Layer `layer`'s weight and bias gradients, from its output gradient and its input.
     Grads { work: usize, layer: usize },
     /// Adam over elements [from, to) of the flat buffers.
@@ -167,19 +167,22 @@ impl Buffers {
 
     fn run(&self, job: &Job) {
         match *job {
-            Job::Forward { work, layer, from, to } => self.forward_rows(work, layer, from, to),
+            Job::Forward { work, from, to } => self.forward_rows(work, from, to),
             Job::Grads { work, layer } => self.weight_grads(work, layer),
             Job::Adam { from, to, step } => self.adam(from, to, step),
         }
     }
 
-    /// h_i = relu(h_{i-1} W_i^T + b_i) for rows [from, to), the bias and ReLU in one pass
-    /// after a plain GEMM (addmm's bias path costs more than the add).
-    fn forward_rows(&self, k: usize, i: usize, from: i64, to: i64) {
+    /// h_i = relu(h_{i-1} W_i^T + b_i) for rows [from, to) of every hidden layer (a row's
+    /// activations need only that row below), the bias and ReLU in one pass after a plain
+    /// GEMM (addmm's bias path costs more than the add).
+    fn forward_rows(&self, k: usize, from: i64, to: i64) {
         let wk = &self.works[k];
         let rows = |t: &Tensor| t.narrow(0, from, to - from);
-        let mut h = rows(wk.input(i)).mm_out(&rows(&wk.h[i]), &self.p.wt[i]);
-        let _ = h.internal_add_relu_(&self.p.b[i]);
+        for i in 0..wk.h.len() {
+            let mut h = rows(wk.input(i)).mm_out(&rows(&wk.h[i]), &self.p.wt[i]);
+            let _ = h.internal_add_relu_(&self.p.b[i]);
+        }
     }
 
     fn weight_grads(&self, k: usize, i: usize) {
@@ -388,16 +391,13 @@ impl Mlp {
         let (wk, p) = (&self.buf.works[k], &self.buf.p);
         let last = p.w.len() - 1;
         wk.x.shallow_clone().copy_(x);
-        // Forward. A hidden-to-hidden layer's GEMM (the first big one of three) is cut in two
-        // halves of rows, one per lane, cut the same way with one lane; the narrow first
-        // layer is not worth a hand-off. The last layer, without ReLU, as out^T = W h^T + b.
+        // Forward. The hidden layers (the first of the three big GEMMs) in two halves of rows,
+        // one per lane, cut the same way with one lane; then the last layer, without ReLU, as
+        // out^T = W h^T + b, which reads every row.
         let rows = x.size()[0];
-        self.buf.forward_rows(k, 0, 0, rows);
-        for i in 1..last {
-            self.hand_off(Job::Forward { work: k, layer: i, from: rows / 2, to: rows });
-            self.buf.forward_rows(k, i, 0, rows / 2);
-            self.sync(); // the next layer reads every row
-        }
+        self.hand_off(Job::Forward { work: k, from: rows / 2, to: rows });
+        self.buf.forward_rows(k, 0, rows / 2);
+        self.sync();
         let _ = p.b_col.addmm_out(&wk.out_t, &p.w[last], &wk.input(last).tr());
         // MSE = mean(d^2) with d = out - y (times the raw scale for the raw-space loss);
         // d(MSE)/d(out) = 2 d (scale) / count.
