@@ -5,11 +5,12 @@
 //! the bookkeeping differs, and every op is a deterministic single-threaded libtorch kernel,
 //! so a run stays a pure function of its seed.
 //!
-//! With two lanes, a second thread takes the work of a step that does not sit on the chain
+//! With two lanes, a second thread takes half the minibatch's rows through the hidden layers
+//! (the forward's big GEMM), then the work of the backward that does not sit on the chain
 //! from the loss back to the input: the weight and bias gradients of every layer but the
 //! first (one of the two big GEMMs of a hidden layer's backward), then Adam over those
-//! layers. Each op runs the same kernel on the same data whichever thread runs it, so the
-//! bits do not depend on the lane count.
+//! layers. Each op runs the same kernel on the same data whichever thread runs it, and one
+//! lane cuts the rows the same way, so the bits do not depend on the lane count.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
