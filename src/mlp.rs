@@ -226,11 +226,10 @@ impl Buffers {
     }
 }
 
-/// The second lane: a thread that runs jobs in the order sent. Both sides spin while they
-/// wait (a step hands off work three times within about half a millisecond, and a futex
-/// wake-up costs 25 to 30 us on these machines), so a second lane is only started when the
-/// run has two cores to itself (`crate::budget`); after a few milliseconds with nothing to
-/// do, the lane naps in 50 us steps instead.
+/// The second lane: a thread that runs jobs in the order sent. Both sides spin before they
+/// yield (a step waits on the other lane twice within about half a millisecond, and a
+/// channel round trip costs 35 to 65 us on these machines), so a second lane is only started
+/// when the run's core budget has room for it (`crate::budget`).
 struct Helper {
     shared: Arc<Lane>,
     thread: Option<std::thread::JoinHandle<()>>,
