@@ -66,10 +66,11 @@ pub fn training_flops(cfg: &RunConfig, frames: usize) -> f64 {
     (2.0 * layers + input_grads) * frames as f64 * cfg.epochs as f64
 }
 
-/// Physics steps one run does: recording, plus five evaluations (clone, obs_swap, no-op,
+/// Physics steps one run does: (recording, the five evaluations: clone, obs_swap, no-op,
 /// random, expert).
-pub fn physics_steps(cfg: &RunConfig) -> usize {
-    (cfg.demos + 5 * cfg.eval_episodes) * cfg.steps * PHYSICS_STEPS_PER_ACTION
+pub fn physics_steps(cfg: &RunConfig) -> (usize, usize) {
+    let per_episode = cfg.steps * PHYSICS_STEPS_PER_ACTION;
+    (cfg.demos * per_episode, 5 * cfg.eval_episodes * per_episode)
 }
 
 /// The one-minute load average, so a reader can tell a quiet machine's figures from a busy one's.
@@ -234,7 +235,7 @@ pub fn bench(
     let run = pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?;
     let wall = t.elapsed().as_secs_f64();
     let s = &run.metrics.seconds;
-    let steps = physics_steps(&cfg);
+    let (rec_steps, eval_steps) = physics_steps(&cfg);
     let flops = training_flops(&cfg, run.metrics.frames);
     let mut o = String::new();
     let _ = writeln!(
@@ -273,8 +274,6 @@ pub fn bench(
         cfg.torch_threads
     );
     let _ = writeln!(o, "  {:<8} {:>8} {:>8} {:>7}  floor is", "stage", "seconds", "floor", "ratio");
-    let rec_steps = cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION;
-    let eval_steps = 5 * cfg.eval_episodes * cfg.steps * PHYSICS_STEPS_PER_ACTION;
     let rec_floor = rec_steps as f64 * mj / cores as f64;
     let eval_floor = eval_steps as f64 * mj / cores as f64;
     let train_peak = if lanes > 1 { peak_all.max(peak) } else { peak };
@@ -322,7 +321,7 @@ pub fn bench(
         "total",
         s["total"],
         rec_floor + train_floor + eval_floor,
-        format!("(wall {wall:.2} s; {steps} physics steps in all)"),
+        format!("(wall {wall:.2} s; {} physics steps in all)", rec_steps + eval_steps),
     );
     let _ = writeln!(
         o,

@@ -16,8 +16,7 @@ use crate::files::{sha256_hex, write_atomic};
 /// The MJB for `scene` compiled from sources described by `sources` (their pinned hashes).
 pub fn path(dir: &Path, scene: &Path, sources: &str) -> PathBuf {
     let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let key =
-        sha256_hex(format!("mujoco {}\n{stem}\n{sources}", crate::pipeline::mujoco_version()).as_bytes());
+    let key = sha256_hex(format!("mujoco {}\n{stem}\n{sources}", crate::sim::mujoco_version()).as_bytes());
     dir.join(format!("{stem}-{}.mjb", &key[..16]))
 }
 
@@ -26,36 +25,42 @@ pub fn path(dir: &Path, scene: &Path, sources: &str) -> PathBuf {
 /// next process the compile).
 pub fn load(dir: &Path, scene: &Path, sources: &str) -> Result<Arc<MjModel>> {
     let mjb = path(dir, scene, sources);
-    if let Some(model) = read(&mjb).and_then(|bytes| MjModel::from_buffer(&bytes).ok())
+    if let Some(model) = read(&mjb).and_then(|file| MjModel::from_buffer(&file[HEADER..]).ok())
         && crate::sim::check_scene(&model, scene).is_ok()
     {
         return Ok(Arc::new(model));
     }
-    compile(dir, scene, sources)
+    compile_to(&mjb, scene)
 }
 
 /// The scene compiled from its XML, always, and its MJB in `dir` replaced (`course-check
 /// fetch`, whose job is to prove the files compile).
 pub fn compile(dir: &Path, scene: &Path, sources: &str) -> Result<Arc<MjModel>> {
-    let mjb = path(dir, scene, sources);
+    compile_to(&path(dir, scene, sources), scene)
+}
+
+fn compile_to(mjb: &Path, scene: &Path) -> Result<Arc<MjModel>> {
     // A process killed while writing the MJB left a hidden part file of tens of MB.
-    crate::files::sweep_stale(&mjb);
+    crate::files::sweep_stale(mjb);
     let model = crate::sim::load_scene(scene)?;
     let mut bytes = vec![0u8; model.size()];
     if model.save_to_buffer(&mut bytes).is_ok() {
         let mut file = sha256_hex(&bytes).into_bytes();
         file.extend_from_slice(&bytes);
-        let _ = write_atomic(&mjb, &file);
+        let _ = write_atomic(mjb, &file);
     }
     Ok(model)
 }
 
-/// The MJB's bytes if the file is there and its sha256 header matches them.
+/// The file's first bytes: the sha256 of the rest, in hex.
+const HEADER: usize = 64;
+
+/// The MJB file (header and model) if it is there and its header matches the rest.
 fn read(mjb: &Path) -> Option<Vec<u8>> {
     let file = std::fs::read(mjb).ok()?;
-    if file.len() < 64 {
+    if file.len() < HEADER {
         return None;
     }
-    let (digest, bytes) = file.split_at(64);
-    (digest == sha256_hex(bytes).as_bytes()).then(|| bytes.to_vec())
+    let (digest, bytes) = file.split_at(HEADER);
+    (digest == sha256_hex(bytes).as_bytes()).then_some(file)
 }

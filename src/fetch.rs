@@ -272,7 +272,7 @@ fn pinned_sources() -> String {
 impl FetchReport {
     /// Where compiled copies of this model go (`crate::compiled`): beside its folder.
     pub fn compiled_dir(&self) -> PathBuf {
-        self.model_dir.parent().map_or_else(|| self.model_dir.join("compiled"), |p| p.join("compiled"))
+        self.model_dir.with_file_name("compiled")
     }
 }
 

@@ -103,18 +103,10 @@ pub fn dataset_meta() -> DatasetMeta {
     }
 }
 
-/// The linked MuJoCo's version string.
-pub fn mujoco_version() -> String {
-    // SAFETY: mj_versionString returns a pointer to a static NUL-terminated string.
-    unsafe { std::ffi::CStr::from_ptr(mujoco_rs::mujoco_c::mj_versionString()) }
-        .to_string_lossy()
-        .into_owned()
-}
-
 pub fn versions(menagerie_ref: &str) -> Versions {
     Versions {
         course_check: env!("CARGO_PKG_VERSION").to_string(),
-        mujoco: mujoco_version(),
+        mujoco: crate::sim::mujoco_version(),
         libtorch: env!("COURSE_CHECK_LIBTORCH_VERSION").to_string(),
         menagerie_ref: menagerie_ref.to_string(),
     }

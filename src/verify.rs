@@ -483,21 +483,19 @@ fn run_pool(
     // The jobs share the machine's cores; one that runs out of tasks leaves its cores to the
     // ones still running.
     let pool = crate::budget::Pool::new(workers);
-    let (queue, done_ref, failed_ref) = (&queue, &done, &failed);
     std::thread::scope(|scope| {
         for _ in 0..workers {
-            let pool = pool.clone();
-            scope.spawn(move || {
+            scope.spawn(|| {
                 pool.work(|| {
                     loop {
-                        if failed_ref.lock().unwrap().is_some() {
+                        if failed.lock().unwrap().is_some() {
                             return;
                         }
                         let Some(task) = queue.lock().unwrap().pop_front() else { return };
                         let cfg = match task.config(&opts.base, registry) {
                             Ok(c) => c,
                             Err(e) => {
-                                *failed_ref.lock().unwrap() = Some(e.context(task.label()));
+                                *failed.lock().unwrap() = Some(e.context(task.label()));
                                 return;
                             }
                         };
@@ -508,10 +506,10 @@ fn run_pool(
                         };
                         match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
                             Ok(out) => {
-                                done_ref.lock().unwrap().insert(task, out);
+                                done.lock().unwrap().insert(task, out);
                             }
                             Err(e) => {
-                                *failed_ref.lock().unwrap() = Some(e.context(task.label()));
+                                *failed.lock().unwrap() = Some(e.context(task.label()));
                                 return;
                             }
                         }
