@@ -5,12 +5,13 @@
 //! the bookkeeping differs, and every op is a deterministic single-threaded libtorch kernel,
 //! so a run stays a pure function of its seed.
 //!
-//! With two lanes, a second thread takes half the minibatch's rows through the hidden layers
-//! (the forward's big GEMM), then the work of the backward that does not sit on the chain
-//! from the loss back to the input: the weight and bias gradients of every layer but the
-//! first (one of the two big GEMMs of a hidden layer's backward), then Adam over those
-//! layers. Each op runs the same kernel on the same data whichever thread runs it, and one
-//! lane cuts the rows the same way, so the bits do not depend on the lane count.
+//! A step is cut into two parts that write disjoint memory: part 0 takes the first half of
+//! the minibatch's rows through the forward, the loss and the chain of input gradients, and
+//! then the first half of every hidden layer's output units through their weight and bias
+//! gradients (sums over all rows) and Adam; part 1 takes the other halves, and the last
+//! layer. With two lanes, part 1 runs on a second thread, so a step waits on it twice. One
+//! lane runs the same cuts one after the other: each op is the same kernel on the same data
+//! whichever thread runs it, so the bits do not depend on the lane count.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -74,53 +75,177 @@ fn n_params(dims: &[i64]) -> i64 {
     dims.windows(2).map(|d| d[0] * d[1] + d[1]).sum()
 }
 
+/// The minibatch rows one lane takes through the forward, the loss and the backward chain:
+/// the first half (part 0) or the rest (part 1), cut the same way whatever the lane count.
+fn row_part(rows: i64, part: usize) -> (i64, i64) {
+    let half = rows / 2;
+    if part == 0 { (0, half) } else { (half, rows - half) }
+}
+
+/// The output units of hidden layer `layer` whose weight and bias gradients, and Adam, a part
+/// takes: halves, except that part 0 takes the first layer whole (its GEMM is small) when a
+/// layer lies between it and the last, which part 1 takes whole.
+fn unit_part(dims: &[i64], layer: usize, part: usize) -> (i64, i64) {
+    let fan_out = dims[layer + 1];
+    if layer == 0 && dims.len() > 3 {
+        if part == 0 { (0, fan_out) } else { (fan_out, 0) }
+    } else {
+        row_part(fan_out, part)
+    }
+}
+
+/// One part's share of a batch's buffers, as views made once (each view is a dispatch, and a
+/// step would otherwise make about eighty).
+struct Part {
+    // The Rows job: its rows of the input, of y (transposed), of each hidden layer's output
+    // and output gradient, and of the last hidden output transposed (the last layer's input).
+    x: Tensor,
+    y_t: Tensor,
+    h: Vec<Tensor>,
+    dh: Vec<Tensor>,
+    h_last_t: Tensor,
+    /// Its rows of the last layer's output, stored transposed, [out, rows]: with 6 outputs
+    /// that GEMM is W x h^T, which MKL runs 2.5 times faster than h x W^T. Each part has its
+    /// own contiguous block, so its squared error is one dot product; the loss's gradient
+    /// then overwrites the block in place.
+    out_t: Tensor,
+    out_grad: Tensor,
+    flat: Tensor,
+    /// Its sum of squared errors (a 0-dim view into `Work::sq`).
+    sq: Tensor,
+    /// The Update job: its output units of each hidden layer.
+    units: Vec<Units>,
+}
+
+/// A hidden layer's weight gradient for some output units, `grad = a x b` over every row,
+/// and their bias gradient, `bias = sum of dh over rows`.
+struct Units {
+    a: Tensor,
+    b: Tensor,
+    grad: Tensor,
+    dh: Tensor,
+    bias: Tensor,
+}
+
+/// The last layer's weight gradient: a sum over the two row parts' blocks, `grad = a0 x b0
+/// + a1 x b1` in that order; its bias gradient likewise, through `bias_tmp`.
+struct LastGrads {
+    ab: [(Tensor, Tensor); 2],
+    grad: Tensor,
+    bias: Tensor,
+    bias_tmp: Tensor,
+}
+
 /// A minibatch and the buffers of one batch size, allocated once. Index i is layer i's
-/// output: post-ReLU for hidden layers. The last layer writes its output transposed,
-/// [out, rows]: with 6 outputs that GEMM is W x h^T, which MKL runs 2.5 times faster than
-/// h x W^T; the loss's gradient then overwrites it in place.
+/// output (post-ReLU) for the hidden layers.
 struct Work {
     rows: i64,
-    /// The step's input rows (a view the step points at its minibatch).
+    /// The step's minibatch, copied in so either lane can read it.
     x: Tensor,
-    h: Vec<Tensor>,
-    out_t: Tensor,
-    out_flat: Tensor,
-    /// Gradient w.r.t. each layer's output, [rows, out] (the last one a view of `out_t`).
-    dh: Vec<Tensor>,
-    /// Their transposes, [out, rows].
-    dh_t: Vec<Tensor>,
+    y: Tensor,
+    parts: [Part; 2],
+    last: LastGrads,
+    /// The two parts' sums of squared errors, added in a fixed order at the end of a step.
+    sq: Tensor,
 }
 
 impl Work {
-    fn new(rows: i64, dims: &[i64]) -> Work {
+    fn new(rows: i64, dims: &[i64], g: &Layers) -> Work {
         let f32 = (Kind::Float, tch::Device::Cpu);
-        let hidden = &dims[1..dims.len() - 1];
+        let (hidden, last) = (&dims[1..dims.len() - 1], dims.len() - 2);
+        let outs = dims[last + 1];
         let h: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
-        let mut dh: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
-        let out_t = Tensor::zeros([dims[dims.len() - 1], rows], f32);
-        let out_flat = out_t.view([-1]);
-        dh.push(out_t.tr());
-        let dh_t = dh.iter().map(|d| d.tr()).collect();
-        let x = Tensor::zeros([rows, dims[0]], f32);
-        Work { rows, x, h, out_t, out_flat, dh, dh_t }
+        let dh: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
+        let (x, y) = (Tensor::zeros([rows, dims[0]], f32), Tensor::zeros([rows, outs], f32));
+        let input = |i: usize| if i == 0 { &x } else { &h[i - 1] };
+        let out = Tensor::zeros([outs * rows], f32);
+        let sq = Tensor::zeros([2], f32);
+        let part = |p: usize| {
+            let (from, len) = row_part(rows, p);
+            let r = |t: &Tensor| t.narrow(0, from, len);
+            let flat = out.narrow(0, outs * from, outs * len);
+            let out_t = flat.view([outs, len]);
+            let units = (0..last)
+                .map(|i| (i, unit_part(dims, i, p)))
+                .filter(|&(_, (_, n))| n > 0)
+                .map(|(i, (o0, n))| {
+                    let dh_units = dh[i].narrow(1, o0, n);
+                    let (a, b, grad) = if stored_transposed(dims[i], dims[i + 1]) {
+                        (input(i).tr(), dh_units.shallow_clone(), g.wt[i].narrow(1, o0, n))
+                    } else {
+                        (dh_units.tr(), input(i).shallow_clone(), g.w[i].narrow(0, o0, n))
+                    };
+                    Units { a, b, grad, dh: dh_units, bias: g.b[i].narrow(0, o0, n) }
+                })
+                .collect();
+            Part {
+                x: r(&x),
+                y_t: r(&y).tr(),
+                h: h.iter().map(r).collect(),
+                dh: dh.iter().map(r).collect(),
+                h_last_t: r(input(last)).tr(),
+                out_grad: out_t.tr(),
+                out_t,
+                flat,
+                sq: sq.get(p as i64),
+                units,
+            }
+        };
+        let parts = [part(0), part(1)];
+        let ab = |o: &Part| {
+            let rows_in = o.h_last_t.tr();
+            if stored_transposed(dims[last], outs) {
+                (o.h_last_t.shallow_clone(), o.out_grad.shallow_clone())
+            } else {
+                (o.out_t.shallow_clone(), rows_in)
+            }
+        };
+        let grad = if stored_transposed(dims[last], outs) { &g.wt[last] } else { &g.w[last] };
+        let last = LastGrads {
+            ab: [ab(&parts[0]), ab(&parts[1])],
+            grad: grad.shallow_clone(),
+            bias: g.b[last].shallow_clone(),
+            bias_tmp: Tensor::zeros([outs], f32),
+        };
+        Work { rows, x, y, parts, last, sq }
     }
 
     fn shallow(&self) -> Work {
         let all = |v: &[Tensor]| v.iter().map(Tensor::shallow_clone).collect();
+        let units = |u: &Units| Units {
+            a: u.a.shallow_clone(),
+            b: u.b.shallow_clone(),
+            grad: u.grad.shallow_clone(),
+            dh: u.dh.shallow_clone(),
+            bias: u.bias.shallow_clone(),
+        };
+        let part = |p: &Part| Part {
+            x: p.x.shallow_clone(),
+            y_t: p.y_t.shallow_clone(),
+            h: all(&p.h),
+            dh: all(&p.dh),
+            h_last_t: p.h_last_t.shallow_clone(),
+            out_t: p.out_t.shallow_clone(),
+            out_grad: p.out_grad.shallow_clone(),
+            flat: p.flat.shallow_clone(),
+            sq: p.sq.shallow_clone(),
+            units: p.units.iter().map(units).collect(),
+        };
+        let l = &self.last;
+        let ab = |(a, b): &(Tensor, Tensor)| (a.shallow_clone(), b.shallow_clone());
         Work {
             rows: self.rows,
             x: self.x.shallow_clone(),
-            h: all(&self.h),
-            out_t: self.out_t.shallow_clone(),
-            out_flat: self.out_flat.shallow_clone(),
-            dh: all(&self.dh),
-            dh_t: all(&self.dh_t),
+            y: self.y.shallow_clone(),
+            parts: [part(&self.parts[0]), part(&self.parts[1])],
+            last: LastGrads {
+                ab: [ab(&l.ab[0]), ab(&l.ab[1])],
+                grad: l.grad.shallow_clone(),
+                bias: l.bias.shallow_clone(),
+                bias_tmp: l.bias_tmp.shallow_clone(),
+            },
+            sq: self.sq.shallow_clone(),
         }
-    }
-
-    /// Layer i's input: the minibatch for the first layer, else the layer below's output.
-    fn input(&self, i: usize) -> &Tensor {
-        if i == 0 { &self.x } else { &self.h[i - 1] }
     }
 }
 
@@ -134,22 +259,29 @@ struct Buffers {
     p: Layers,
     g: Layers,
     works: Vec<Work>,
+    loss: LossSpace,
+    /// Per-output scale from normalised to raw units, as a column [out, 1] for the
+    /// transposed output (used by `LossSpace::Raw` only).
+    raw_scale: Tensor,
+    /// The flat-buffer ranges whose gradients each part computes, and so updates.
+    adam_ranges: [Vec<(usize, usize)>; 2],
 }
 
-/// Work a step can hand to the second lane; the first lane runs the same code inline.
+/// A step's work in two parts that write disjoint memory; with two lanes, part 1 runs on the
+/// second one. The first lane runs the same code inline with one.
 enum Job {
-    /// Every hidden layer's output for minibatch rows [from, to).
-    Forward { work: usize, from: i64, to: i64 },
-    /// Layer `layer`'s weight and bias gradients, from its output gradient and its input.
-    Grads { work: usize, layer: usize },
-    /// Adam over elements [from, to) of the flat buffers.
-    Adam { from: usize, to: usize, step: AdamStep },
+    /// The part's rows through the forward, the loss and the backward chain (each row's
+    /// output gradient needs only that row).
+    Rows { work: usize, part: usize },
+    /// The weight and bias gradients of the part's output units (they sum over every row),
+    /// then Adam over exactly those parameters.
+    Update { work: usize, part: usize, step: AdamStep },
 }
 
 enum Msg {
     Job(Job),
-    /// Buffers for a new batch size.
-    Work(Work),
+    /// Buffers for a new batch size (boxed: a Work is a few hundred bytes of handles).
+    Work(Box<Work>),
 }
 
 impl Buffers {
@@ -163,38 +295,79 @@ impl Buffers {
             p: self.p.shallow(),
             g: self.g.shallow(),
             works: self.works.iter().map(Work::shallow).collect(),
+            loss: self.loss,
+            raw_scale: self.raw_scale.shallow_clone(),
+            adam_ranges: self.adam_ranges.clone(),
         }
     }
 
     fn run(&self, job: &Job) {
         match *job {
-            Job::Forward { work, from, to } => self.forward_rows(work, from, to),
-            Job::Grads { work, layer } => self.weight_grads(work, layer),
-            Job::Adam { from, to, step } => self.adam(from, to, step),
+            Job::Rows { work, part } => self.rows(work, part),
+            Job::Update { work, part, step } => {
+                self.weight_grads(work, part);
+                for &(from, to) in &self.adam_ranges[part] {
+                    self.adam(from, to, step);
+                }
+            }
         }
     }
 
-    /// h_i = relu(h_{i-1} W_i^T + b_i) for rows [from, to) of every hidden layer (a row's
-    /// activations need only that row below), the bias and ReLU in one pass after a plain
-    /// GEMM (addmm's bias path costs more than the add).
-    fn forward_rows(&self, k: usize, from: i64, to: i64) {
+    /// Forward, loss and backward chain for one part's rows.
+    fn rows(&self, k: usize, part: usize) {
+        let (wk, p) = (&self.works[k], &self.p);
+        let o = &wk.parts[part];
+        let last = p.w.len() - 1;
+        // h_i = relu(h_{i-1} W_i^T + b_i), the bias and ReLU in one pass after a plain GEMM
+        // (addmm's bias path costs more than the add).
+        for i in 0..last {
+            let input = if i == 0 { &o.x } else { &o.h[i - 1] };
+            let _ = input.mm_out(&o.h[i], &p.wt[i]);
+            let _ = o.h[i].shallow_clone().internal_add_relu_(&p.b[i]);
+        }
+        // The last layer, without ReLU, as out^T = W h^T + b.
+        let _ = p.b_col.addmm_out(&o.out_t, &p.w[last], &o.h_last_t);
+        // MSE = mean(d^2) with d = out - y (times the raw scale for the raw-space loss);
+        // d(MSE)/d(out) = 2 d (scale) / count, over the whole minibatch's count.
+        let mut d = o.out_t.shallow_clone();
+        let count = wk.y.numel() as f64;
+        let _ = d.g_sub_(&o.y_t);
+        if self.loss == LossSpace::Raw {
+            let _ = d.g_mul_(&self.raw_scale);
+        }
+        let _ = o.flat.dot_out(&o.sq, &o.flat);
+        if self.loss == LossSpace::Raw {
+            let _ = d.g_mul_(&self.raw_scale);
+        }
+        let _ = d.g_mul_scalar_(2.0 / count);
+        // Each layer's input gradient, through ReLU, down to the first layer's output.
+        for i in (1..=last).rev() {
+            let grad = if i == last { &o.out_grad } else { &o.dh[i] };
+            let dh = &o.dh[i - 1];
+            let _ = grad.mm_out(dh, &p.w[i]);
+            // ReLU's backward: keep the gradient where the activation was positive.
+            let _ = o.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
+        }
+    }
+
+    /// Weight and bias gradients of the part's output units of every hidden layer; part 1
+    /// also takes the last layer (its output gradient lives in the two row parts' blocks).
+    fn weight_grads(&self, k: usize, part: usize) {
         let wk = &self.works[k];
-        let rows = |t: &Tensor| t.narrow(0, from, to - from);
-        for i in 0..wk.h.len() {
-            let mut h = rows(wk.input(i)).mm_out(&rows(&wk.h[i]), &self.p.wt[i]);
-            let _ = h.internal_add_relu_(&self.p.b[i]);
+        for u in &wk.parts[part].units {
+            let _ = u.a.mm_out(&u.grad, &u.b);
+            let _ = u.dh.sum_intlist_out(&u.bias, &[0i64][..], false, None::<Kind>);
         }
-    }
-
-    fn weight_grads(&self, k: usize, i: usize) {
-        let (wk, g) = (&self.works[k], &self.g);
-        let input = wk.input(i);
-        if stored_transposed(self.dims[i], self.dims[i + 1]) {
-            let _ = input.tr().mm_out(&g.wt[i], &wk.dh[i]);
-        } else {
-            let _ = wk.dh_t[i].mm_out(&g.w[i], input);
+        if part == 1 {
+            let l = &wk.last;
+            let [(a0, b0), (a1, b1)] = &l.ab;
+            let _ = a0.mm_out(&l.grad, b0);
+            let _ = l.grad.shallow_clone().addmm_(a1, b1);
+            let [o0, o1] = &wk.parts;
+            let _ = o0.out_t.sum_intlist_out(&l.bias, &[1i64][..], false, None::<Kind>);
+            let _ = o1.out_t.sum_intlist_out(&l.bias_tmp, &[1i64][..], false, None::<Kind>);
+            let _ = l.bias.shallow_clone().g_add_(&l.bias_tmp);
         }
-        let _ = wk.dh[i].sum_intlist_out(&g.b[i], &[0i64][..], false, None::<Kind>);
     }
 
     /// Adam's update of elements [from, to): see [`AdamStep`].
@@ -280,7 +453,7 @@ impl Helper {
                 let msg = lane.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
                 match msg {
                     Some(Msg::Job(job)) => buffers.run(&job),
-                    Some(Msg::Work(w)) => buffers.works.push(w),
+                    Some(Msg::Work(w)) => buffers.works.push(*w),
                     None => return,
                 }
                 done += 1;
@@ -314,13 +487,39 @@ impl Drop for Helper {
     }
 }
 
+/// The flat-buffer ranges of the parameters each part updates: the weights and biases of its
+/// output units in every hidden layer (see [`unit_part`]), and for part 1 all of the last
+/// layer. Together they cover every parameter once.
+fn adam_ranges(dims: &[i64]) -> [Vec<(usize, usize)>; 2] {
+    let mut parts = [Vec::new(), Vec::new()];
+    let (mut at, last) = (0i64, dims.len() - 2);
+    for (i, d) in dims.windows(2).enumerate() {
+        let (fan_in, fan_out) = (d[0], d[1]);
+        let bias = at + fan_in * fan_out;
+        let r = |a: i64, b: i64| (a as usize, b as usize);
+        if i == last {
+            parts[1].push(r(at, bias + fan_out));
+        } else {
+            for (p, ranges) in parts.iter_mut().enumerate() {
+                let (o0, n) = unit_part(dims, i, p);
+                if stored_transposed(fan_in, fan_out) {
+                    ranges.extend(
+                        (0..fan_in).map(|row| r(at + row * fan_out + o0, at + row * fan_out + o0 + n)),
+                    );
+                } else {
+                    ranges.push(r(at + o0 * fan_in, at + (o0 + n) * fan_in));
+                }
+                ranges.push(r(bias + o0, bias + o0 + n));
+            }
+        }
+        at = bias + fan_out;
+    }
+    parts
+}
+
 /// The MLP's parameters and gradients, and Adam's state, as flat f32 buffers.
 pub struct Mlp {
     buf: Buffers,
-    loss: LossSpace,
-    /// Per-output scale from normalised to raw units, as a column [out, 1] for the
-    /// transposed output (used by `LossSpace::Raw` only).
-    raw_scale: Tensor,
     adam: Adam,
     helper: Option<Helper>,
 }
@@ -342,15 +541,21 @@ impl Mlp {
                 p.b[i].shallow_clone().copy_(b);
             }
         });
-        let buf = Buffers { dims, params, grads, m: z(), v: z(), p, g, works: Vec::new() };
-        let helper = (lanes > 1).then(|| Helper::start(buf.shallow()));
-        Mlp {
-            buf,
+        let buf = Buffers {
+            adam_ranges: adam_ranges(&dims),
+            dims,
+            params,
+            grads,
+            m: z(),
+            v: z(),
+            p,
+            g,
+            works: Vec::new(),
             loss,
             raw_scale: Tensor::from_slice(raw_scale).view([raw_scale.len() as i64, 1]),
-            adam: Adam { lr, t: 0 },
-            helper,
-        }
+        };
+        let helper = (lanes > 1).then(|| Helper::start(buf.shallow()));
+        Mlp { buf, adam: Adam { lr, t: 0 }, helper }
     }
 
     pub fn write_into(&self, policy: &Policy) {
@@ -366,19 +571,24 @@ impl Mlp {
         if let Some(i) = self.buf.works.iter().position(|w| w.rows == rows) {
             return i;
         }
-        let w = Work::new(rows, &self.buf.dims);
+        let w = Work::new(rows, &self.buf.dims, &self.buf.g);
         if let Some(h) = &self.helper {
-            h.send(Msg::Work(w.shallow()));
+            h.send(Msg::Work(Box::new(w.shallow())));
         }
         self.buf.works.push(w);
         self.buf.works.len() - 1
     }
 
-    /// Runs `job` on the second lane if there is one, else here and now.
-    fn hand_off(&self, job: Job) {
+    /// Runs part 1 of a job on the second lane if there is one (else here and now), then
+    /// part 0 here, and returns when both are done.
+    fn both_parts(&self, job: impl Fn(usize) -> Job) {
         match &self.helper {
-            Some(h) => h.send(Msg::Job(job)),
-            None => self.buf.run(&job),
+            Some(h) => h.send(Msg::Job(job(1))),
+            None => self.buf.run(&job(1)),
+        }
+        self.buf.run(&job(0));
+        if let Some(h) = &self.helper {
+            h.sync();
         }
     }
 
@@ -387,56 +597,17 @@ impl Mlp {
     /// loss is never read back to the host here.
     pub fn step(&mut self, x: &Tensor, y: &Tensor, sq_err: &Tensor) {
         let _ftz = FlushSubnormals::on();
-        let k = self.work(x.size()[0]);
-        let (wk, p) = (&self.buf.works[k], &self.buf.p);
-        let last = p.w.len() - 1;
+        let work = self.work(x.size()[0]);
+        let wk = &self.buf.works[work];
         wk.x.shallow_clone().copy_(x);
-        // Forward. The hidden layers (the first of the three big GEMMs) in two halves of rows,
-        // one per lane, cut the same way with one lane; then the last layer, without ReLU, as
-        // out^T = W h^T + b, which reads every row.
-        let rows = x.size()[0];
-        self.hand_off(Job::Forward { work: k, from: rows / 2, to: rows });
-        self.buf.forward_rows(k, 0, rows / 2);
-        self.sync();
-        let _ = p.b_col.addmm_out(&wk.out_t, &p.w[last], &wk.input(last).tr());
-        // MSE = mean(d^2) with d = out - y (times the raw scale for the raw-space loss);
-        // d(MSE)/d(out) = 2 d (scale) / count.
-        let mut d = wk.out_t.shallow_clone();
-        let count = d.numel() as f64;
-        let _ = d.g_sub_(&y.tr());
-        if self.loss == LossSpace::Raw {
-            let _ = d.g_mul_(&self.raw_scale);
-        }
-        let _ = wk.out_flat.dot_out(sq_err, &wk.out_flat);
-        if self.loss == LossSpace::Raw {
-            let _ = d.g_mul_(&self.raw_scale);
-        }
-        let _ = d.g_mul_scalar_(2.0 / count);
-        // Backward, last layer first. The chain back to the input (each layer's input
-        // gradient, through ReLU) stays on this lane; the weight gradients off it go to the
-        // other lane as soon as their inputs exist, except the first layer's, which is last.
-        for i in (1..=last).rev() {
-            self.hand_off(Job::Grads { work: k, layer: i });
-            let dh = &wk.dh[i - 1];
-            let _ = wk.dh[i].mm_out(dh, &p.w[i]);
-            // ReLU's backward: keep the gradient where the activation was positive.
-            let _ = wk.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
-        }
-        self.buf.weight_grads(k, 0);
-        // Adam over each layer on the lane that computed its gradients, once the chain no
-        // longer reads the weights: the first layer here, the rest on the other lane.
+        wk.y.shallow_clone().copy_(y);
+        // Each half of the rows through forward, loss and the chain of input gradients; then
+        // each half of every layer's output units through its weight gradients (a sum over
+        // all rows) and Adam. Two waits per step, and the same cuts with one lane.
+        self.both_parts(|part| Job::Rows { work, part });
         let step = self.adam.next();
-        let (first, n) = (n_params(&self.buf.dims[..2]) as usize, self.buf.params.numel());
-        self.hand_off(Job::Adam { from: first, to: n, step });
-        self.buf.adam(0, first, step);
-        self.sync();
-    }
-
-    /// Returns once the other lane, if any, has finished what it was handed.
-    fn sync(&self) {
-        if let Some(h) = &self.helper {
-            h.sync();
-        }
+        self.both_parts(|part| Job::Update { work, part, step });
+        let _ = self.buf.works[work].sq.sum_intlist_out(sq_err, &[0i64][..], false, None::<Kind>);
     }
 }
 
@@ -573,7 +744,7 @@ mod tests {
             let s = Tensor::from_slice(&scale);
             let sq = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
             tch::manual_seed(7);
-            for rows in [32i64, 32, 11, 32] {
+            for rows in [32i64, 32, 11, 1, 32] {
                 let x = Tensor::rand([rows, OBS_DIM as i64], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
                 let y = Tensor::rand([rows, ACT_DIM as i64], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
                 mlp.step(&x, &y, &sq);
@@ -610,7 +781,7 @@ mod tests {
             let f32 = (Kind::Float, tch::Device::Cpu);
             let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
             tch::manual_seed(11);
-            for (i, rows) in [64i64, 64, 7, 64, 7].into_iter().enumerate() {
+            for (i, rows) in [64i64, 64, 7, 64, 1, 7].into_iter().enumerate() {
                 let x = Tensor::rand([rows, OBS_DIM as i64], f32) * 2.0 - 1.0;
                 let y = Tensor::rand([rows, ACT_DIM as i64], f32) * 2.0 - 1.0;
                 a.step(&x, &y, &sa);
@@ -626,6 +797,19 @@ mod tests {
                 let differ = t.iter().zip(&u).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
                 assert_eq!(differ, 0, "{loss:?}: {differ} of {} elements differ", t.len());
             }
+        }
+    }
+
+    /// Each parameter is updated by exactly one part: the ranges tile the flat buffer.
+    #[test]
+    fn the_parts_update_every_parameter_once() {
+        for dims in [vec![9i64, 256, 256, 6], vec![3, 5, 2], vec![4, 1, 7, 1]] {
+            let n = n_params(&dims) as usize;
+            let mut hits = vec![0u8; n];
+            for (from, to) in adam_ranges(&dims).into_iter().flatten() {
+                hits[from..to].iter_mut().for_each(|h| *h += 1);
+            }
+            assert!(hits.iter().all(|&h| h == 1), "{dims:?}: {:?}", hits.iter().filter(|&&h| h != 1).count());
         }
     }
 
