@@ -88,6 +88,39 @@ pub fn with<T>(n: usize, f: impl FnOnce() -> T) -> T {
     f()
 }
 
+/// Runs `f` over `items` on `threads` threads, each taking the next item when it finishes one
+/// (so a core a neighbour slows takes fewer, instead of holding up the rest), and returns the
+/// results in item order. The calling thread first runs `first`, work only it can do (a tch
+/// policy cannot be shared), then joins in. A panic on a helper is passed on to the caller.
+pub fn share_out<T: Sync, R: Send, F>(
+    items: &[T],
+    threads: usize,
+    first: impl FnOnce() -> F,
+    f: impl Fn(&T) -> R + Sync,
+) -> (F, Vec<R>) {
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        let helpers: Vec<_> = (1..threads.max(1)).map(|_| scope.spawn(|| tagged(&next, items, &f))).collect();
+        let mine = first();
+        let mut all = tagged(&next, items, &f);
+        for h in helpers {
+            all.extend(h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)));
+        }
+        all.sort_by_key(|(i, _)| *i);
+        (mine, all.into_iter().map(|(_, r)| r).collect())
+    })
+}
+
+/// Takes items from `next` until none are left: (index, result) for each one taken.
+fn tagged<T, R>(next: &AtomicUsize, items: &[T], f: &impl Fn(&T) -> R) -> Vec<(usize, R)> {
+    let mut done = Vec::new();
+    loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let Some(item) = items.get(i) else { return done };
+        done.push((i, f(item)));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -97,6 +130,21 @@ mod tests {
         assert_eq!(super::with(0, super::cores), 1, "a budget is at least one core");
         assert_eq!(super::with(3, || super::with(2, super::cores)), 2);
         assert_eq!(super::cores(), machine);
+    }
+
+    /// Results come back in item order whoever took the item, after the caller's own work.
+    #[test]
+    fn shared_out_items_come_back_in_order() {
+        let items: Vec<u64> = (0..50).collect();
+        for threads in [1, 2, 5] {
+            let slow = |x: &u64| {
+                std::thread::sleep(std::time::Duration::from_micros(50 * (x % 3)));
+                x * x
+            };
+            let (first, out) = super::share_out(&items, threads, || "mine", slow);
+            assert_eq!(first, "mine");
+            assert_eq!(out, items.iter().map(|x| x * x).collect::<Vec<_>>(), "{threads} threads");
+        }
     }
 
     #[test]

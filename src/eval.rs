@@ -2,7 +2,6 @@
 
 use std::ops::Range;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Result;
 use mujoco_rs::prelude::MjModel;
@@ -196,40 +195,22 @@ pub fn evaluate_all(
             (0..n).step_by(EPISODES_PER_PIECE).map(move |e| (k, e..(e + EPISODES_PER_PIECE).min(n)))
         })
         .collect();
-    let next = AtomicUsize::new(0);
-    // Takes pieces until none is left; returns (piece index, outcomes) for each one taken.
-    let work = || {
-        let mut done = Vec::new();
-        loop {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            let Some((k, range)) = pieces.get(i) else { return done };
-            let controller = Controller::Scripted(scripted[*k]);
-            done.push((i, run_episodes(model, &controller, range.clone(), steps, tol)));
-        }
-    };
-    let (clean, obs_swap, mut finished) = std::thread::scope(|scope| {
-        let workers: Vec<_> = (1..threads.max(1)).map(|_| scope.spawn(work)).collect();
-        let clean = evaluate(model, &Controller::Clone { policy, obs_swap: false }, n, steps, tol);
-        on_done(1, total);
-        let obs_swap = evaluate(model, &Controller::Clone { policy, obs_swap: true }, n, steps, tol);
-        on_done(2, total);
-        let mut finished = work();
-        for w in workers {
-            match w.join() {
-                Ok(part) => finished.extend(part),
-                Err(_) => finished.push((usize::MAX, Err(anyhow::anyhow!("an evaluation thread panicked")))),
-            }
-        }
-        (clean, obs_swap, finished)
-    });
-    let (clean, obs_swap) = (clean?, obs_swap?);
-    finished.sort_by_key(|(i, _)| *i);
+    let (clones, finished) = crate::budget::share_out(
+        &pieces,
+        threads,
+        || -> Result<_> {
+            let clean = evaluate(model, &Controller::Clone { policy, obs_swap: false }, n, steps, tol)?;
+            on_done(1, total);
+            let obs_swap = evaluate(model, &Controller::Clone { policy, obs_swap: true }, n, steps, tol)?;
+            on_done(2, total);
+            Ok((clean, obs_swap))
+        },
+        |(k, range)| run_episodes(model, &Controller::Scripted(scripted[*k]), range.clone(), steps, tol),
+    );
+    let (clean, obs_swap) = clones?;
     let mut outcomes: [Vec<EpisodeOutcome>; 3] = Default::default();
-    for (i, part) in finished {
-        let part = part?;
-        if let Some((k, _)) = pieces.get(i) {
-            outcomes[*k].extend(part);
-        }
+    for ((k, _), part) in pieces.iter().zip(finished) {
+        outcomes[*k].extend(part?);
     }
     let [noop, random, expert] = outcomes.map(Evaluation::of);
     on_done(total, total);

@@ -24,8 +24,13 @@ pub fn demo_boxes(model: &Arc<MjModel>, seed: u64, demos: usize) -> Result<Vec<(
         .collect())
 }
 
-/// [`record`] with the demos split over `threads` threads. Each demo is its own env, so
-/// the episodes (and so the dataset bytes) do not depend on the thread count.
+/// Demos a recording thread takes at a time: small pieces, so a core slowed by a neighbour
+/// takes fewer of them instead of holding up the stage with half of the demos.
+const DEMOS_PER_PIECE: usize = 4;
+
+/// [`record`] with the demos shared out over `threads` threads, a piece at a time. Each demo
+/// is its own env reset from its own seed, so the episodes (and so the dataset bytes) do not
+/// depend on the thread count or on which thread took which piece.
 pub fn record_parallel(
     model: &Arc<MjModel>,
     seed: u64,
@@ -38,29 +43,22 @@ pub fn record_parallel(
         .into_iter()
         .map(|(x, y)| expert(x, y))
         .collect::<Result<Vec<Action>>>()?;
-    let chunk = demos.div_ceil(threads.max(1)).max(1);
-    let parts: Vec<Result<Vec<Episode>>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = targets
-            .chunks(chunk)
-            .enumerate()
-            .map(|(k, part)| {
-                let first = seed + (k * chunk) as u64;
-                scope.spawn(move || {
-                    let mut it = part.iter();
-                    record(model, first, part.len(), steps, &mut |_, _| {
-                        it.next().copied().ok_or_else(|| anyhow::anyhow!("more demos than targets"))
-                    })
-                })
+    let pieces: Vec<(usize, &[Action])> =
+        targets.chunks(DEMOS_PER_PIECE).enumerate().map(|(k, t)| (k * DEMOS_PER_PIECE, t)).collect();
+    let ((), finished) = crate::budget::share_out(
+        &pieces,
+        threads,
+        || (),
+        |&(first, part)| {
+            let mut it = part.iter();
+            record(model, seed + first as u64, part.len(), steps, &mut |_, _| {
+                it.next().copied().ok_or_else(|| anyhow::anyhow!("more demos than targets"))
             })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a recording thread panicked"))))
-            .collect()
-    });
+        },
+    );
     let mut episodes = Vec::with_capacity(demos);
-    for p in parts {
-        episodes.extend(p?);
+    for part in finished {
+        episodes.extend(part?);
     }
     Ok(episodes)
 }

@@ -110,6 +110,22 @@ fn evaluation_outcomes_do_not_depend_on_the_thread_count() {
     assert_eq!(json(&alone), json(&three.random), "pieces of episodes differ from one whole evaluation");
 }
 
+/// Demos shared out over threads a piece at a time come back in demo order, each the
+/// episode one thread alone records.
+#[test]
+fn recorded_demos_do_not_depend_on_the_thread_count() {
+    use course_check::record::{record, record_parallel};
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let expert = |x: f64, y: f64| Ok(course_check::expert::target(x, y));
+    let alone = record(&model, 3, 11, 12, &mut { expert }).unwrap();
+    for threads in [2, 3] {
+        let shared = record_parallel(&model, 3, 11, 12, &mut { expert }, threads).unwrap();
+        assert_eq!(shared.len(), 11);
+        assert!(shared == alone, "{threads} threads recorded other episodes than one");
+    }
+}
+
 #[test]
 fn obs_swap_keeps_the_loss_to_the_bit_and_collapses_success() {
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
