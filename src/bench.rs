@@ -16,20 +16,24 @@ use crate::sim::{PHYSICS_STEPS_PER_ACTION, ReachEnv};
 
 /// Seconds per `mj_step` on the box scene while the expert reaches, one thread, over
 /// `episodes` episodes of `steps` actions: what recording steps through, and most of
-/// evaluation. (A held pose steps about twice as fast, so it would set a floor too low.)
+/// evaluation. (A held pose steps about twice as fast, so it would set a floor too low.) Each
+/// episode's time is its best of three passes, as for the GEMMs: on a shared host a
+/// neighbour's burst moved a single pass's figure between 12.5 and 24 us.
 pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize) -> Result<f64> {
     let mut env = ReachEnv::new(model.clone())?;
-    let mut elapsed = 0.0;
-    for e in 0..episodes {
-        let obs = env.reset(EVAL_SEED_BASE + e as u64);
-        let target = expert::target(obs[6] as f64, obs[7] as f64);
-        let t = Instant::now();
-        for _ in 0..steps {
-            env.step(&target);
+    let mut best = vec![f64::INFINITY; episodes];
+    for _ in 0..3 {
+        for (e, best) in best.iter_mut().enumerate() {
+            let obs = env.reset(EVAL_SEED_BASE + e as u64);
+            let target = expert::target(obs[6] as f64, obs[7] as f64);
+            let t = Instant::now();
+            for _ in 0..steps {
+                env.step(&target);
+            }
+            *best = best.min(t.elapsed().as_secs_f64());
         }
-        elapsed += t.elapsed().as_secs_f64();
     }
-    Ok(elapsed / (episodes * steps * PHYSICS_STEPS_PER_ACTION) as f64)
+    Ok(best.iter().sum::<f64>() / (episodes * steps * PHYSICS_STEPS_PER_ACTION) as f64)
 }
 
 /// f32 GEMM throughput of libtorch's matmul here, in FLOP/s: [m, k] x [k, n] with `threads`
@@ -150,11 +154,12 @@ fn whole_run(mut cmd: std::process::Command) -> Result<f64, String> {
 fn side_by_side(
     o: &mut String,
     (py, py_wall): (&serde_json::Value, f64),
-    run: &crate::report::Metrics,
+    seconds: &std::collections::BTreeMap<&str, (f64, f64)>,
     run_wall: Result<f64, String>,
     load: &str,
 ) {
-    let (p, s) = (&py["seconds"], &run.seconds);
+    // course-check's side: each stage's median over the timed runs.
+    let (p, s) = (&py["seconds"], |k: &str| seconds[k].0);
     let _ = writeln!(
         o,
         "python side by side (tests/bench_loop.py: mujoco {} + lerobot {} + torch {} eager, torch threads {}; record includes the dataset write), load average {load} at its start:",
@@ -165,7 +170,7 @@ fn side_by_side(
     );
     let _ = writeln!(o, "  {:<8} {:>8} {:>13} {:>7}", "stage", "python", "course-check", "ratio");
     for k in ["record", "train", "eval", "total"] {
-        let (a, b) = (p[k].as_f64().unwrap_or(f64::NAN), s[k]);
+        let (a, b) = (p[k].as_f64().unwrap_or(f64::NAN), s(k));
         let _ = writeln!(o, "  {k:<8} {a:>8.2} {b:>13.2} {:>7.2}", b / a);
     }
     let startup = p["startup"].as_f64().unwrap_or(f64::NAN);
@@ -185,7 +190,7 @@ fn side_by_side(
     let _ = writeln!(
         o,
         "  stages: course-check run = {:.2} of python's loop (python's {startup:.1} s of interpreter start and imports not counted)",
-        s["total"] / total,
+        s("total") / total,
     );
     match run_wall {
         Ok(w) => {
@@ -203,6 +208,45 @@ fn side_by_side(
 
 /// `root` is the course (for the interop venv and the Python script).
 /// `model_dir` is the fetched `robotstudio_so101` folder, which the Python loop loads too.
+/// What the machine can do at best: seconds per physics step, and GEMM rates in FLOP/s.
+struct Floors {
+    mj: f64,
+    peak_one: f64,
+    peak_all: f64,
+    /// The shapes one training step multiplies (rows = batch size), at one thread.
+    shapes: [(&'static str, (i64, i64, i64)); 4],
+    shape_flops: Vec<f64>,
+}
+
+impl Floors {
+    fn measure(model: &Arc<MjModel>, cfg: &RunConfig) -> Result<Floors> {
+        let mj = seconds_per_mj_step(model, 20, cfg.steps)?;
+        let big = (1024, 1024, 1024);
+        let peak_one = gemm_flops(1, big, 10);
+        let peak_all = gemm_flops(crate::wallclock::cores(), big, 20);
+        let (b, h) = (cfg.batch_size as i64, cfg.hidden_dim as i64);
+        let (obs, act) = (crate::sim::OBS_DIM as i64, crate::sim::ACT_DIM as i64);
+        let shapes = [
+            ("hidden x hidden (forward, input grad)", (b, h, h)),
+            ("weight grad, hidden x hidden", (h, b, h)),
+            ("first layer forward", (b, obs, h)),
+            ("output layer forward", (b, h, act)),
+        ];
+        let shape_flops = shapes.iter().map(|(_, s)| gemm_flops(1, *s, 200)).collect();
+        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops })
+    }
+
+    fn best(self, other: Floors) -> Floors {
+        Floors {
+            mj: self.mj.min(other.mj),
+            peak_one: self.peak_one.max(other.peak_one),
+            peak_all: self.peak_all.max(other.peak_all),
+            shapes: self.shapes,
+            shape_flops: self.shape_flops.iter().zip(&other.shape_flops).map(|(a, b)| a.max(*b)).collect(),
+        }
+    }
+}
+
 pub fn bench(
     root: &std::path::Path,
     model: &Arc<MjModel>,
@@ -210,31 +254,36 @@ pub fn bench(
     menagerie_ref: &str,
     out: &std::path::Path,
     whole: std::process::Command,
+    runs: usize,
 ) -> Result<String> {
     let cfg = RunConfig::default();
     let load = load_average();
-    let mj = seconds_per_mj_step(model, 20, cfg.steps)?;
-    let h = cfg.hidden_dim as i64;
-    let big = (1024, 1024, 1024);
-    let peak_one = gemm_flops(1, big, 10);
-    let peak_all = gemm_flops(crate::wallclock::cores(), big, 20);
-    // The shapes one training step multiplies (rows = batch size), at one thread.
-    let b = cfg.batch_size as i64;
-    let (obs, act) = (crate::sim::OBS_DIM as i64, crate::sim::ACT_DIM as i64);
-    let shapes = [
-        ("hidden x hidden (forward, input grad)", (b, h, h)),
-        ("weight grad, hidden x hidden", (h, b, h)),
-        ("first layer forward", (b, obs, h)),
-        ("output layer forward", (b, h, act)),
-    ];
-    let shape_flops: Vec<f64> = shapes.iter().map(|(_, s)| gemm_flops(1, *s, 200)).collect();
+    // Measured before the runs and again after them, keeping the best of each figure, so a
+    // busy minute on one side does not lift a floor.
+    let before = Floors::measure(model, &cfg)?;
+    let mut timed = Vec::new();
+    let mut walls = Vec::new();
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        timed.push(pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?);
+        walls.push(t.elapsed().as_secs_f64());
+    }
+    let Floors { mj, peak_one, peak_all, shapes, shape_flops } = before.best(Floors::measure(model, &cfg)?);
     let peak = shape_flops.iter().copied().fold(peak_one, f64::max);
     tch::set_num_threads(cfg.torch_threads as i32);
-
-    let t = Instant::now();
-    let run = pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?;
-    let wall = t.elapsed().as_secs_f64();
-    let s = &run.metrics.seconds;
+    let run = &timed[0];
+    let same = timed.iter().all(|r| r.metrics.without_timings() == run.metrics.without_timings());
+    // Each stage's median over the runs, and its best: the host is shared, and one run's
+    // figure can land on a neighbour's burst.
+    let stat = |k: &str| {
+        let mut v: Vec<f64> = timed.iter().map(|r| r.metrics.seconds[k]).collect();
+        v.sort_by(f64::total_cmp);
+        (v[v.len() / 2], v[0])
+    };
+    let s: std::collections::BTreeMap<&str, (f64, f64)> =
+        ["record", "train", "eval", "report", "total"].into_iter().map(|k| (k, stat(k))).collect();
+    walls.sort_by(f64::total_cmp);
+    let wall = walls[walls.len() / 2];
     let (rec_steps, eval_steps) = physics_steps(&cfg);
     let flops = training_flops(&cfg, run.metrics.frames);
     let mut o = String::new();
@@ -244,7 +293,11 @@ pub fn bench(
         crate::wallclock::cpu_model(),
         crate::wallclock::cores()
     );
-    let _ = writeln!(o, "  mj_step: {:.2} us (one thread, the expert reaching)", mj * 1e6);
+    let _ = writeln!(
+        o,
+        "  mj_step: {:.2} us (one thread, the expert reaching); floors are the best of before and after the run",
+        mj * 1e6
+    );
     let _ = writeln!(
         o,
         "  f32 GEMM, libtorch {} matmul ({}), one thread, GFLOP/s:",
@@ -269,29 +322,39 @@ pub fn bench(
     let lanes = pipeline::train_config(&cfg).lanes;
     let _ = writeln!(
         o,
-        "run --seed 0 (default settings; {cores} cores: episodes split over them, training on {lanes} lane{}, libtorch threads {} per lane):",
+        "run --seed 0, {} time{} (default settings; {cores} cores: episodes split over them, training on {lanes} lane{}, libtorch threads {} per lane):",
+        timed.len(),
+        if timed.len() == 1 { "" } else { "s" },
         if lanes == 1 { "" } else { "s" },
         cfg.torch_threads
     );
-    let _ = writeln!(o, "  {:<8} {:>8} {:>8} {:>7}  floor is", "stage", "seconds", "floor", "ratio");
+    let _ = writeln!(
+        o,
+        "  {:<8} {:>8} {:>8} {:>8} {:>7} {:>7}  floor is",
+        "stage", "median", "best", "floor", "ratio", "best"
+    );
     let rec_floor = rec_steps as f64 * mj / cores as f64;
     let eval_floor = eval_steps as f64 * mj / cores as f64;
     let train_peak = if lanes > 1 { peak_all.max(peak) } else { peak };
     let train_floor = flops / train_peak;
-    let row = |o: &mut String, name: &str, secs: f64, floor: f64, why: String| {
-        let _ = writeln!(o, "  {name:<8} {secs:>8.2} {floor:>8.2} {:>6.2}x  {why}", secs / floor);
+    let row = |o: &mut String, name: &str, floor: f64, why: String| {
+        let (median, best) = s[name];
+        let _ = writeln!(
+            o,
+            "  {name:<8} {median:>8.2} {best:>8.2} {floor:>8.2} {:>6.2}x {:>6.2}x  {why}",
+            median / floor,
+            best / floor
+        );
     };
     row(
         &mut o,
         "record",
-        s["record"],
         rec_floor,
         format!("{rec_steps} physics steps x {:.2} us / {cores} cores", mj * 1e6),
     );
     row(
         &mut o,
         "train",
-        s["train"],
         train_floor,
         if lanes > 1 {
             format!(
@@ -311,18 +374,24 @@ pub fn bench(
     row(
         &mut o,
         "eval",
-        s["eval"],
         eval_floor,
         format!("{eval_steps} physics steps x {:.2} us / {cores} cores", mj * 1e6),
     );
-    let _ = writeln!(o, "  {:<8} {:>8.2}", "report", s["report"]);
+    let _ = writeln!(o, "  {:<8} {:>8.2} {:>8.2}", "report", s["report"].0, s["report"].1);
     row(
         &mut o,
         "total",
-        s["total"],
         rec_floor + train_floor + eval_floor,
-        format!("(wall {wall:.2} s; {} physics steps in all)", rec_steps + eval_steps),
+        format!("(median wall {wall:.2} s; {} physics steps in all)", rec_steps + eval_steps),
     );
+    if timed.len() > 1 {
+        let _ = writeln!(
+            o,
+            "  the {} runs' metrics apart from timings: {}",
+            timed.len(),
+            if same { "identical" } else { "DIFFER (a run is not a pure function of its flags)" }
+        );
+    }
     let _ = writeln!(
         o,
         "  rates: clone {:.3}, obs_swap clone {:.3}, no-op {:.3}, random {:.3}, expert {:.3}; final loss {:.3e}",
@@ -338,7 +407,7 @@ pub fn bench(
     let run_wall = whole_run(whole);
     let py_load = load_average();
     match python_loop(root, model_dir, threads) {
-        Ok((py, wall)) => side_by_side(&mut o, (&py, wall), &run.metrics, run_wall, &py_load),
+        Ok((py, wall)) => side_by_side(&mut o, (&py, wall), &s, run_wall, &py_load),
         Err(why) => {
             let _ = writeln!(o, "python loop side by side: skipped ({why})");
         }

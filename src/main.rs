@@ -130,6 +130,9 @@ enum Command {
         /// The chapter whose check --check-seeds times [default: the course's only chapter].
         #[arg(long)]
         chapter: Option<String>,
+        /// How many times to time the run: each stage shows the median and the best.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=50))]
+        runs: u32,
     },
     /// Render a chapter's page to one self-contained HTML file.
     Page {
@@ -460,7 +463,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Check { chapter, args } => check(course, &course.chapter(&chapter)?, args),
-        Command::Bench { model, out, check_seeds, chapter } => {
+        Command::Bench { model, out, check_seeds, chapter, runs } => {
             let out = course.out(&out, "bench")?;
             let (scene, fetched) = model.load(course)?;
             let reference = model.reference();
@@ -482,7 +485,8 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
                     &fetched.model_dir,
                     &reference,
                     &out.join("run"),
-                    whole
+                    whole,
+                    runs as usize
                 )?
             );
             if !check_seeds.is_empty() {
