@@ -36,23 +36,62 @@ pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize) 
     Ok(best.iter().sum::<f64>() / (episodes * steps * PHYSICS_STEPS_PER_ACTION) as f64)
 }
 
-/// f32 GEMM throughput of libtorch's matmul here, in FLOP/s: [m, k] x [k, n] with `threads`
-/// threads, best of a few timed batches so a neighbour's burst does not set the figure.
-pub fn gemm_flops(threads: usize, (m, k, n): (i64, i64, i64), reps: usize) -> f64 {
+/// The GEMM kernels libtorch offers on a CPU: its matmul (MKL's sgemm where libtorch has
+/// MKL), and oneDNN's inner product (`mkldnn_linear`), which is not tied to a CPU vendor. The
+/// floor takes the faster: it must be the hardware's, and MKL may take a slow path off Intel.
+#[derive(Clone, Copy)]
+pub enum Gemm {
+    Matmul,
+    OneDnn,
+}
+
+/// f32 GEMM throughput here, in FLOP/s: [m, k] x [k, n] with `threads` threads, best of a few
+/// timed batches so a neighbour's burst does not set the figure.
+pub fn gemm_flops(kernel: Gemm, threads: usize, (m, k, n): (i64, i64, i64), reps: usize) -> f64 {
     tch::set_num_threads(threads as i32);
     let f32 = (tch::Kind::Float, tch::Device::Cpu);
-    let (a, b) = (tch::Tensor::rand([m, k], f32), tch::Tensor::rand([k, n], f32));
-    let out = tch::Tensor::zeros([m, n], f32);
-    let _ = a.mm_out(&out, &b); // warm up
+    let a = tch::Tensor::rand([m, k], f32);
+    let run: Box<dyn Fn()> = match kernel {
+        Gemm::Matmul => {
+            let (b, out) = (tch::Tensor::rand([k, n], f32), tch::Tensor::zeros([m, n], f32));
+            Box::new(move || {
+                let _ = a.mm_out(&out, &b);
+            })
+        }
+        Gemm::OneDnn => {
+            // Both operands in oneDNN's own layout, as a training written for it would keep them.
+            let (a, w) = (a.to_mkldnn(), tch::Tensor::rand([n, k], f32).to_mkldnn());
+            Box::new(move || {
+                let _ = a.mkldnn_linear(&w, None::<tch::Tensor>);
+            })
+        }
+    };
+    run(); // warm up
     let mut best = f64::INFINITY;
     for _ in 0..5 {
         let t = Instant::now();
         for _ in 0..reps {
-            let _ = a.mm_out(&out, &b);
+            run();
         }
         best = best.min(t.elapsed().as_secs_f64() / reps as f64);
     }
     (2 * m * k * n) as f64 / best
+}
+
+/// f32 GEMM throughput of `copies` threads at once, each running libtorch's matmul on its own
+/// [m, k] x [k, n] with one intra-op thread (as training's lanes do), in FLOP/s all told.
+pub fn concurrent_gemm_flops(copies: usize, shape: (i64, i64, i64), reps: usize) -> f64 {
+    let threads = tch::get_num_threads();
+    let rates: Vec<f64> = std::thread::scope(|scope| {
+        let lanes: Vec<_> = (0..copies.max(1))
+            .map(|_| scope.spawn(move || gemm_flops(Gemm::Matmul, 1, shape, reps)))
+            .collect();
+        lanes.into_iter().map(|l| l.join().unwrap_or(0.0)).collect()
+    });
+    tch::set_num_threads(threads);
+    // Each copy's best batch overlapped the others' (5 batches each, started together), so
+    // the sum is what the cores did side by side.
+    rates.iter().sum()
 }
 
 /// Which GEMM library libtorch was built with (its CPU matmul goes to MKL when present).
@@ -213,27 +252,44 @@ struct Floors {
     mj: f64,
     peak_one: f64,
     peak_all: f64,
-    /// The shapes one training step multiplies (rows = batch size), at one thread.
-    shapes: [(&'static str, (i64, i64, i64)); 4],
+    /// The shapes one training step multiplies (rows = batch size), at one thread: whole,
+    /// and in the halves each of the step's two parts multiplies (`crate::mlp`).
+    shapes: [(&'static str, (i64, i64, i64)); 6],
     shape_flops: Vec<f64>,
+    /// oneDNN's inner product where libtorch has it: 1024^3 on one core and on all, and
+    /// the hidden layer's shape with half the rows on one.
+    onednn: Option<[f64; 3]>,
+    /// One single-threaded matmul per core at once, on the hidden layer's shape with half the
+    /// rows: what training's lanes multiply side by side.
+    lanes_at_once: f64,
 }
 
 impl Floors {
     fn measure(model: &Arc<MjModel>, cfg: &RunConfig) -> Result<Floors> {
         let mj = seconds_per_mj_step(model, 20, cfg.steps)?;
         let big = (1024, 1024, 1024);
-        let peak_one = gemm_flops(1, big, 10);
-        let peak_all = gemm_flops(crate::wallclock::cores(), big, 20);
+        let peak_one = gemm_flops(Gemm::Matmul, 1, big, 10);
+        let peak_all = gemm_flops(Gemm::Matmul, crate::wallclock::cores(), big, 20);
         let (b, h) = (cfg.batch_size as i64, cfg.hidden_dim as i64);
         let (obs, act) = (crate::sim::OBS_DIM as i64, crate::sim::ACT_DIM as i64);
         let shapes = [
             ("hidden x hidden (forward, input grad)", (b, h, h)),
+            ("the same, half the rows", (b / 2, h, h)),
             ("weight grad, hidden x hidden", (h, b, h)),
+            ("the same, half the units", (h / 2, b, h)),
             ("first layer forward", (b, obs, h)),
             ("output layer forward", (b, h, act)),
         ];
-        let shape_flops = shapes.iter().map(|(_, s)| gemm_flops(1, *s, 200)).collect();
-        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops })
+        let shape_flops = shapes.iter().map(|(_, s)| gemm_flops(Gemm::Matmul, 1, *s, 200)).collect();
+        let onednn = tch::utils::has_mkldnn().then(|| {
+            [
+                gemm_flops(Gemm::OneDnn, 1, big, 10),
+                gemm_flops(Gemm::OneDnn, crate::wallclock::cores(), big, 20),
+                gemm_flops(Gemm::OneDnn, 1, (b / 2, h, h), 200),
+            ]
+        });
+        let lanes_at_once = concurrent_gemm_flops(crate::wallclock::cores(), (b / 2, h, h), 200);
+        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops, onednn, lanes_at_once })
     }
 
     fn best(self, other: Floors) -> Floors {
@@ -243,6 +299,11 @@ impl Floors {
             peak_all: self.peak_all.max(other.peak_all),
             shapes: self.shapes,
             shape_flops: self.shape_flops.iter().zip(&other.shape_flops).map(|(a, b)| a.max(*b)).collect(),
+            onednn: match (self.onednn, other.onednn) {
+                (Some(a), Some(b)) => Some([0, 1, 2].map(|i| a[i].max(b[i]))),
+                (a, b) => a.or(b),
+            },
+            lanes_at_once: self.lanes_at_once.max(other.lanes_at_once),
         }
     }
 }
@@ -268,8 +329,12 @@ pub fn bench(
         timed.push(pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?);
         walls.push(t.elapsed().as_secs_f64());
     }
-    let Floors { mj, peak_one, peak_all, shapes, shape_flops } = before.best(Floors::measure(model, &cfg)?);
-    let peak = shape_flops.iter().copied().fold(peak_one, f64::max);
+    let Floors { mj, peak_one, peak_all: mkl_all, shapes, shape_flops, onednn, lanes_at_once } =
+        before.best(Floors::measure(model, &cfg)?);
+    // The fastest kernel on this CPU sets the floors, whichever library it is in.
+    let [dnn_one, dnn_all, dnn_half] = onednn.unwrap_or([0.0; 3]);
+    let peak = shape_flops.iter().copied().chain([dnn_one, dnn_half]).fold(peak_one, f64::max);
+    let peak_all = mkl_all.max(dnn_all).max(lanes_at_once);
     tch::set_num_threads(cfg.torch_threads as i32);
     let run = &timed[0];
     let same = timed.iter().all(|r| r.metrics.without_timings() == run.metrics.without_timings());
@@ -305,10 +370,24 @@ pub fn bench(
         gemm_library()
     );
     let _ =
-        writeln!(o, "    {:>5.0}  1024 x 1024 x 1024 ({:.0} on all cores)", peak_one / 1e9, peak_all / 1e9);
+        writeln!(o, "    {:>5.0}  1024 x 1024 x 1024 ({:.0} on all cores)", peak_one / 1e9, mkl_all / 1e9);
     for ((name, (m, k, n)), f) in shapes.iter().zip(&shape_flops) {
         let _ = writeln!(o, "    {:>5.0}  [{m} x {k}] x [{k} x {n}], {name}", f / 1e9);
     }
+    if let Some([one, all, half]) = onednn {
+        let _ = writeln!(o, "  f32 GEMM, oneDNN inner product (libtorch's mkldnn_linear), GFLOP/s:");
+        let (b, h) = (cfg.batch_size / 2, cfg.hidden_dim);
+        let _ = writeln!(o, "    {:>5.0}  1024 x 1024 x 1024 ({:.0} on all cores)", one / 1e9, all / 1e9);
+        let _ =
+            writeln!(o, "    {:>5.0}  [{b} x {h}] x [{h} x {h}], hidden x hidden, half the rows", half / 1e9);
+    }
+    let _ = writeln!(
+        o,
+        "  one single-threaded matmul per core at once, [{} x {h}] x [{h} x {h}]: {:.0} GFLOP/s all told",
+        cfg.batch_size / 2,
+        lanes_at_once / 1e9,
+        h = cfg.hidden_dim
+    );
     let _ = writeln!(
         o,
         "    peak: {:.0} GFLOP/s on one core (the best above), {:.0} on all cores",
