@@ -5,13 +5,14 @@
 //! the bookkeeping differs, and every op is a deterministic single-threaded libtorch kernel,
 //! so a run stays a pure function of its seed.
 //!
-//! A step is cut into two parts that write disjoint memory: part 0 takes the first half of
-//! the minibatch's rows through the forward, the loss and the chain of input gradients, and
-//! then the first half of every hidden layer's output units through their weight and bias
-//! gradients (sums over all rows) and Adam; part 1 takes the other halves, and the last
-//! layer. With two lanes, part 1 runs on a second thread, so a step waits on it twice. One
-//! lane runs the same cuts one after the other: each op is the same kernel on the same data
-//! whichever thread runs it, so the bits do not depend on the lane count.
+//! A step is cut into two parts that write disjoint memory. First each part takes half the
+//! minibatch's rows through the forward, the loss and the chain of input gradients; then each
+//! takes its share of the layers' output units through their weight and bias gradients (sums
+//! over all rows) and Adam: half of each hidden layer's, with the small first layer whole to
+//! part 0 and the last whole to part 1. With two lanes, part 1 runs on a second thread, so a
+//! step waits on it twice. One lane runs the same cuts one after the other: each op is the
+//! same kernel on the same data whichever thread runs it, so the bits do not depend on the
+//! lane count.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -136,8 +137,9 @@ struct LastGrads {
     bias_tmp: Tensor,
 }
 
-/// A minibatch and the buffers of one batch size, allocated once. Index i is layer i's
-/// output (post-ReLU) for the hidden layers.
+/// A minibatch and the buffers of one batch size, allocated once: each hidden layer's output
+/// (post-ReLU) and output gradient, [rows, out], and the last layer's output, seen through
+/// the two parts' views.
 struct Work {
     rows: i64,
     /// The step's minibatch, copied in so either lane can read it.
