@@ -225,3 +225,39 @@ fn a_bad_core_count_is_one_line_and_a_good_one_changes_no_bits() {
     };
     assert_eq!(run("1", "one"), run("2", "two"));
 }
+
+/// `bench` end to end (two runs, no Python venv): each stage's median, best, floor and ratios
+/// are numbers that agree with each other, and the runs' metrics come out identical.
+#[test]
+fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("course.toml"), "").unwrap();
+    let out = std::process::Command::new(common::bin())
+        .env("COURSE_CHECK_ROOT", dir.path())
+        .env_remove("COURSE_CHECK_LEROBOT_PYTHON")
+        .args(["bench", "--runs", "2", "--mirror"])
+        .arg(common::mirror())
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("the 2 runs' metrics apart from timings: identical"), "{stdout}");
+    assert!(stdout.contains("python loop side by side: skipped"), "{stdout}");
+    for stage in ["record", "train", "eval", "total"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(stage))
+            .unwrap_or_else(|| panic!("no {stage} row in\n{stdout}"));
+        let f: Vec<f64> = line
+            .split_whitespace()
+            .skip(1)
+            .take(5)
+            .map(|w| w.trim_end_matches('x').parse().unwrap_or_else(|_| panic!("{line}")))
+            .collect();
+        let [median, best, floor, ratio, best_ratio] = f[..] else { panic!("{line}") };
+        assert!(0.0 < best && best <= median && floor > 0.0, "{line}");
+        // Printed to two decimals, from unrounded seconds.
+        assert!((median / floor - ratio).abs() <= 0.02 * ratio + 0.02, "{line}");
+        assert!((best / floor - best_ratio).abs() <= 0.02 * best_ratio + 0.02, "{line}");
+    }
+}
