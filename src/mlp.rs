@@ -194,12 +194,12 @@ impl Work {
             }
         };
         let parts = [part(0), part(1)];
+        // The part's rows of the last layer's input times its block of output gradients.
         let ab = |o: &Part| {
-            let rows_in = o.h_last_t.tr();
             if stored_transposed(dims[last], outs) {
                 (o.h_last_t.shallow_clone(), o.out_grad.shallow_clone())
             } else {
-                (o.out_t.shallow_clone(), rows_in)
+                (o.out_t.shallow_clone(), o.h_last_t.tr())
             }
         };
         let grad = if stored_transposed(dims[last], outs) { &g.wt[last] } else { &g.w[last] };
@@ -728,19 +728,23 @@ mod tests {
     use crate::sim::{ACT_DIM, OBS_DIM};
     use tch::nn::OptimizerConfig;
 
-    fn policy(seed: u64) -> Policy {
+    /// Hidden width 16 keeps the first layer's weight as [in, out] and the last's as
+    /// [out, in]; width 4 flips both (see `stored_transposed`).
+    fn policy(hidden: usize, seed: u64) -> Policy {
         let obs_norm = MinMax { min: vec![-1.0; OBS_DIM], max: vec![1.0; OBS_DIM] };
         let act_norm = MinMax { min: vec![-2.0; ACT_DIM], max: vec![2.0; ACT_DIM] };
-        Policy::new(16, obs_norm, act_norm, seed)
+        Policy::new(hidden, obs_norm, act_norm, seed)
     }
 
     /// The hand-written forward, backward and Adam against libtorch's autograd and nn::Adam
-    /// (the pre-flat-buffer trainer), over steps of two batch sizes, in both loss spaces.
+    /// (the pre-flat-buffer trainer), over steps of three batch sizes, in both loss spaces and
+    /// both weight layouts.
     #[test]
     fn a_step_matches_autograd_and_torch_adam() {
-        for loss in [LossSpace::Normalised, LossSpace::Raw] {
+        for (loss, hidden) in [(LossSpace::Normalised, 16), (LossSpace::Raw, 16), (LossSpace::Normalised, 4)]
+        {
             let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
-            let (fast, reference) = (policy(3), policy(3));
+            let (fast, reference) = (policy(hidden, 3), policy(hidden, 3));
             let mut mlp = Mlp::from_policy(&fast, loss, &scale, 1e-2, 1);
             let mut opt = tch::nn::Adam::default().build(&reference.vs, 1e-2).unwrap();
             let s = Tensor::from_slice(&scale);
@@ -774,9 +778,9 @@ mod tests {
     /// another thread: every parameter bit and every loss bit must come out the same.
     #[test]
     fn two_lanes_give_the_bits_of_one() {
-        for loss in [LossSpace::Normalised, LossSpace::Raw] {
+        for (loss, hidden) in [(LossSpace::Normalised, 16), (LossSpace::Raw, 16), (LossSpace::Raw, 4)] {
             let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
-            let (one, two) = (policy(5), policy(5));
+            let (one, two) = (policy(hidden, 5), policy(hidden, 5));
             let mut a = Mlp::from_policy(&one, loss, &scale, 1e-2, 1);
             let mut b = Mlp::from_policy(&two, loss, &scale, 1e-2, 2);
             assert!(a.helper.is_none() && b.helper.is_some());
