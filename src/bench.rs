@@ -398,7 +398,7 @@ pub fn bench(
     // Recording and evaluation split their episodes over the cores; training runs on
     // `lanes` threads, so its floor takes the GEMM rate of that many cores.
     let cores = crate::budget::cores();
-    let lanes = pipeline::train_config(&cfg).lanes;
+    let lanes = pipeline::train_config(&cfg).lanes_now();
     let _ = writeln!(
         o,
         "run --seed 0, {} time{} (default settings; {cores} cores: episodes split over them, training on {lanes} lane{}, libtorch threads {} per lane):",

@@ -524,12 +524,25 @@ pub struct Mlp {
     buf: Buffers,
     adam: Adam,
     helper: Option<Helper>,
+    /// Fixed lanes, or `None` to follow the core budget.
+    lanes: Option<usize>,
 }
+
+/// Steps between two looks at the core budget (a look reads the environment).
+const BUDGET_EVERY: i32 = 16;
 
 impl Mlp {
     /// Copies the policy's initial weights; `write_into` puts the trained ones back. `lanes`
-    /// is 1 or 2 threads (more are not used); it changes the time a step takes, not its bits.
-    pub fn from_policy(policy: &Policy, loss: LossSpace, raw_scale: &[f32], lr: f64, lanes: usize) -> Mlp {
+    /// is 1 or 2 threads (more are not used), or `None` to follow this thread's core budget
+    /// (`crate::budget`), read again every few steps; it changes the time a step takes, not
+    /// its bits.
+    pub fn from_policy(
+        policy: &Policy,
+        loss: LossSpace,
+        raw_scale: &[f32],
+        lr: f64,
+        lanes: Option<usize>,
+    ) -> Mlp {
         let layers = policy.layers();
         let mut dims = vec![layers[0].0.size()[1]];
         dims.extend(layers.iter().map(|(w, _)| w.size()[0]));
@@ -556,8 +569,19 @@ impl Mlp {
             loss,
             raw_scale: Tensor::from_slice(raw_scale).view([raw_scale.len() as i64, 1]),
         };
-        let helper = (lanes > 1).then(|| Helper::start(buf.shallow()));
-        Mlp { buf, adam: Adam { lr, t: 0 }, helper }
+        let mut mlp = Mlp { buf, adam: Adam { lr, t: 0 }, helper: None, lanes };
+        mlp.set_lanes(lanes.unwrap_or_else(crate::budget::cores));
+        mlp
+    }
+
+    /// Between steps, starts or stops the second lane: the bits do not depend on the lane
+    /// count, so a training can take a core that frees up halfway through.
+    fn set_lanes(&mut self, lanes: usize) {
+        match (lanes > 1, self.helper.is_some()) {
+            (true, false) => self.helper = Some(Helper::start(self.buf.shallow())),
+            (false, true) => self.helper = None, // joins it: it has nothing left to do
+            _ => {}
+        }
     }
 
     pub fn write_into(&self, policy: &Policy) {
@@ -598,6 +622,9 @@ impl Mlp {
     /// squared errors into the 0-dim `sq_err` (the caller divides by the element count), so the
     /// loss is never read back to the host here.
     pub fn step(&mut self, x: &Tensor, y: &Tensor, sq_err: &Tensor) {
+        if self.lanes.is_none() && self.adam.t % BUDGET_EVERY == 0 && self.adam.t > 0 {
+            self.set_lanes(crate::budget::cores());
+        }
         let _ftz = FlushSubnormals::on();
         let work = self.work(x.size()[0]);
         let wk = &self.buf.works[work];
@@ -745,7 +772,7 @@ mod tests {
         {
             let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
             let (fast, reference) = (policy(hidden, 3), policy(hidden, 3));
-            let mut mlp = Mlp::from_policy(&fast, loss, &scale, 1e-2, 1);
+            let mut mlp = Mlp::from_policy(&fast, loss, &scale, 1e-2, Some(1));
             let mut opt = tch::nn::Adam::default().build(&reference.vs, 1e-2).unwrap();
             let s = Tensor::from_slice(&scale);
             let sq = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
@@ -781,29 +808,75 @@ mod tests {
         for (loss, hidden) in [(LossSpace::Normalised, 16), (LossSpace::Raw, 16), (LossSpace::Raw, 4)] {
             let scale: Vec<f32> = (0..ACT_DIM).map(|j| 0.5 + j as f32).collect();
             let (one, two) = (policy(hidden, 5), policy(hidden, 5));
-            let mut a = Mlp::from_policy(&one, loss, &scale, 1e-2, 1);
-            let mut b = Mlp::from_policy(&two, loss, &scale, 1e-2, 2);
+            let mut a = Mlp::from_policy(&one, loss, &scale, 1e-2, Some(1));
+            let mut b = Mlp::from_policy(&two, loss, &scale, 1e-2, Some(2));
             assert!(a.helper.is_none() && b.helper.is_some());
             let f32 = (Kind::Float, tch::Device::Cpu);
             let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
+            // Drawn once: other tests reseed libtorch's generator from their threads.
             tch::manual_seed(11);
-            for (i, rows) in [64i64, 64, 7, 64, 1, 7].into_iter().enumerate() {
-                let x = Tensor::rand([rows, OBS_DIM as i64], f32) * 2.0 - 1.0;
-                let y = Tensor::rand([rows, ACT_DIM as i64], f32) * 2.0 - 1.0;
-                a.step(&x, &y, &sa);
-                b.step(&x, &y, &sb);
+            let batches: Vec<(Tensor, Tensor)> = [64i64, 64, 7, 64, 1, 7]
+                .into_iter()
+                .map(|rows| {
+                    let x = Tensor::rand([rows, OBS_DIM as i64], f32) * 2.0 - 1.0;
+                    (x, Tensor::rand([rows, ACT_DIM as i64], f32) * 2.0 - 1.0)
+                })
+                .collect();
+            for (i, (x, y)) in batches.iter().enumerate() {
+                a.step(x, y, &sa);
+                b.step(x, y, &sb);
                 assert_eq!(
                     sa.double_value(&[]).to_bits(),
                     sb.double_value(&[]).to_bits(),
                     "{loss:?}: step {i}"
                 );
             }
-            for (t, u) in [(&a.buf.params, &b.buf.params), (&a.buf.m, &b.buf.m), (&a.buf.v, &b.buf.v)] {
+            // A third trainer starts or stops its second lane between steps.
+            let mut c = Mlp::from_policy(&policy(hidden, 5), loss, &scale, 1e-2, Some(1));
+            let sc = Tensor::zeros([], f32);
+            for (i, (x, y)) in batches.iter().enumerate() {
+                c.set_lanes(1 + i % 2);
+                assert_eq!(c.helper.is_some(), i % 2 == 1);
+                c.step(x, y, &sc);
+            }
+            assert_eq!(
+                sc.double_value(&[]).to_bits(),
+                sa.double_value(&[]).to_bits(),
+                "{loss:?}: switching lanes"
+            );
+            for (t, u) in [
+                (&a.buf.params, &b.buf.params),
+                (&a.buf.m, &b.buf.m),
+                (&a.buf.v, &b.buf.v),
+                (&a.buf.params, &c.buf.params),
+                (&a.buf.v, &c.buf.v),
+            ] {
                 let (t, u): (Vec<f32>, Vec<f32>) = (t.try_into().unwrap(), u.try_into().unwrap());
                 let differ = t.iter().zip(&u).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
                 assert_eq!(differ, 0, "{loss:?}: {differ} of {} elements differ", t.len());
             }
         }
+    }
+
+    /// A trainer without fixed lanes takes a second one once its thread's budget has room
+    /// (a check job whose neighbour finished), and gives it back when the budget shrinks.
+    #[test]
+    fn a_trainer_following_the_budget_takes_a_freed_core() {
+        let f32 = (Kind::Float, tch::Device::Cpu);
+        let (x, y) = (Tensor::zeros([8, OBS_DIM as i64], f32), Tensor::zeros([8, ACT_DIM as i64], f32));
+        let (sq, scale) = (Tensor::zeros([], f32), [1.0; ACT_DIM]);
+        let follow = || Mlp::from_policy(&policy(16, 1), LossSpace::Normalised, &scale, 1e-3, None);
+        let mut m = crate::budget::with(1, follow);
+        assert!(m.helper.is_none());
+        let steps = |m: &mut Mlp, cores: usize, n: usize| {
+            crate::budget::with(cores, || (0..n).for_each(|_| m.step(&x, &y, &sq)))
+        };
+        steps(&mut m, 1, 20);
+        assert!(m.helper.is_none());
+        steps(&mut m, 2, BUDGET_EVERY as usize);
+        assert!(m.helper.is_some(), "a second core came free and was not taken");
+        steps(&mut m, 1, BUDGET_EVERY as usize);
+        assert!(m.helper.is_none());
     }
 
     /// Each parameter is updated by exactly one part: the ranges tile the flat buffer.

@@ -133,7 +133,7 @@ pub fn train_config(cfg: &RunConfig) -> TrainConfig {
         hidden_dim: cfg.hidden_dim,
         loss: cfg.loss,
         // Lanes beside libtorch's own threads would only fight them for the cores.
-        lanes: if cfg.torch_threads > 1 { 1 } else { crate::budget::cores() },
+        lanes: if cfg.torch_threads > 1 { Some(1) } else { None },
     }
 }
 

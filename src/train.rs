@@ -18,8 +18,17 @@ pub struct TrainConfig {
     pub lr: f64,
     pub hidden_dim: usize,
     pub loss: LossSpace,
-    /// Threads a step may use (1 or 2): the time it takes, not its bits.
-    pub lanes: usize,
+    /// Threads a step may use (1 or 2): the time it takes, not its bits. `None` follows this
+    /// thread's core budget, read again as training goes, so a check job whose neighbours
+    /// have finished takes their cores in the middle of its training.
+    pub lanes: Option<usize>,
+}
+
+impl TrainConfig {
+    /// The lanes a step may use now.
+    pub fn lanes_now(&self) -> usize {
+        self.lanes.unwrap_or_else(crate::budget::cores)
+    }
 }
 
 pub struct Trained {
