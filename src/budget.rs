@@ -15,8 +15,8 @@ thread_local! {
     static POOL: std::cell::RefCell<Option<Arc<Pool>>> = const { std::cell::RefCell::new(None) };
 }
 
-/// Workers sharing a budget of cores. Each asks at the start of each stage, so when a
-/// worker runs out of tasks the ones still busy take its cores from their next stage on.
+/// Workers sharing a budget of cores. Each asks at the start of each stage (and training
+/// every few steps), so when a worker runs out of tasks the ones still busy take its cores.
 pub struct Pool {
     cores: usize,
     busy: AtomicUsize,
