@@ -245,8 +245,12 @@ fn side_by_side(
     }
 }
 
-/// `root` is the course (for the interop venv and the Python script).
-/// `model_dir` is the fetched `robotstudio_so101` folder, which the Python loop loads too.
+/// The median and the smallest of some timings (at least one).
+fn median_and_best(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[v.len() / 2], v[0])
+}
+
 /// What the machine can do at best: seconds per physics step, and GEMM rates in FLOP/s.
 struct Floors {
     mj: f64,
@@ -308,6 +312,8 @@ impl Floors {
     }
 }
 
+/// `root` is the course (for the interop venv and the Python script).
+/// `model_dir` is the fetched `robotstudio_so101` folder, which the Python loop loads too.
 pub fn bench(
     root: &std::path::Path,
     model: &Arc<MjModel>,
@@ -340,15 +346,10 @@ pub fn bench(
     let same = timed.iter().all(|r| r.metrics.without_timings() == run.metrics.without_timings());
     // Each stage's median over the runs, and its best: the host is shared, and one run's
     // figure can land on a neighbour's burst.
-    let stat = |k: &str| {
-        let mut v: Vec<f64> = timed.iter().map(|r| r.metrics.seconds[k]).collect();
-        v.sort_by(f64::total_cmp);
-        (v[v.len() / 2], v[0])
-    };
+    let stat = |k: &str| median_and_best(timed.iter().map(|r| r.metrics.seconds[k]).collect());
     let s: std::collections::BTreeMap<&str, (f64, f64)> =
         ["record", "train", "eval", "report", "total"].into_iter().map(|k| (k, stat(k))).collect();
-    walls.sort_by(f64::total_cmp);
-    let wall = walls[walls.len() / 2];
+    let (wall, _) = median_and_best(walls);
     let (rec_steps, eval_steps) = physics_steps(&cfg);
     let flops = training_flops(&cfg, run.metrics.frames);
     let mut o = String::new();

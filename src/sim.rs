@@ -38,8 +38,6 @@ pub const BOX_Z: f64 = 0.03;
 pub type Obs = [f32; OBS_DIM];
 pub type Action = [f64; ACT_DIM];
 
-/// Compiles the scene and checks it is the body the chapter is about: 6 actuators and
-/// 13 position coordinates (6 arm joints + the box's 7-number free joint).
 /// The linked MuJoCo's version string.
 pub fn mujoco_version() -> String {
     // SAFETY: mj_versionString returns a pointer to a static NUL-terminated string.
@@ -48,6 +46,8 @@ pub fn mujoco_version() -> String {
         .into_owned()
 }
 
+/// Compiles the scene and checks it is the body the chapter is about: 6 actuators and
+/// 13 position coordinates (6 arm joints + the box's 7-number free joint).
 pub fn load_scene(scene_xml: &Path) -> Result<Arc<MjModel>> {
     let model = MjModel::from_xml(scene_xml)
         .map_err(|e| anyhow::anyhow!("MuJoCo could not compile {}: {e:?}", scene_xml.display()))?;

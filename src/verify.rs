@@ -483,39 +483,39 @@ fn run_pool(
     // The jobs share the machine's cores; one that runs out of tasks leaves its cores to the
     // ones still running.
     let pool = crate::budget::Pool::new(workers);
+    // One job: takes tasks until none is left or one has failed.
+    let job = || {
+        loop {
+            if failed.lock().unwrap().is_some() {
+                return;
+            }
+            let Some(task) = queue.lock().unwrap().pop_front() else { return };
+            let cfg = match task.config(&opts.base, registry) {
+                Ok(c) => c,
+                Err(e) => {
+                    *failed.lock().unwrap() = Some(e.context(task.label()));
+                    return;
+                }
+            };
+            let mut progress = |e: Event| {
+                if let Event::Stage(stage) = e {
+                    board.set(&task, stage)
+                }
+            };
+            match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
+                Ok(out) => {
+                    done.lock().unwrap().insert(task, out);
+                }
+                Err(e) => {
+                    *failed.lock().unwrap() = Some(e.context(task.label()));
+                    return;
+                }
+            }
+        }
+    };
     std::thread::scope(|scope| {
         for _ in 0..workers {
-            scope.spawn(|| {
-                pool.work(|| {
-                    loop {
-                        if failed.lock().unwrap().is_some() {
-                            return;
-                        }
-                        let Some(task) = queue.lock().unwrap().pop_front() else { return };
-                        let cfg = match task.config(&opts.base, registry) {
-                            Ok(c) => c,
-                            Err(e) => {
-                                *failed.lock().unwrap() = Some(e.context(task.label()));
-                                return;
-                            }
-                        };
-                        let mut progress = |e: Event| {
-                            if let Event::Stage(stage) = e {
-                                board.set(&task, stage)
-                            }
-                        };
-                        match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
-                            Ok(out) => {
-                                done.lock().unwrap().insert(task, out);
-                            }
-                            Err(e) => {
-                                *failed.lock().unwrap() = Some(e.context(task.label()));
-                                return;
-                            }
-                        }
-                    }
-                })
-            });
+            scope.spawn(|| pool.work(job));
         }
     });
     if let Some(e) = failed.into_inner().unwrap() {
