@@ -356,25 +356,7 @@ fn first_mismatch(ours: &[f64], theirs: &[f64]) -> Option<(usize, f64, f64)> {
 }
 
 fn check_stats(root: &Path, ds: &LoadedDataset, out: &mut Out) {
-    let recomputed: Vec<DatasetStats> = match ds
-        .episodes
-        .iter()
-        .enumerate()
-        .map(|(e, ep)| {
-            let r = ds.episode_rows(e).expect("validated by read_dataset");
-            stats::episode_stats(
-                &ds.state[r.start * ds.state_dim..r.end * ds.state_dim],
-                ds.state_dim,
-                &ds.action[r.start * ds.action_dim..r.end * ds.action_dim],
-                ds.action_dim,
-                ds.info.fps,
-                e as i64,
-                ep.dataset_from_index,
-                &ds.task_index[r],
-            )
-        })
-        .collect()
-    {
+    let recomputed: Vec<DatasetStats> = match ds.recompute_episode_stats() {
         Ok(s) => s,
         Err(e) => {
             out.push(Severity::Error, "data", "stats", format!("cannot compute stats from the rows: {e:#}"));

@@ -326,4 +326,24 @@ impl LoadedDataset {
     pub fn episode_lengths(&self) -> Vec<usize> {
         self.episodes.iter().map(|e| e.length as usize).collect()
     }
+
+    /// Each episode's stats computed afresh from its rows (what `meta/episodes` should hold).
+    pub fn recompute_episode_stats(&self) -> anyhow::Result<Vec<stats::DatasetStats>> {
+        let (s, a) = (self.state_dim, self.action_dim);
+        (0..self.episodes.len())
+            .map(|e| {
+                let r = self.episode_rows(e).expect("episode index in range");
+                stats::episode_stats(
+                    &self.state[r.start * s..r.end * s],
+                    s,
+                    &self.action[r.start * a..r.end * a],
+                    a,
+                    self.info.fps,
+                    e as i64,
+                    self.episodes[e].dataset_from_index,
+                    &self.task_index[r],
+                )
+            })
+            .collect()
+    }
 }

@@ -507,28 +507,6 @@ fn info_names_are_read_leniently() {
 
 // ------------------------------------------------------------------ stats vs lerobot
 
-/// Per-episode stats of a loaded dataset, recomputed with our code from its rows.
-fn recompute_episode_stats(ds: &LoadedDataset) -> Vec<DatasetStats> {
-    ds.episodes
-        .iter()
-        .enumerate()
-        .map(|(e, ep)| {
-            let r = ds.episode_rows(e).unwrap();
-            stats::episode_stats(
-                &ds.state[r.start * ds.state_dim..r.end * ds.state_dim],
-                ds.state_dim,
-                &ds.action[r.start * ds.action_dim..r.end * ds.action_dim],
-                ds.action_dim,
-                ds.info.fps,
-                e as i64,
-                ep.dataset_from_index,
-                &ds.task_index[r],
-            )
-            .unwrap()
-        })
-        .collect()
-}
-
 /// The `stats/<feature>/<stat>` columns of an episodes file, as f64 rows.
 fn stat_column(batches: &[RecordBatch], name: &str) -> Vec<Vec<f64>> {
     let mut out = Vec::new();
@@ -606,7 +584,7 @@ fn compare(ours: &[f64], theirs: &[f64], what: &str, tol: f64) -> (f64, usize) {
 fn check_stats_against_fixture(name: &str) -> (usize, usize) {
     let root = fixtures_root().join(name);
     let ds = read_dataset(&root).unwrap();
-    let per_ep = recompute_episode_stats(&ds);
+    let per_ep = ds.recompute_episode_stats().unwrap();
     let batches: Vec<RecordBatch> =
         parquet_in(&root.join("meta/episodes")).iter().flat_map(|p| read_all(p)).collect();
     let (mut exact, mut total) = (0, 0);
@@ -666,7 +644,7 @@ fn written_stats_columns_match_recomputation() {
     let tmp = tempfile::tempdir().unwrap();
     let (root, _, _) = write_sample(tmp.path(), &[60, 1, 25], &[REACH_TASK, PUSH_TASK]);
     let ds = read_dataset(&root).unwrap();
-    let per_ep = recompute_episode_stats(&ds);
+    let per_ep = ds.recompute_episode_stats().unwrap();
     let batches = read_all(&root.join("meta/episodes/chunk-000/file-000.parquet"));
     for (feat, _) in &per_ep[0].0 {
         for key in STAT_KEYS {
