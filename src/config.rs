@@ -133,6 +133,22 @@ impl RunConfig {
     }
 }
 
+/// The settings in which `got` differs from `want`, as "key got, not want", in field order.
+pub fn differences(got: &RunConfig, want: &RunConfig) -> Vec<String> {
+    let (Ok(serde_json::Value::Object(g)), Ok(serde_json::Value::Object(w))) =
+        (serde_json::to_value(got), serde_json::to_value(want))
+    else {
+        return vec!["the settings cannot be compared".to_string()];
+    };
+    let show = |v: Option<&serde_json::Value>| v.map_or("unset".to_string(), |v| v.to_string());
+    let mut keys: Vec<&String> = w.keys().collect();
+    keys.extend(g.keys().filter(|k| !w.contains_key(*k)));
+    keys.into_iter()
+        .filter(|k| g.get(*k) != w.get(*k))
+        .map(|k| format!("{k} {}, not {}", show(g.get(k)), show(w.get(k))))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

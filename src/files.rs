@@ -97,6 +97,25 @@ pub struct StagedDir {
     committed: bool,
 }
 
+/// `p` made absolute with its symlinks resolved, as far as it exists: a path not made yet is its
+/// nearest existing folder's real path with the rest appended (for comparing outputs with inputs).
+pub fn resolved(p: &Path) -> PathBuf {
+    let mut rest = Vec::new();
+    let mut at = p.to_path_buf();
+    loop {
+        if let Ok(real) = at.canonicalize() {
+            return rest.iter().rev().fold(real, |acc: PathBuf, name| acc.join(name));
+        }
+        match (at.parent(), at.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                at = if parent.as_os_str().is_empty() { PathBuf::from(".") } else { parent.to_path_buf() };
+            }
+            _ => return p.to_path_buf(),
+        }
+    }
+}
+
 impl StagedDir {
     /// Starts a new output for `dest`. `dest` may be absent, an empty folder, or a folder
     /// `is_ours` recognises as an earlier output of the same kind; anything else is refused

@@ -31,6 +31,7 @@ pub mod rerun_log;
 pub mod rng;
 pub mod root;
 pub mod sim;
+pub mod source;
 pub mod train;
 pub mod verify;
 pub mod wallclock;

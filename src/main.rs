@@ -105,6 +105,10 @@ enum Command {
         /// Where the joined report goes [default: <course root>/out/<chapter>].
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The settings the shards were checked with, given as to `check` (default: the
+        /// chapter's); a shard run with any other is refused.
+        #[command(flatten)]
+        config: ConfigArgs,
         #[arg(long, hide = true)]
         registry: Option<PathBuf>,
     },
@@ -240,8 +244,8 @@ struct CheckArgs {
     /// Output folder for report.json and each run [default: <course root>/out/<chapter>].
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Runs in parallel (default: one per core).
-    #[arg(long)]
+    /// Runs in parallel (default: one per core, as COURSE_CHECK_CORES caps them).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     jobs: Option<usize>,
     /// After the check, write this tier's row of the chapter's wallclock.csv.
     #[arg(long)]
@@ -508,12 +512,14 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             };
             regions(&chapters, write)
         }
-        Command::Merge { shards, out, registry } => {
+        Command::Merge { shards, out, config, registry } => {
             let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
+            course_check::source::check_checkout(course.root()?)?;
             let out = out.unwrap_or_else(|| chapter.report_dir());
             let registry = registry.unwrap_or_else(|| chapter.registry_path());
-            let report = verify::merge(&shards, &registry, &out)?;
+            let base = check_base(&config, &chapter)?;
+            let report = verify::merge(&shards, &registry, &base, &out)?;
             print!("{}", report.table());
             println!("wrote {} from {} shards", out.join("report.json").display(), shards.len());
             Ok(verdict(&report))
@@ -522,7 +528,11 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let chapter = course.chapter(&chapter)?;
             let out = out.unwrap_or_else(|| chapter.root.join("site"));
             let report = report.unwrap_or_else(|| chapter.report_dir());
-            let path = course_check::page::build(&chapter, &out, &report)?;
+            if let Some(code) = regions_drifted(&chapter, "page")? {
+                return Ok(code);
+            }
+            course_check::source::check_checkout(course.root()?)?;
+            let path = course_check::page::build_checked(&chapter, &out, &report)?;
             println!("wrote {}", path.display());
             Ok(ExitCode::SUCCESS)
         }
@@ -592,6 +602,22 @@ fn run(
     let cfg = config.over(&RunConfig::DEFAULT);
     cfg.validate()?;
     let out = course.out(out, "run")?;
+    // Inputs the run would destroy are refused before anything is fetched.
+    if let Some(dir) = &sources.dataset
+        && course_check::files::resolved(dir).starts_with(course_check::files::resolved(&out))
+    {
+        bail!(
+            "--dataset {} lies inside --out {}, which the run replaces; choose another --out",
+            dir.display(),
+            out.display()
+        );
+    }
+    if let Some(rrd) = &sources.rerun
+        && rrd.is_file()
+        && !starts_with(rrd, b"RRF2")
+    {
+        bail!("--rerun {} exists and is not a Rerun recording; refusing to overwrite it", rrd.display());
+    }
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
     shown.begin("Fetch");
     let t = std::time::Instant::now();
@@ -682,9 +708,9 @@ fn compare_with_clean(
 }
 
 fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode> {
-    let jobs = args.jobs.unwrap_or_else(wallclock::cores).max(1);
-    let base = RunConfig { seed: 0, ..args.config.over(&chapter.run) };
-    base.validate()?;
+    // The process's core budget (COURSE_CHECK_CORES caps it), one job per core.
+    let jobs = args.jobs.unwrap_or_else(course_check::budget::cores);
+    let base = check_base(&args.config, chapter)?;
     let seeds = if args.seeds.is_empty() { chapter.seeds.clone() } else { args.seeds.clone() };
     let (detected, tier) = match &args.tier {
         Some(t) => (false, t.clone()),
@@ -697,6 +723,11 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     if !tiers.contains(&tier.as_str()) {
         bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
     }
+    // The code the page shows is one of the chapter's claims, and the cheapest: judged first.
+    if let Some(code) = regions_drifted(chapter, "check")? {
+        return Ok(code);
+    }
+    course_check::source::check_checkout(course.root()?)?;
     eprintln!(
         "{} {}: seeds {seeds:?}, {jobs} jobs, tier {tier}{}",
         chapter.id,
@@ -756,6 +787,41 @@ fn verdict(report: &verify::Report) -> ExitCode {
         eprintln!("{line}");
     }
     ExitCode::from(1)
+}
+
+/// Whether the file at `path` begins with `magic` (an unreadable one does not).
+fn starts_with(path: &std::path::Path, magic: &[u8]) -> bool {
+    use std::io::Read;
+    let mut head = vec![0u8; magic.len()];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head == magic
+}
+
+/// The settings of a check (or of the shards a merge joins): the chapter's, with any flags
+/// given. Seeds come from `--seeds`, so `--seed` is refused rather than ignored.
+fn check_base(config: &ConfigArgs, chapter: &Chapter) -> Result<RunConfig> {
+    if let Some(seed) = config.seed {
+        bail!("--seed {seed} is `run`'s; a check takes its seeds as --seeds (e.g. --seeds {seed})");
+    }
+    let base = RunConfig { seed: 0, ..config.over(&chapter.run) };
+    base.validate()?;
+    Ok(base)
+}
+
+/// When the code a chapter's page shows has drifted from its regions.lock: the problems on
+/// stderr and exit 1, so neither `check` nor `page` goes green on code nobody reviewed.
+fn regions_drifted(chapter: &Chapter, command: &str) -> Result<Option<ExitCode>> {
+    let outcome = course_check::drift::check(chapter, false)?;
+    if outcome.ok {
+        return Ok(None);
+    }
+    for p in &outcome.problems {
+        eprintln!("error: {p}");
+    }
+    eprintln!(
+        "error: {command} {} stopped: the code its page shows is not the code its regions.lock fingerprints",
+        chapter.id
+    );
+    Ok(Some(ExitCode::from(1)))
 }
 
 fn regions(chapters: &[Chapter], write: bool) -> Result<ExitCode> {

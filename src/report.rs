@@ -27,6 +27,27 @@ pub struct Rates {
     pub obs_swap_clone: f64,
 }
 
+impl Rates {
+    /// Each rate a success count over `episodes`, in [0, 1]: what a run can have measured.
+    pub fn check(&self, episodes: usize) -> anyhow::Result<()> {
+        anyhow::ensure!(episodes > 0, "eval_episodes is 0: no rate was measured");
+        for (key, r) in [
+            ("clone", self.clone),
+            ("noop", self.noop),
+            ("random", self.random),
+            ("expert", self.expert),
+            ("obs_swap_clone", self.obs_swap_clone),
+        ] {
+            let k = r * episodes as f64;
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&r) && (k - k.round()).abs() < 1e-6,
+                "{key}_success_rate {r} is not a count of successes over {episodes} episodes"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// The 95% Wilson score interval of each rate in [`Rates`], over the run's held-out episodes.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Intervals {

@@ -91,6 +91,9 @@ pub struct Report {
     /// Wall seconds of the whole check, and (when timed alone) of one run.
     pub seconds: BTreeMap<String, f64>,
     pub jobs: usize,
+    /// The sources of the course-check that measured it (`crate::source::sha256`).
+    #[serde(default)]
+    pub source_sha256: String,
 }
 
 impl Report {
@@ -178,6 +181,9 @@ pub struct ShardReport {
     pub per_seed: Vec<SeedFigures>,
     pub seconds: BTreeMap<String, f64>,
     pub jobs: usize,
+    /// The sources of the course-check that ran it; merge refuses a mix, and another build's.
+    #[serde(default)]
+    pub source_sha256: String,
 }
 
 fn check_inputs(opts: &VerifyOptions) -> Result<Registry> {
@@ -239,6 +245,7 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
         per_seed,
         seconds,
         jobs: opts.jobs,
+        source_sha256: crate::source::sha256(),
     };
     write_json(&staged.path().join("shard.json"), &report)?;
     staged.commit()?;
@@ -266,7 +273,7 @@ fn registry_sha256(path: &Path) -> Result<String> {
 
 /// Joins shard folders into one report folder at `out`: the same verdicts a single machine
 /// would reach, judged here from every seed's figures.
-pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, out: &Path) -> Result<Report> {
+pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out: &Path) -> Result<Report> {
     anyhow::ensure!(!shard_dirs.is_empty(), "merge needs at least one shard folder");
     let registry = Registry::load(registry_path)?;
     let sha = registry_sha256(registry_path)?;
@@ -284,9 +291,16 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, out: &Path) -> Result
             .with_context(|| format!("{} is not a shard report", path.display()))?;
         shards.push((dir, shard));
     }
+    refuse_out_among_shards(out, shard_dirs)?;
     let (_, first) = &shards[0];
+    let source = crate::source::sha256();
     for (dir, s) in &shards {
         let name = dir.display();
+        anyhow::ensure!(
+            s.source_sha256 == source,
+            "{name} was measured by a course-check built from other sources than this one; run every \
+             shard and the merge with one build of one commit"
+        );
         anyhow::ensure!(
             s.registry_sha256 == sha,
             "{name} was checked against another claims registry than {}",
@@ -298,49 +312,134 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, out: &Path) -> Result
             s.seeds,
             first.seeds
         );
+        let differ = crate::config::differences(&s.config, base);
         anyhow::ensure!(
-            s.config == first.config,
-            "{name} was run with other settings than {}",
-            shard_dirs[0].display()
+            differ.is_empty(),
+            "{name} was run with settings other than {}'s: {} (merge joins shards of the chapter's own check)",
+            registry.chapter,
+            differ.join(", ")
         );
         anyhow::ensure!(
-            s.shard.count == first.shard.count,
+            s.tier == first.tier,
+            "{name} was measured on tier '{}', not '{}'",
+            s.tier,
+            first.tier
+        );
+        anyhow::ensure!(
+            s.shard.count == first.shard.count && (1..=s.shard.count).contains(&s.shard.index),
             "{name} is shard {}/{}, not one of {} shards",
             s.shard.index,
             s.shard.count,
             first.shard.count
         );
+        let measured: Vec<u64> = s.per_seed.iter().map(|f| f.seed).collect();
+        anyhow::ensure!(
+            measured == s.shard.seeds(&s.seeds),
+            "{name}/shard.json lists seeds {measured:?}, but shard {}/{} measures {:?}",
+            s.shard.index,
+            s.shard.count,
+            s.shard.seeds(&s.seeds)
+        );
     }
-    let mut per_seed = Vec::new();
+    let staged = StagedDir::new(out, "report folder", |d| d.join("report.json").is_file())?;
+    let mut per_seed = BTreeMap::new();
+    for (dir, s) in &shards {
+        for fig in &s.per_seed {
+            anyhow::ensure!(
+                !per_seed.contains_key(&fig.seed),
+                "seed {} was measured by more than one shard",
+                fig.seed
+            );
+            let recomputed = figures_on_disk(dir, fig.seed, &first.seeds, base, &registry)?;
+            anyhow::ensure!(
+                serde_json::to_value(&recomputed)? == serde_json::to_value(fig)?,
+                "{}/shard.json's figures for seed {} are not what its run folders hold; was the shard \
+                 edited after its check? Run it again",
+                dir.display(),
+                fig.seed
+            );
+            for (task, _) in tasks_of(&registry, fig.seed, first.seeds[0]) {
+                copy_dir(&task.dir(dir), &task.dir(staged.path()))?;
+            }
+            per_seed.insert(fig.seed, recomputed);
+        }
+    }
+    let mut ordered = Vec::new();
     for seed in &first.seeds {
-        let found: Vec<_> =
-            shards.iter().flat_map(|(_, s)| s.per_seed.iter().filter(|f| f.seed == *seed)).collect();
-        match found.len() {
-            1 => per_seed.push(found[0].clone()),
-            0 => bail!(
+        match per_seed.remove(seed) {
+            Some(f) => ordered.push(f),
+            None => bail!(
                 "no shard measured seed {seed}; merge every shard of the check (1 to {})",
                 first.shard.count
             ),
-            _ => bail!("seed {seed} was measured by more than one shard"),
-        }
-    }
-    let staged = StagedDir::new(out, "report folder", |d| d.join("report.json").is_file())?;
-    for (dir, _) in &shards {
-        for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
-            let entry = entry?;
-            if entry.file_type()?.is_dir() && !entry.file_name().to_string_lossy().starts_with('.') {
-                copy_dir(&entry.path(), &staged.path().join(entry.file_name()))?;
-            }
         }
     }
     let mut seconds = BTreeMap::new();
     let wall = shards.iter().filter_map(|(_, s)| s.seconds.get("wall")).fold(0.0f64, |a, b| a.max(*b));
     seconds.insert("wall".to_string(), wall);
     let jobs = shards.iter().map(|(_, s)| s.jobs).sum();
-    let report = assemble(&registry, &first.seeds, &first.tier, &first.config, per_seed, seconds, jobs)?;
+    let report = assemble(&registry, &first.seeds, &first.tier, base, ordered, seconds, jobs)?;
     write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
     Ok(report)
+}
+
+/// Every run a seed has in a check whose first seed is `first`: its clean run, then its named
+/// runs (with whether each is timed alone).
+fn tasks_of(registry: &Registry, seed: u64, first: u64) -> Vec<(Task, bool)> {
+    let mut tasks = vec![(Task::clean(seed), false)];
+    tasks.extend(named_runs(registry, seed, first));
+    tasks
+}
+
+/// A seed's figures recomputed from a shard's run folders, each run's metrics.json checked to
+/// be that run's (its seed and settings), so a folder swapped or copied in is named.
+fn figures_on_disk(
+    dir: &Path,
+    seed: u64,
+    seeds: &[u64],
+    base: &RunConfig,
+    registry: &Registry,
+) -> Result<SeedFigures> {
+    let mut metrics = BTreeMap::new();
+    for (task, _) in tasks_of(registry, seed, seeds[0]) {
+        let path = task.dir(dir).join("metrics.json");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!("cannot read {} (a shard holds every run of its seeds)", path.display())
+        })?;
+        let m: Metrics = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run's metrics", path.display()))?;
+        let want = task.config(base, registry)?;
+        let differ = crate::config::differences(&m.config, &want);
+        anyhow::ensure!(
+            differ.is_empty(),
+            "{} is not the metrics of {}: {}",
+            path.display(),
+            task.label(),
+            differ.join(", ")
+        );
+        m.rates.check(m.eval_episodes).with_context(|| path.display().to_string())?;
+        metrics.insert(task, m);
+    }
+    seed_figures(seed, &metrics, dir)
+}
+
+/// An `out` inside a shard folder, or holding one, would copy the merge into itself or
+/// replace its own inputs.
+fn refuse_out_among_shards(out: &Path, shard_dirs: &[PathBuf]) -> Result<()> {
+    let real = crate::files::resolved;
+    let o = real(out);
+    for dir in shard_dirs {
+        let d = real(dir);
+        anyhow::ensure!(
+            !o.starts_with(&d) && !d.starts_with(&o),
+            "--out {} would {} the shard folder {}; choose a folder outside the shards",
+            out.display(),
+            if o.starts_with(&d) && o != d { "sit inside" } else { "replace" },
+            dir.display()
+        );
+    }
+    Ok(())
 }
 
 fn copy_dir(from: &Path, to: &Path) -> Result<()> {
@@ -382,6 +481,7 @@ fn assemble(
         claims,
         seconds,
         jobs,
+        source_sha256: crate::source::sha256(),
     })
 }
 
@@ -398,12 +498,7 @@ fn measure(
 ) -> Result<(Vec<SeedFigures>, f64)> {
     let first = opts.seeds[0];
     let named = |seed: u64, alone: bool| -> Vec<Task> {
-        registry
-            .runs
-            .iter()
-            .filter(|(_, r)| r.timed_alone == alone && (r.on == OnSeeds::EverySeed || seed == first))
-            .map(|(name, _)| Task { seed, run: Some(name.clone()) })
-            .collect()
+        named_runs(registry, seed, first).into_iter().filter(|(_, a)| *a == alone).map(|(t, _)| t).collect()
     };
     // Named runs first: a full extra run is the longest task, so it starts while the clean
     // runs fill the other cores.
@@ -421,32 +516,48 @@ fn measure(
     }
     board.finish();
 
-    let mut per_seed = Vec::new();
-    for &seed in seeds {
-        let clean_task = Task::clean(seed);
-        let clean = &results[&clean_task];
-        let mut fig = figures_of(seed, &clean.metrics);
-        for (task, run) in results.iter().filter(|(t, _)| t.seed == seed && t.run.is_some()) {
-            let name = task.run.clone().unwrap_or_default();
-            let cmp = compare_runs(&clean.metrics, &run.metrics, &clean_task.dir(out), &task.dir(out))?;
-            fig.runs.insert(
-                name,
-                RunFigures {
-                    clone: run.metrics.rates.clone,
-                    final_loss: run.metrics.final_loss,
-                    final_loss_bits: run.metrics.final_loss_bits.clone(),
-                    ..cmp
-                },
-            );
-        }
-        per_seed.push(fig);
-    }
+    let metrics: BTreeMap<Task, Metrics> =
+        results.iter().map(|(t, r)| (t.clone(), r.metrics.clone())).collect();
+    let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
     let one_run = last
         .first()
         .and_then(|t| results.get(t))
         .and_then(|r| r.metrics.seconds.get("total").copied())
         .unwrap_or(0.0);
     Ok((per_seed, one_run))
+}
+
+/// The registry's named runs on `seed` (of a check whose first seed is `first`), each with
+/// whether it is timed alone.
+fn named_runs(registry: &Registry, seed: u64, first: u64) -> Vec<(Task, bool)> {
+    registry
+        .runs
+        .iter()
+        .filter(|(_, r)| r.on == OnSeeds::EverySeed || seed == first)
+        .map(|(name, r)| (Task { seed, run: Some(name.clone()) }, r.timed_alone))
+        .collect()
+}
+
+/// A seed's figures from its runs' metrics: the clean run's rates, and each of the seed's
+/// named runs compared with it (their folders under `out`).
+fn seed_figures(seed: u64, metrics: &BTreeMap<Task, Metrics>, out: &Path) -> Result<SeedFigures> {
+    let clean_task = Task::clean(seed);
+    let clean = &metrics[&clean_task];
+    let mut fig = figures_of(seed, clean);
+    for (task, run) in metrics.iter().filter(|(t, _)| t.seed == seed && t.run.is_some()) {
+        let name = task.run.clone().unwrap_or_default();
+        let cmp = compare_runs(clean, run, &clean_task.dir(out), &task.dir(out))?;
+        fig.runs.insert(
+            name,
+            RunFigures {
+                clone: run.rates.clone,
+                final_loss: run.final_loss,
+                final_loss_bits: run.final_loss_bits.clone(),
+                ..cmp
+            },
+        );
+    }
+    Ok(fig)
 }
 
 fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {

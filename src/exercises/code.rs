@@ -9,7 +9,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context as _, Result, bail};
 
 use super::evidence::FAR_ABOVE;
 use super::expert_check::{CLONE_MIN, Mistake, TOL, check_answers, grid};
@@ -84,9 +84,10 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         writeln!(out)?;
         let (outcome, word) = check_file(&check, &path, &mut model, out)?;
         if is_learners {
+            let counts = outcome != Outcome::Pass || ctx.counts(&req.config, name, &command, out)?;
             state::update(&ctx.state_file(), name, |s| {
                 s.attempts += 1;
-                s.passed |= outcome == Outcome::Pass;
+                s.passed |= outcome == Outcome::Pass && counts;
                 s.last_result = Some(word);
             })?;
         }
@@ -121,6 +122,9 @@ fn check_file(
     let Check { ctx, ex, req, again } = check;
     let name = ex.name.as_str();
     let command = req.command_for(ctx, name);
+    // One check of this exercise at a time: they share the build and run folders, and a
+    // second one would run the first one's harness (a stub could pass on another's build).
+    let _lock = lock_exercise(ctx, name)?;
     let fail = |out: &mut dyn Write, m: &Mistake| -> Result<(Outcome, String)> {
         writeln!(out, " {}", m.headline())?;
         writeln!(out)?;
@@ -263,6 +267,29 @@ fn check_file(
     }
 }
 
+/// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.
+fn lock_exercise(ctx: &Context, name: &str) -> Result<std::fs::File> {
+    let dir = ctx.workspace.join("build");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = dir.join(format!("{name}.lock"));
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", ctx.show(&path)))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => bail!(
+            "another check of {name} is running in this course ({} is locked); let it finish, then try again",
+            ctx.show(&path)
+        ),
+        Err(std::fs::TryLockError::Error(e)) => {
+            Err(e).with_context(|| format!("cannot lock {}", ctx.show(&path)))
+        }
+    }
+}
+
 /// Where the harness around the learner's file is compiled.
 pub fn build_dir(ctx: &Context, name: &str) -> PathBuf {
     ctx.workspace.join("build").join(name)
@@ -293,5 +320,33 @@ fn tidy_compiler_output(stderr: &str, ctx: &Context, learner: &Path, build_dir: 
         format!("{}\n... ({} more lines)", lines[..40].join("\n"), lines.len() - 40)
     } else {
         text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two checks of one exercise never share its build folder at once (a stub once passed on
+    /// the build of a solution checked in another terminal).
+    #[test]
+    fn one_check_of_an_exercise_at_a_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let ctx = Context {
+            root: root.clone(),
+            chapter_id: "chX".into(),
+            exercises: root.join("ex"),
+            solutions: root.join("sol"),
+            workspace: root.join("out/exercises/chX"),
+            runs: super::super::runs::RunCache::new(&root),
+            settings: crate::config::RunConfig::default(),
+        };
+        let held = lock_exercise(&ctx, "ex3").unwrap();
+        let err = lock_exercise(&ctx, "ex3").unwrap_err().to_string();
+        assert!(err.contains("another check of ex3 is running") && err.contains("ex3.lock"), "{err}");
+        let _other = lock_exercise(&ctx, "ex4").unwrap();
+        drop(held);
+        lock_exercise(&ctx, "ex3").unwrap();
     }
 }

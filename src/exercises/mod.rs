@@ -65,6 +65,8 @@ pub struct Context {
     /// `out/exercises/<chapter id>`: the learner's working copies, state, backups, builds.
     pub workspace: PathBuf,
     pub runs: runs::RunCache,
+    /// The chapter's own settings: only a result at these counts toward progress.
+    pub settings: RunConfig,
 }
 
 impl Context {
@@ -76,7 +78,32 @@ impl Context {
             solutions: chapter.solutions_dir(),
             workspace: chapter.root.join("out").join("exercises").join(&chapter.id),
             runs: runs::RunCache::new(&chapter.root),
+            settings: chapter.run.clone(),
         }
+    }
+
+    /// Whether a result at `cfg` counts toward the learner's progress: only at the chapter's
+    /// settings (the seed and thread count aside), since smaller ones can make a wrong answer
+    /// look right. When it does not, says so to the learner.
+    pub fn counts(&self, cfg: &RunConfig, name: &str, command: &str, out: &mut dyn Write) -> Result<bool> {
+        let differ: Vec<String> = crate::config::differences(cfg, &self.settings)
+            .into_iter()
+            .filter(|d| !d.starts_with("seed ") && !d.starts_with("torch_threads "))
+            .collect();
+        if differ.is_empty() {
+            return Ok(true);
+        }
+        writeln!(out)?;
+        wrapped(
+            out,
+            "",
+            &format!(
+                "Practice only: this ran with settings other than the chapter's ({}), so {name} is not marked \
+                 done. Run `{command}` without those flags for it to count.",
+                differ.join(", ")
+            ),
+        )?;
+        Ok(false)
     }
 
     /// A path as the learner should read it: relative to the course root when inside it.

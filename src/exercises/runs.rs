@@ -1,7 +1,8 @@
 //! Runs of the loop that a predict-then-run exercise reveals (and `run --break` compares
-//! with), cached under `out/exercises/runs/<key>/`. The key covers the whole RunConfig, the Menagerie ref and the
-//! versions of course-check, MuJoCo and libtorch; a cached run is reused only when its
-//! metrics.json parses and says it came from exactly that.
+//! with), cached under `out/exercises/runs/<key>/`. The key covers the whole RunConfig, the
+//! Menagerie ref, the versions of course-check, MuJoCo and libtorch, and the sources the binary
+//! was built from (a rebuilt loop never reuses the old loop's runs); a cached run is reused only
+//! when its metrics.json parses and says it came from exactly that config and those versions.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -48,9 +49,10 @@ impl CachedRun {
     }
 }
 
-/// 16 hex digits of sha256 over the config and the versions, as JSON.
+/// 16 hex digits of sha256 over the config, the versions and this build's sources, as JSON.
 pub fn run_key(cfg: &RunConfig, versions: &Versions) -> String {
-    let material = serde_json::json!({ "config": cfg, "versions": versions });
+    let material =
+        serde_json::json!({ "config": cfg, "versions": versions, "source": crate::source::sha256() });
     sha256_hex(material.to_string().as_bytes())[..16].to_string()
 }
 

@@ -163,6 +163,51 @@ pub fn render(input: &PageInput) -> Result<String> {
 /// `seed-N/rollouts.json` and `metrics.json`, and a broken named run's metrics.json when there),
 /// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
 /// `<out_dir>/<id>.html` whole or not at all, and returns its path.
+/// [`build`], once the report is shown to be the chapter's own check, made by this build: the
+/// page states the chapter's claims over its seeds at its settings, so a report of any other
+/// experiment, or of other code, is refused rather than rendered as "Checks passed".
+pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
+    let path = report_dir.join("report.json");
+    let shown = chapter.show(&path);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {shown}; run `course-check check {}` first", chapter.id))?;
+    let report: Report = inputs::parse_json(&text, &shown)?;
+    is_the_chapters_check(chapter, &report)
+        .with_context(|| format!("{shown} cannot be the page's report"))?;
+    build(chapter, out_dir, report_dir)
+}
+
+/// The report is of this chapter's check: its seeds, its settings, this build's sources, and
+/// a verdict that follows from its claims.
+pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
+    let again = format!("run `course-check check {}` (no flags) and render again", chapter.id);
+    if report.chapter != chapter.id {
+        bail!("it is chapter {}'s, not {}'s", report.chapter, chapter.id);
+    }
+    if report.source_sha256 != crate::source::sha256() {
+        bail!("it was measured by a course-check built from other sources than this one; {again}");
+    }
+    if report.seeds != chapter.seeds {
+        bail!("it covers seeds {:?}, not the chapter's {:?}; {again}", report.seeds, chapter.seeds);
+    }
+    let differ = crate::config::differences(
+        &report.config,
+        &crate::config::RunConfig { seed: 0, ..chapter.run.clone() },
+    );
+    if !differ.is_empty() {
+        bail!("it was checked with settings other than the chapter's ({}); {again}", differ.join(", "));
+    }
+    let held = report.claims.iter().all(|c| !c.gate || c.verdict == crate::claims::Verdict::Held);
+    if report.passed != held {
+        bail!(
+            "it says passed: {} while its gating claims say {}",
+            report.passed,
+            if held { "held" } else { "failed" }
+        );
+    }
+    Ok(())
+}
+
 pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
     let show = |p: &Path| chapter.show(p);
     let run_first = format!("; run `course-check check {}` first", chapter.id);

@@ -135,11 +135,12 @@ fn without_timings(mut v: serde_json::Value) -> serde_json::Value {
 #[test]
 fn two_shards_merged_give_the_single_machine_report() {
     let dir = tempfile::tempdir().unwrap();
-    let small = ["--seeds", "0,1,2", "--demos", "4", "--epochs", "30", "--eval-episodes", "4"];
+    let small = ["--demos", "4", "--epochs", "30", "--eval-episodes", "4"];
     let cache = dir.path().join("cache");
     let check = |out: &std::path::Path, extra: &[&str]| {
         Command::new(common::bin())
             .arg("ch5.8")
+            .args(["--seeds", "0,1,2"])
             .args(small)
             .args(extra)
             .arg("--mirror")
@@ -158,15 +159,17 @@ fn two_shards_merged_give_the_single_machine_report() {
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         assert!(String::from_utf8_lossy(&r.stdout).starts_with(&format!("shard {shard}: measured seeds")));
     }
-    let merge = |shards: &[&std::path::Path], out: &str| {
+    let merge_with = |shards: &[&std::path::Path], out: &str, settings: &[&str]| {
         Command::new(common::bin())
             .arg("merge")
             .args(shards)
+            .args(settings)
             .arg("--out")
             .arg(dir.path().join(out))
             .output()
             .unwrap()
     };
+    let merge = |shards: &[&std::path::Path], out: &str| merge_with(shards, out, &small);
     let merged = merge(&[&s2, &s1], "merged");
     assert_eq!(merged.status.code(), whole.status.code(), "{}", String::from_utf8_lossy(&merged.stderr));
     let read = |p: std::path::PathBuf| -> serde_json::Value {
@@ -187,4 +190,44 @@ fn two_shards_merged_give_the_single_machine_report() {
     assert!(!dir.path().join("partial").exists() && !dir.path().join("twice").exists());
     let r = check(&dir.path().join("s9"), &["--shard", "3/2"]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("'3/2' is not a shard like 1/3"));
+
+    // The merger states the settings: shards made with others than the chapter's (or than
+    // the flags given) are refused, naming the setting.
+    let refused = |r: std::process::Output, needle: &str| {
+        let err = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert_eq!(r.status.code(), Some(2), "expected {needle:?}: {err}");
+        assert!(err.contains(needle), "{needle:?} not in: {err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+    };
+    refused(merge_with(&[&s1, &s2], "chapter", &[]), "settings other than ch5.8's: demos 4, not 64");
+    refused(
+        merge_with(&[&s1, &s2], "epochs", &["--demos", "4", "--eval-episodes", "4"]),
+        "epochs 30, not 300",
+    );
+    // A merge never lands inside, or on top of, its own inputs.
+    refused(merge(&[&s1, &s2], "shard-1/seed-0/merged"), "would sit inside the shard folder");
+    refused(merge(&[&s1, &s2], "shard-2"), "would replace the shard folder");
+
+    // Figures are taken from the run folders, not from shard.json alone: an edited shard.json
+    // and a seed folder swapped for another seed's are both named.
+    let tampered = dir.path().join("tampered");
+    common::copy_dir(&s1, &tampered);
+    let shard_json = tampered.join("shard.json");
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&shard_json).unwrap()).unwrap();
+    let clone = doc["per_seed"][0]["clean"]["clone"].as_f64().unwrap();
+    doc["per_seed"][0]["clean"]["clone"] =
+        serde_json::json!(if clone >= 0.5 { clone - 0.5 } else { clone + 0.5 });
+    std::fs::write(&shard_json, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    refused(merge(&[&tampered, &s2], "t1"), "figures for seed 0 are not what its run folders hold");
+    let swapped = dir.path().join("swapped");
+    common::copy_dir(&s1, &swapped);
+    std::fs::remove_dir_all(swapped.join("seed-0")).unwrap();
+    common::copy_dir(&s2.join("seed-1"), &swapped.join("seed-0"));
+    refused(merge(&[&swapped, &s2], "t2"), "is not the metrics of seed 0: seed 1, not 0");
+    for out in ["chapter", "epochs", "t1", "t2"] {
+        assert!(!dir.path().join(out).exists(), "{out} was written");
+    }
+    // A check's seeds come from --seeds; a --seed it would ignore is refused.
+    refused(check(&dir.path().join("s7"), &["--seed", "7"]), "--seed 7 is `run`'s");
 }

@@ -149,6 +149,26 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     // Its tiers and its loop's stages are its own data.
     assert!(html.contains("Any CPU") && !html.contains("NVIDIA T4"), "the tier list is not the chapter's");
     assert!(html.contains("16 scripted reaches") && !html.contains("a LeRobotDataset v3.0 on disk"));
+
+    // A report of another experiment is not the page's: other settings, other seeds, or a
+    // verdict edited by hand are refused, and the page already there is kept.
+    let r = course_check(&root, &["check", "ch0.1", "--epochs", "2", "--cache", cache, "--out", "out/quick"]);
+    assert!(matches!(r.code, Some(0 | 1)), "{}", r.stderr);
+    let r = course_check(&root, &["page", "ch0.1", "--report", "out/quick"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("settings other than the chapter's (epochs 2, not 60)"), "{}", r.stderr);
+    let edited = root.join("out/edited");
+    crate::common::copy_dir(&root.join("out/ch0.1"), &edited);
+    let report = edited.join("report.json");
+    let text = std::fs::read_to_string(&report).unwrap();
+    std::fs::write(&report, text.replacen("\"seeds\": [\n    0,\n    1\n  ]", "\"seeds\": [\n    1\n  ]", 1))
+        .unwrap();
+    let r = course_check(&root, &["page", "ch0.1", "--report", "out/edited"]);
+    assert!(r.stderr.contains("covers seeds [1], not the chapter's [0, 1]"), "{}", r.stderr);
+    std::fs::write(&report, text.replacen("\"passed\": true", "\"passed\": false", 1)).unwrap();
+    let r = course_check(&root, &["page", "ch0.1", "--report", "out/edited"]);
+    assert!(r.stderr.contains("says passed: false while its gating claims say held"), "{}", r.stderr);
+    assert_eq!(std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap(), html);
 }
 
 #[test]

@@ -261,3 +261,35 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
         assert!((best / floor - best_ratio).abs() <= 0.02 * best_ratio + 0.02, "{line}");
     }
 }
+
+/// Inputs a run would destroy are refused before anything is fetched: a dataset inside the
+/// `--out` the run replaces, and a `--rerun` path holding a file that is not a recording.
+#[test]
+fn a_run_never_overwrites_its_own_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("course.toml"), "").unwrap();
+    let run = |args: &[&str]| {
+        std::process::Command::new(common::bin())
+            .env("COURSE_CHECK_ROOT", dir.path())
+            .current_dir(dir.path())
+            .arg("run")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    std::fs::create_dir_all(dir.path().join("r/dataset/meta")).unwrap();
+    std::fs::write(dir.path().join("r/dataset/meta/info.json"), "{}").unwrap();
+    let r = run(&["--dataset", "r/dataset", "--out", "r"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("--dataset r/dataset lies inside --out r"), "{err}");
+    assert!(dir.path().join("r/dataset/meta/info.json").is_file());
+
+    std::fs::write(dir.path().join("notes.txt"), "precious").unwrap();
+    let r = run(&["--rerun", "notes.txt", "--out", "elsewhere"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("--rerun notes.txt exists and is not a Rerun recording"), "{err}");
+    assert_eq!(std::fs::read_to_string(dir.path().join("notes.txt")).unwrap(), "precious");
+    assert!(!dir.path().join("elsewhere").exists());
+}

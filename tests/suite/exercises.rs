@@ -300,7 +300,7 @@ struct Watch {
 impl Watch {
     fn start(root: &Path) -> Watch {
         let mut child = Command::new(env!("CARGO_BIN_EXE_course-check"))
-            .args(with(&["ex3", "--watch"], &SMALL))
+            .args(["ex3", "--watch"])
             .env("COURSE_CHECK_ROOT", root)
             .env("COURSE_CHECK_MIRROR", mirror())
             .stdin(Stdio::null())
@@ -454,6 +454,14 @@ fn ex1_right_and_wrong_predictions_from_one_real_run() {
     assert!(r.stdout.contains("ex1 step 1/2: running the loop (seed 0: 64 demos, 40 epochs, 10 held-out"));
     assert!(r.stdout.contains("The measurements support B)"), "{}", r.stdout);
     assert!(r.stdout.contains("Right: you predicted B, and the run shows B."));
+    // Right, at settings smaller than the chapter's: practice, not progress.
+    assert!(
+        r.stdout.contains("Practice only: this ran with settings other than the chapter's"),
+        "{}",
+        r.stdout
+    );
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
+    assert_eq!(state["exercises"]["ex1"]["passed"], false, "{state}");
     let file = path_after(root.path(), &r.stdout, "Evidence, from ");
     assert!(file.starts_with(root.path().join("out/exercises/runs")), "{}", file.display());
     let m = metrics(&file);

@@ -52,6 +52,22 @@ fn the_binary_checks_the_checkout_it_runs_in_not_the_one_it_was_built_in() {
     assert_eq!(from_subfolder.status.code(), Some(1), "{err}");
     assert!(err.contains("region 'train' drifted: src/train.rs:"), "{err}");
 
+    // The chapter's check and its page refuse the drifted copy too, before any run.
+    let check = course_check(&copy)
+        .args(["check", "ch5.8", "--seeds", "0", "--demos", "2", "--epochs", "2", "--eval-episodes", "2"])
+        .arg("--mirror")
+        .arg(common::mirror())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&check.stderr);
+    assert_eq!(check.status.code(), Some(1), "{err}");
+    assert!(err.contains("region 'train' drifted") && err.contains("check ch5.8 stopped"), "{err}");
+    assert!(!copy.join("out").exists(), "a run was made before the drift was caught");
+    let page = course_check(&copy).args(["page", "ch5.8"]).output().unwrap();
+    let err = String::from_utf8_lossy(&page.stderr);
+    assert_eq!(page.status.code(), Some(1), "{err}");
+    assert!(err.contains("region 'train' drifted") && err.contains("page ch5.8 stopped"), "{err}");
+
     // Pointed at the copy from elsewhere, by flag or by variable: the same verdict.
     let by_flag = course_check(dir.path()).arg("--root").arg(&copy).arg("regions").output().unwrap();
     assert_eq!(by_flag.status.code(), Some(1));
