@@ -122,6 +122,18 @@ impl StagedDir {
     /// (naming it), so a typo in `--out` never replaces someone's folder. `kind` names the
     /// output in that message ("run folder", "report folder").
     pub fn new(dest: &Path, kind: &str, is_ours: impl Fn(&Path) -> bool) -> Result<StagedDir> {
+        StagedDir::owning(dest, kind, is_ours, |_| true)
+    }
+
+    /// [`StagedDir::new`] for an output whose top-level entries are its own by name (`owns`):
+    /// an earlier output holding anything else (a note, a run someone put there) is refused,
+    /// naming the entry, rather than deleted with the old output.
+    pub fn owning(
+        dest: &Path,
+        kind: &str,
+        is_ours: impl Fn(&Path) -> bool,
+        owns: impl Fn(&str) -> bool,
+    ) -> Result<StagedDir> {
         let parent = parent_of(dest);
         fs::create_dir_all(&parent).with_context(|| format!("cannot create {}", parent.display()))?;
         sweep_stale(dest);
@@ -135,13 +147,20 @@ impl StagedDir {
                 bail!("{} exists and is not a folder; refusing to replace it", dest.display())
             }
             Ok(_) => {
-                let empty = fs::read_dir(dest)
+                let names: Vec<String> = fs::read_dir(dest)
                     .with_context(|| format!("cannot list {}", dest.display()))?
-                    .next()
-                    .is_none();
-                if !empty && !is_ours(dest) {
+                    .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+                    .collect();
+                if !names.is_empty() && !is_ours(dest) {
                     bail!(
                         "{} exists and is not a course-check {kind}; refusing to replace it (choose another --out)",
+                        dest.display()
+                    );
+                }
+                if let Some(foreign) = names.iter().find(|n| !n.starts_with('.') && !owns(n)) {
+                    bail!(
+                        "{} holds {foreign}, which a course-check {kind} never writes; refusing to replace it \
+                         (move {foreign} out, or choose another --out)",
                         dest.display()
                     );
                 }
@@ -277,6 +296,15 @@ mod tests {
         let err = StagedDir::new(&foreign, "run folder", ours).err().unwrap().to_string();
         assert!(err.contains("photos exists and is not a course-check run folder"), "{err}");
         assert_eq!(fs::read_to_string(foreign.join("cat.jpg")).unwrap(), "meow");
+
+        // Ours, but holding an entry the output never writes: refused, naming it.
+        fs::write(dest.join("NOTES.txt"), "mine").unwrap();
+        let owns = |n: &str| n == "done.txt";
+        let err = StagedDir::owning(&dest, "run folder", ours, owns).err().unwrap().to_string();
+        assert!(err.contains("holds NOTES.txt, which a course-check run folder never writes"), "{err}");
+        assert_eq!(fs::read_to_string(dest.join("NOTES.txt")).unwrap(), "mine");
+        fs::remove_file(dest.join("NOTES.txt")).unwrap();
+        StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
     }
 
     #[test]

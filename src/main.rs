@@ -63,9 +63,17 @@ impl Course {
     /// `flag`, or `<root>/out/<name>`.
     fn out(&self, flag: &Option<PathBuf>, name: &str) -> Result<PathBuf> {
         match flag {
-            Some(p) => Ok(p.clone()),
+            Some(p) => self.outside_sources(p.clone(), "--out"),
             None => Ok(self.root()?.join("out").join(name)),
         }
+    }
+
+    /// `out`, unless it lies inside the course's sources (outside any course, anywhere).
+    fn outside_sources(&self, out: PathBuf, flag: &str) -> Result<PathBuf> {
+        if let Ok(root) = self.root() {
+            course_check::root::refuse_output_in_sources(root, &out, flag)?;
+        }
+        Ok(out)
     }
 }
 
@@ -162,8 +170,8 @@ enum Command {
     },
     /// List a chapter's exercises with their status.
     Exercises {
-        /// The chapter's id.
-        chapter: String,
+        /// The chapter's id [default: every chapter that has exercises].
+        chapter: Option<String>,
     },
     /// Work with LeRobotDataset v3.0 folders.
     #[command(subcommand)]
@@ -438,6 +446,12 @@ impl ModelArgs {
 }
 
 fn main() -> ExitCode {
+    // Piped into `head`, stop quietly as other Unix tools do, instead of panicking in println!.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition, before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let course = Course { flag: cli.root, found: std::cell::OnceCell::new() };
     // A bad COURSE_CHECK_CORES is said once, up front, not ignored deep inside a run.
@@ -516,7 +530,10 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
             course_check::source::check_checkout(course.root()?)?;
-            let out = out.unwrap_or_else(|| chapter.report_dir());
+            let out = match out {
+                Some(o) => course.outside_sources(o, "--out")?,
+                None => chapter.report_dir(),
+            };
             let registry = registry.unwrap_or_else(|| chapter.registry_path());
             let base = check_base(&config, &chapter)?;
             let report = verify::merge(&shards, &registry, &base, &out)?;
@@ -526,7 +543,10 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         }
         Command::Page { chapter, out, report } => {
             let chapter = course.chapter(&chapter)?;
-            let out = out.unwrap_or_else(|| chapter.root.join("site"));
+            let out = match out {
+                Some(o) => course.outside_sources(o, "--out")?,
+                None => chapter.root.join("site"),
+            };
             let report = report.unwrap_or_else(|| chapter.report_dir());
             if let Some(code) = regions_drifted(&chapter, "page")? {
                 return Ok(code);
@@ -542,7 +562,21 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Exercise { chapter, name, args } => {
             exercise(course, &course.chapter(&chapter)?, &name, args, None)
         }
-        Command::Exercises { chapter } => exercises_list(&course.chapter(&chapter)?),
+        Command::Exercises { chapter: Some(id) } => exercises_list(&course.chapter(&id)?),
+        Command::Exercises { chapter: None } => {
+            let with: Vec<Chapter> =
+                chapter::all(course.root()?)?.into_iter().filter(|c| c.exercises_dir().is_dir()).collect();
+            if with.is_empty() {
+                bail!("no chapter of {} has exercises", course.root()?.display());
+            }
+            for (k, c) in with.iter().enumerate() {
+                if k > 0 {
+                    println!();
+                }
+                exercises_list(c)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Dataset(DatasetCommand::Check { dir }) => dataset_check(&dir),
         Command::Alias(words) => alias(course, words),
     }
@@ -734,7 +768,10 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         chapter.title,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let out = args.out.clone().unwrap_or_else(|| chapter.report_dir());
+    let out = match &args.out {
+        Some(o) => course.outside_sources(o.clone(), "--out")?,
+        None => chapter.report_dir(),
+    };
     let model = args.model.for_chapter(chapter);
     let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {

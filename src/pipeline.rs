@@ -153,6 +153,12 @@ pub fn is_run_dir(dir: &Path) -> bool {
     dir.join("metrics.json").is_file()
 }
 
+/// What a run writes at the top of its folder: the names of [`RunPaths`].
+fn run_entry(name: &str) -> bool {
+    let p = RunPaths::new(Path::new(""));
+    [&p.dataset, &p.policy, &p.metrics, &p.rollouts, &p.onnx].iter().any(|f| f.as_os_str() == name)
+}
+
 /// Where a run's training data comes from.
 pub enum Data<'a> {
     /// Record demonstrations with this expert into the run's `dataset/` (the chapter's loop).
@@ -195,7 +201,7 @@ pub fn run_from(
 ) -> Result<RunOutput> {
     cfg.validate()?;
     tch::set_num_threads(cfg.torch_threads as i32);
-    let staged = StagedDir::new(out, "run folder", is_run_dir)?;
+    let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
     let mut seconds = BTreeMap::new();
     let total = Instant::now();
@@ -279,7 +285,7 @@ pub fn run_policy_file(
     cfg.validate()?;
     let started = Instant::now();
     let policy = crate::onnx::load(policy_file)?;
-    let staged = StagedDir::new(out, "run folder", is_run_dir)?;
+    let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
     let none = Training {
         final_loss: f64::NAN,

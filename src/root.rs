@@ -37,6 +37,25 @@ pub fn find_from(start: &Path) -> Result<PathBuf> {
 }
 
 /// A path as messages show it: relative to the course root when inside it.
+/// The folders a course keeps under version control: an output there would be mixed into its
+/// sources (and `regions` scans some of them).
+pub const SOURCE_FOLDERS: [&str; 5] = ["src", "chapters", "checks", "golden", "tests"];
+
+/// Refuses an output folder inside one of the course's [`SOURCE_FOLDERS`].
+pub fn refuse_output_in_sources(root: &Path, out: &Path, flag: &str) -> Result<()> {
+    let (root, out) = (crate::files::resolved(root), crate::files::resolved(out));
+    for folder in SOURCE_FOLDERS {
+        if out.starts_with(root.join(folder)) {
+            anyhow::bail!(
+                "{flag} {} is inside the course's {folder}/ folder, which holds its sources; write outputs \
+                 under out/ (the default) or outside the course",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 pub fn show(root: &Path, path: &Path) -> String {
     path.strip_prefix(root).unwrap_or(path).display().to_string()
 }

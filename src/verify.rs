@@ -203,7 +203,8 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let registry = check_inputs(opts)?;
     // The whole report folder (report.json and every run) appears at once, so a page is never
     // rendered from one check's report and another's rollouts.
-    let staged = StagedDir::new(&opts.out, "report folder", |d| d.join("report.json").is_file())?;
+    let staged =
+        StagedDir::owning(&opts.out, "report folder", |d| d.join("report.json").is_file(), report_entry)?;
     let started = Instant::now();
     let (per_seed, one_run) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
     let mut seconds = BTreeMap::new();
@@ -230,7 +231,8 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
         opts.seeds.len(),
         shard.count
     );
-    let staged = StagedDir::new(&opts.out, "shard folder", |d| d.join("shard.json").is_file())?;
+    let staged =
+        StagedDir::owning(&opts.out, "shard folder", |d| d.join("shard.json").is_file(), report_entry)?;
     let started = Instant::now();
     let (per_seed, _) = measure(model, opts, &registry, &mine, staged.path())?;
     let mut seconds = BTreeMap::new();
@@ -250,6 +252,11 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     write_json(&staged.path().join("shard.json"), &report)?;
     staged.commit()?;
     Ok(report)
+}
+
+/// What a report or shard folder writes at its top: its JSON and one folder per run.
+fn report_entry(name: &str) -> bool {
+    matches!(name, "report.json" | "shard.json") || name.starts_with("seed-")
 }
 
 /// The chapter a shard folder was checked for (its shard.json's `chapter`).
@@ -341,7 +348,7 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
             s.shard.seeds(&s.seeds)
         );
     }
-    let staged = StagedDir::new(out, "report folder", |d| d.join("report.json").is_file())?;
+    let staged = StagedDir::owning(out, "report folder", |d| d.join("report.json").is_file(), report_entry)?;
     let mut per_seed = BTreeMap::new();
     for (dir, s) in &shards {
         for fig in &s.per_seed {

@@ -204,6 +204,13 @@ fn two_shards_merged_give_the_single_machine_report() {
         merge_with(&[&s1, &s2], "epochs", &["--demos", "4", "--eval-episodes", "4"]),
         "epochs 30, not 300",
     );
+    // A report folder holding something a report never writes is not replaced.
+    std::fs::write(dir.path().join("merged/NOTES.txt"), "mine").unwrap();
+    refused(
+        merge(&[&s1, &s2], "merged"),
+        "merged holds NOTES.txt, which a course-check report folder never writes",
+    );
+    assert_eq!(std::fs::read_to_string(dir.path().join("merged/NOTES.txt")).unwrap(), "mine");
     // A merge never lands inside, or on top of, its own inputs.
     refused(merge(&[&s1, &s2], "shard-1/seed-0/merged"), "would sit inside the shard folder");
     refused(merge(&[&s1, &s2], "shard-2"), "would replace the shard folder");

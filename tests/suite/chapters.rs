@@ -135,6 +135,13 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("Right: you predicted X"), "{}", r.stdout);
     assert!(course_check(&root, &["exercises", "ch0.1"]).stdout.contains("1 of 1 exercises done"));
+    // Without an id: every chapter's exercises, one table each.
+    let r = course_check(&root, &["exercises"]);
+    assert!(
+        r.stdout.contains("ch0.1 · A Tiny Loop: 1 of 1") && r.stdout.contains("ch5.8 · The Real Loop"),
+        "{}",
+        r.stdout
+    );
 
     // Rendered: its page, with its title, its regions and its claims.
     let r = course_check(&root, &["page", "ch0.1"]);

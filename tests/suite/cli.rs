@@ -292,4 +292,25 @@ fn a_run_never_overwrites_its_own_inputs() {
     assert!(err.contains("--rerun notes.txt exists and is not a Rerun recording"), "{err}");
     assert_eq!(std::fs::read_to_string(dir.path().join("notes.txt")).unwrap(), "precious");
     assert!(!dir.path().join("elsewhere").exists());
+
+    // Outputs never land among the course's sources.
+    let r = run(&["--out", "src/runout"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("is inside the course's src/ folder, which holds its sources"), "{err}");
+    assert!(!dir.path().join("src").exists());
+
+    // A run folder someone added a file to is not replaced with it.
+    let tiny = ["--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--out", "mine", "--mirror"];
+    let mirror = common::mirror();
+    let mut args: Vec<&str> = tiny.to_vec();
+    args.push(mirror.to_str().unwrap());
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    std::fs::write(dir.path().join("mine/NOTES.txt"), "mine").unwrap();
+    let r = run(&args);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("holds NOTES.txt, which a course-check run folder never writes"), "{err}");
+    assert_eq!(std::fs::read_to_string(dir.path().join("mine/NOTES.txt")).unwrap(), "mine");
 }
