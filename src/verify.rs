@@ -120,13 +120,19 @@ impl Report {
                 let _ = writeln!(out, "{:<26} {:<15} {}", "", "", p.text);
             }
         }
-        let _ = writeln!(
-            out,
-            "\n{} in {:.1} s with {} jobs",
-            if self.passed { "all gating claims held" } else { "CHECK FAILED" },
-            self.seconds.get("wall").copied().unwrap_or(0.0),
-            self.jobs
-        );
+        let verdict = if self.passed { "all gating claims held" } else { "CHECK FAILED" };
+        let _ = match self.seconds.get(SLOWEST_SHARD) {
+            // Shards ran on machines of their own: no one wall time, no one job count.
+            Some(slowest) => {
+                writeln!(out, "\n{verdict}; merged from shards, the slowest took {slowest:.1} s")
+            }
+            None => writeln!(
+                out,
+                "\n{verdict} in {:.1} s with {} jobs",
+                self.seconds.get("wall").copied().unwrap_or(0.0),
+                self.jobs
+            ),
+        };
         out
     }
 
@@ -253,6 +259,9 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     staged.commit()?;
     Ok(report)
 }
+
+/// A merged report's one timing: its slowest shard's wall seconds (in place of `wall`).
+const SLOWEST_SHARD: &str = "slowest_shard";
 
 /// What a report or shard folder writes at its top: its JSON and one folder per run.
 fn report_entry(name: &str) -> bool {
@@ -383,7 +392,7 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
     }
     let mut seconds = BTreeMap::new();
     let wall = shards.iter().filter_map(|(_, s)| s.seconds.get("wall")).fold(0.0f64, |a, b| a.max(*b));
-    seconds.insert("wall".to_string(), wall);
+    seconds.insert(SLOWEST_SHARD.to_string(), wall);
     let jobs = shards.iter().map(|(_, s)| s.jobs).sum();
     let report = assemble(&registry, &first.seeds, &first.tier, base, ordered, seconds, jobs)?;
     write_json(&staged.path().join("report.json"), &report)?;

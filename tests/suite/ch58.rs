@@ -172,6 +172,8 @@ fn two_shards_merged_give_the_single_machine_report() {
     let merge = |shards: &[&std::path::Path], out: &str| merge_with(shards, out, &small);
     let merged = merge(&[&s2, &s1], "merged");
     assert_eq!(merged.status.code(), whole.status.code(), "{}", String::from_utf8_lossy(&merged.stderr));
+    // Shards ran apart: the summary gives the slowest shard, not one wall time and job count.
+    assert!(String::from_utf8_lossy(&merged.stdout).contains("merged from shards, the slowest took"));
     let read = |p: std::path::PathBuf| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };
