@@ -46,7 +46,8 @@ struct LoopSpec {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RegionSpec {
-    sources: Vec<PathBuf>,
+    /// Spanned, so a bad entry is named with its line.
+    sources: Vec<toml::Spanned<PathBuf>>,
 }
 
 /// `chapter.toml` as written.
@@ -136,14 +137,24 @@ impl Chapter {
                 );
             }
         }
-        if spec
-            .regions
-            .sources
-            .iter()
-            .any(|s| s.is_absolute() || s.components().any(|c| c.as_os_str() == ".."))
+        let line_of =
+            |s: &toml::Spanned<PathBuf>| text[..s.span().start.min(text.len())].matches('\n').count() + 1;
+        if let Some(s) =
+            spec.regions.sources.iter().find(|s| {
+                s.get_ref().is_absolute() || s.get_ref().components().any(|c| c.as_os_str() == "..")
+            })
         {
             bail!(
-                "{origin}: regions.sources are folders inside the course root (no absolute paths, no '..')"
+                "{origin}:{}: regions.sources are folders inside the course root (no absolute paths, no '..')",
+                line_of(s)
+            );
+        }
+        let sources: Vec<PathBuf> = spec.regions.sources.iter().map(|s| s.get_ref().clone()).collect();
+        if let Some(overlap) = crate::regions::overlapping_sources(&sources) {
+            bail!(
+                "{origin}:{}: regions.sources: {}",
+                line_of(&spec.regions.sources[overlap.entry]),
+                overlap.message()
             );
         }
         if spec.tiers.is_empty() {
@@ -159,7 +170,7 @@ impl Chapter {
             model: spec.model,
             fps: spec.loop_.fps,
             stages: spec.loop_.stages,
-            sources: spec.regions.sources,
+            sources,
             tiers: spec.tiers,
             run,
         })
@@ -308,6 +319,40 @@ demos = 16
                 .contains("inside the course root")
         );
         assert!(e(&GOOD.replace("epochs = 40", "epochs = 0")).contains("--epochs must be at least 1"));
+    }
+
+    #[test]
+    fn a_source_folder_listed_twice_or_inside_another_is_refused() {
+        let e = |sources: &str| {
+            let e = format!("{:#}", parse(&GOOD.replace("sources = [\"src\"]", sources)).unwrap_err());
+            assert!(!e.contains('\n'), "one line: {e}");
+            e
+        };
+        assert_eq!(
+            e("sources = [\"src\", \"src\"]"),
+            "chapter.toml:12: regions.sources: 'src' is listed twice (also as 'src'); list each folder once"
+        );
+        assert_eq!(
+            e("sources = [\n  \"src\",\n  \"code\",\n  \"./src/\",\n]"),
+            "chapter.toml:15: regions.sources: './src/' is listed twice (also as 'src'); list each folder once"
+        );
+        assert_eq!(
+            e("sources = [\"src\", \"src/page\"]"),
+            "chapter.toml:12: regions.sources: 'src/page' is inside 'src', which already scans it; drop 'src/page'"
+        );
+        assert_eq!(
+            e("sources = [\"src/page\", \"src\"]"),
+            "chapter.toml:12: regions.sources: 'src' holds 'src/page', listed before it, so its files would be scanned twice; drop 'src/page'"
+        );
+        assert_eq!(
+            e("sources = [\"/abs\"]"),
+            "chapter.toml:12: regions.sources are folders inside the course root (no absolute paths, no '..')"
+        );
+        // Folders that only share a prefix of their names are two folders.
+        let c =
+            parse(&GOOD.replace("sources = [\"src\"]", "sources = [\"src\", \"src2\", \"chapters/x/code\"]"))
+                .unwrap();
+        assert_eq!(c.sources.len(), 3);
     }
 
     #[test]

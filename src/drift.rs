@@ -26,8 +26,9 @@ pub fn check(chapter: &Chapter, write: bool) -> Result<Outcome> {
     let md_path = chapter.md_path();
     let md = std::fs::read_to_string(&md_path)
         .with_context(|| format!("cannot read {}", chapter.show(&md_path)))?;
-    let refs = crate::page::region_refs(&md);
     let page = chapter.show(&md_path);
+    // A chapter.md the page refuses for its directives shows no regions to lock.
+    let refs = crate::page::region_refs(&md, &page)?;
     let lock_path = chapter.lock_path();
     let lock_shown = chapter.show(&lock_path);
     let fix = fix_command(chapter);

@@ -204,9 +204,55 @@ pub fn scan(src_root: &Path, project_root: &Path) -> Result<Vec<Region>> {
     Ok(regions)
 }
 
+/// Two entries of a chapter's `regions.sources` that would scan the same files twice (so
+/// every region in them would read as "defined twice" at one and the same place).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Overlap {
+    /// Which entry (0-based) is the later of the two, where the overlap shows.
+    pub entry: usize,
+    pub folder: PathBuf,
+    /// The earlier entry it is, lies inside, or holds.
+    pub covered_by: PathBuf,
+}
+
+impl Overlap {
+    pub fn message(&self) -> String {
+        let (a, b) = (self.folder.display(), self.covered_by.display());
+        if normal(&self.folder) == normal(&self.covered_by) {
+            format!("'{a}' is listed twice (also as '{b}'); list each folder once")
+        } else if normal(&self.folder).starts_with(normal(&self.covered_by)) {
+            format!("'{a}' is inside '{b}', which already scans it; drop '{a}'")
+        } else {
+            format!("'{a}' holds '{b}', listed before it, so its files would be scanned twice; drop '{b}'")
+        }
+    }
+}
+
+/// A folder as its components say it: `./src/` and `src` are one folder.
+fn normal(p: &Path) -> PathBuf {
+    p.components().filter(|c| !matches!(c, std::path::Component::CurDir)).collect()
+}
+
+/// The first entry of `sources` that is, is inside, or holds an entry listed before it.
+pub fn overlapping_sources(sources: &[PathBuf]) -> Option<Overlap> {
+    for (j, b) in sources.iter().enumerate() {
+        for a in &sources[..j] {
+            let (na, nb) = (normal(a), normal(b));
+            if nb.starts_with(&na) || na.starts_with(&nb) {
+                return Some(Overlap { entry: j, folder: b.clone(), covered_by: a.clone() });
+            }
+        }
+    }
+    None
+}
+
 /// [`scan`] over several source folders (a chapter's `regions.sources`, relative to `root`);
-/// a name defined in two of them is an error like a name defined twice in one.
+/// a name defined in two of them is an error like a name defined twice in one. Folders that
+/// overlap are refused, not scanned twice.
 pub fn scan_many(root: &Path, sources: &[PathBuf]) -> Result<Vec<Region>> {
+    if let Some(overlap) = overlapping_sources(sources) {
+        bail!("regions.sources: {}", overlap.message());
+    }
     let mut regions = Vec::new();
     for src in sources {
         regions.extend(scan(&root.join(src), root)?);

@@ -1,6 +1,7 @@
 //! `wallclock.csv`: seconds for one default run, per hardware tier, as the page's table. One
 //! parser for the checker that records a row and the page that shows them.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -72,9 +73,61 @@ fn csv_fields(line: &str) -> Result<Vec<String>, String> {
     Ok(fields.into_iter().map(|f| f.trim().to_string()).collect())
 }
 
-/// The rows of a wallclock.csv, in file order. The header names the columns (any order);
-/// blank lines are skipped. Every error is one line: `ORIGIN:LINE: what is wrong`.
-pub fn parse(text: &str, origin: &str) -> Result<Vec<Row>> {
+/// A plausible wall-clock time for one run, in seconds: more than nothing, under a day.
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+fn seconds_ok(s: f64) -> bool {
+    s.is_finite() && s > 0.0 && s < MAX_SECONDS
+}
+
+/// `YYYY-MM-DD` of a real day, the form [`today`] writes.
+pub fn is_iso_date(s: &str) -> bool {
+    let b = s.as_bytes();
+    if b.len() != 10 || b[4] != b'-' || b[7] != b'-' {
+        return false;
+    }
+    let num = |r: std::ops::Range<usize>| -> Option<u32> {
+        b[r.clone()].iter().all(u8::is_ascii_digit).then(|| s[r].parse().ok()).flatten()
+    };
+    let (Some(y), Some(m), Some(d)) = (num(0..4), num(5..7), num(8..10)) else {
+        return false;
+    };
+    let leap = (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    let days = match m {
+        1 | 3 | 5 | 7 | 8 | 10 | 12 => 31,
+        4 | 6 | 9 | 11 => 30,
+        2 if leap => 29,
+        2 => 28,
+        _ => return false,
+    };
+    (1..=days).contains(&d)
+}
+
+/// What is wrong with a row beyond its fields' syntax: a tier the chapter does not list or a
+/// second row of a tier (`seen`: tier, where its first row is), seconds no run takes, a date
+/// not written as [`today`] writes it.
+fn row_problem(r: &Row, tiers: &[&str], seen: &BTreeMap<String, String>) -> Option<String> {
+    if !tiers.contains(&r.tier.as_str()) {
+        return Some(format!("tier '{}' is not one of the chapter's tiers ({})", r.tier, tiers.join(", ")));
+    }
+    if let Some(first) = seen.get(&r.tier) {
+        return Some(format!("tier '{}' already has a row ({first}); keep one row per tier", r.tier));
+    }
+    if !seconds_ok(r.wall_seconds) {
+        return Some(format!("wall_seconds '{}' {SECONDS_RULE}", r.wall_seconds));
+    }
+    if !is_iso_date(&r.date) {
+        return Some(format!("date '{}' is not a date like 2026-12-13 (YYYY-MM-DD)", r.date));
+    }
+    None
+}
+
+const SECONDS_RULE: &str = "is not a number of seconds one run takes (more than 0, under 86400: one day)";
+
+/// The rows of a wallclock.csv, in file order, each of one of the chapter's `tiers` and each
+/// tier once. The header names the columns (any order); blank lines are skipped. Every error
+/// is one line: `ORIGIN:LINE: what is wrong`.
+pub fn parse(text: &str, origin: &str, tiers: &[&str]) -> Result<Vec<Row>> {
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let Some((hn, header)) = lines.next() else {
         bail!("{origin}: empty; expected the header {HEADER}");
@@ -91,6 +144,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Vec<Row>> {
         bail!("{origin}:{}: unknown column '{extra}' (expected {HEADER})", hn + 1);
     }
     let mut rows = Vec::new();
+    let mut seen: BTreeMap<String, String> = BTreeMap::new();
     for (i, line) in lines {
         let n = i + 1;
         let f = csv_fields(line).map_err(|e| anyhow!("{origin}:{n}: {e}"))?;
@@ -102,31 +156,54 @@ pub fn parse(text: &str, origin: &str) -> Result<Vec<Row>> {
         if tier.is_empty() {
             bail!("{origin}:{n}: empty tier");
         }
-        let wall_seconds: f64 =
-            get(1).parse().ok().filter(|s: &f64| s.is_finite() && *s >= 0.0).ok_or_else(|| {
-                anyhow!("{origin}:{n}: wall_seconds '{}' is not a number of seconds", get(1))
-            })?;
+        // As written, so `1e308` is not shown as 309 digits.
+        let wall_seconds: f64 = get(1)
+            .parse()
+            .ok()
+            .filter(|s| seconds_ok(*s))
+            .ok_or_else(|| anyhow!("{origin}:{n}: wall_seconds '{}' {SECONDS_RULE}", get(1)))?;
         let cores: usize = get(5)
             .parse()
             .ok()
             .filter(|c| *c > 0)
             .ok_or_else(|| anyhow!("{origin}:{n}: cores '{}' is not a whole number of cores", get(5)))?;
-        rows.push(Row { tier, wall_seconds, date: get(2), commit: get(3), cpu: get(4), cores });
+        let row = Row { tier, wall_seconds, date: get(2), commit: get(3), cpu: get(4), cores };
+        if let Some(e) = row_problem(&row, tiers, &seen) {
+            bail!("{origin}:{n}: {e}");
+        }
+        seen.insert(row.tier.clone(), format!("line {n}"));
+        rows.push(row);
     }
     Ok(rows)
 }
 
-/// Writes or replaces the row of `row.tier`, keeping the others, in `tiers` order (tiers not
-/// listed go last, in file order). The file is replaced whole or not at all.
+/// [`parse`]'s rules over rows already in hand (the page's input): `origin` names the file
+/// they stand for, and a row is named by its place.
+pub fn check_rows(rows: &[Row], tiers: &[&str], origin: &str) -> Result<()> {
+    let mut seen: BTreeMap<String, String> = BTreeMap::new();
+    for (i, r) in rows.iter().enumerate() {
+        if let Some(e) = row_problem(r, tiers, &seen) {
+            bail!("{origin}: row {}: {e}", i + 1);
+        }
+        seen.insert(r.tier.clone(), format!("row {}", i + 1));
+    }
+    Ok(())
+}
+
+/// Writes or replaces the row of `row.tier`, keeping the others, in `tiers` order (the
+/// chapter's tiers; the file holds no others). The file is replaced whole or not at all, and
+/// only with rows [`parse`] reads back.
 pub fn record(path: &Path, row: Row, tiers: &[&str]) -> Result<()> {
+    let shown = path.display().to_string();
     let mut rows = match std::fs::read_to_string(path) {
-        Ok(text) => parse(&text, &path.display().to_string())?,
+        Ok(text) => parse(&text, &shown, tiers)?,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {shown}")),
     };
     rows.retain(|r| r.tier != row.tier);
     rows.push(row);
-    rows.sort_by_key(|r| tiers.iter().position(|t| *t == r.tier).unwrap_or(tiers.len()));
+    rows.sort_by_key(|r| tiers.iter().position(|t| *t == r.tier));
+    check_rows(&rows, tiers, &shown).map_err(|e| anyhow!("{e}; nothing recorded"))?;
     let mut text = String::from(HEADER);
     text.push('\n');
     for r in &rows {
@@ -234,25 +311,50 @@ mod tests {
     fn record_replaces_its_tier_and_keeps_the_others_in_the_given_order() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("wallclock.csv");
-        record(&p, row("rpi5", 30.0), &TIERS).unwrap();
+        record(&p, row("4090", 30.0), &TIERS).unwrap();
         record(&p, row("t4", 3.0), &TIERS).unwrap();
         record(&p, row("cpu-laptop", 9.0), &TIERS).unwrap();
         record(&p, row("cpu-laptop", 7.5), &TIERS).unwrap();
-        let rows = parse(&std::fs::read_to_string(&p).unwrap(), "w").unwrap();
+        let rows = parse(&std::fs::read_to_string(&p).unwrap(), "w", &TIERS).unwrap();
         assert_eq!(
             rows.iter().map(|r| (r.tier.as_str(), r.wall_seconds)).collect::<Vec<_>>(),
-            [("cpu-laptop", 7.5), ("t4", 3.0), ("rpi5", 30.0)]
+            [("cpu-laptop", 7.5), ("t4", 3.0), ("4090", 30.0)]
         );
         // A CPU name with a comma and quotes survives the round trip.
         assert_eq!(rows[0].cpu, "X, \"Y\"");
         // Another order is the caller's to give.
-        record(&p, row("t4", 3.0), &["t4"]).unwrap();
-        let rows = parse(&std::fs::read_to_string(&p).unwrap(), "w").unwrap();
+        let other = ["t4", "4090", "cpu-laptop"];
+        record(&p, row("t4", 3.0), &other).unwrap();
+        let rows = parse(&std::fs::read_to_string(&p).unwrap(), "w", &other).unwrap();
         assert_eq!(rows[0].tier, "t4");
     }
 
+    #[test]
+    fn record_writes_only_what_parse_reads_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("wallclock.csv");
+        let e = record(&p, row("rpi5", 30.0), &TIERS).unwrap_err().to_string();
+        assert!(
+            e.contains("tier 'rpi5' is not one of the chapter's tiers") && e.ends_with("nothing recorded"),
+            "{e}"
+        );
+        let e = record(&p, row("t4", f64::INFINITY), &TIERS).unwrap_err().to_string();
+        assert!(e.contains("wall_seconds 'inf' is not a number of seconds one run takes"), "{e}");
+        assert!(!p.exists(), "nothing written");
+        // The date the writer writes is the date the reader wants.
+        record(&p, Row { date: today(), ..row("t4", 3.0) }, &TIERS).unwrap();
+        assert_eq!(parse(&std::fs::read_to_string(&p).unwrap(), "w", &TIERS).unwrap()[0].date, today());
+        // A file the reader refuses is not rewritten over.
+        std::fs::write(&p, "tier,wall_seconds,date,commit,cpu,cores\ntpu,1,2026-01-01,c,x,2\n").unwrap();
+        let e = record(&p, row("t4", 3.0), &TIERS).unwrap_err().to_string();
+        assert!(
+            e.ends_with(":2: tier 'tpu' is not one of the chapter's tiers (cpu-laptop, mps, t4, 4090)"),
+            "{e}"
+        );
+    }
+
     fn err(text: &str) -> String {
-        let e = parse(text, "wallclock.csv").unwrap_err().to_string();
+        let e = parse(text, "wallclock.csv", &TIERS).unwrap_err().to_string();
         assert!(!e.contains('\n'), "one line: {e}");
         e
     }
@@ -272,16 +374,21 @@ mod tests {
             err("tier,wall_seconds,date,commit,cpu,cores,gpu\n"),
             "wallclock.csv:1: unknown column 'gpu' (expected tier,wall_seconds,date,commit,cpu,cores)"
         );
+        let secs = "is not a number of seconds one run takes (more than 0, under 86400: one day)";
+        for (bad, line) in
+            [("fast", 2), ("-1", 2), ("0", 2), ("-0", 2), ("NaN", 2), ("inf", 2), ("-inf", 2), ("1e308", 2)]
+        {
+            assert_eq!(
+                err(&format!("{h}cpu-laptop,{bad},2026-01-01,c,cpu,2\n")),
+                format!("wallclock.csv:{line}: wall_seconds '{bad}' {secs}")
+            );
+        }
         assert_eq!(
-            err(&format!("{h}cpu-laptop,fast,d,c,cpu,2\n")),
-            "wallclock.csv:2: wall_seconds 'fast' is not a number of seconds"
+            err(&format!("{h}\nt4,86400,2026-01-01,c,cpu,2\n")),
+            format!("wallclock.csv:3: wall_seconds '86400' {secs}")
         );
         assert_eq!(
-            err(&format!("{h}\nt4,-1,d,c,cpu,2\n")),
-            "wallclock.csv:3: wall_seconds '-1' is not a number of seconds"
-        );
-        assert_eq!(
-            err(&format!("{h}t4,1,d,c,cpu,two\n")),
+            err(&format!("{h}t4,1,2026-01-01,c,cpu,two\n")),
             "wallclock.csv:2: cores 'two' is not a whole number of cores"
         );
         assert_eq!(
@@ -293,10 +400,56 @@ mod tests {
     }
 
     #[test]
+    fn tiers_come_from_the_chapter_once_each_and_dates_are_iso_days() {
+        let h = "tier,wall_seconds,date,commit,cpu,cores\n";
+        assert_eq!(
+            err(&format!("{h}t4,1,2026-01-01,c,cpu,2\ntpu,1,2026-01-01,c,cpu,2\n")),
+            "wallclock.csv:3: tier 'tpu' is not one of the chapter's tiers (cpu-laptop, mps, t4, 4090)"
+        );
+        // A tier is one row: no "last one wins".
+        assert_eq!(
+            err(&format!(
+                "{h}t4,1,2026-01-01,c,cpu,2\n\nmps,2,2026-01-01,c,cpu,2\nt4,9,2026-02-01,c,cpu,2\n"
+            )),
+            "wallclock.csv:5: tier 't4' already has a row (line 2); keep one row per tier"
+        );
+        for bad in [
+            "yesterday",
+            "",
+            "2026-1-01",
+            "2026/01/01",
+            "2026-13-01",
+            "2026-02-30",
+            "2025-02-29",
+            "2026-01-01T00:00",
+            "+026-01-01",
+        ] {
+            assert_eq!(
+                err(&format!("{h}t4,1,{bad},c,cpu,2\n")),
+                format!("wallclock.csv:2: date '{bad}' is not a date like 2026-12-13 (YYYY-MM-DD)")
+            );
+        }
+        for good in ["2024-02-29", "2026-12-31", "2000-02-29", "2026-01-01"] {
+            assert!(is_iso_date(good), "{good}");
+        }
+        assert!(!is_iso_date("1900-02-29"));
+        // The rows the page is given, checked by the same rules.
+        let rows = [row("t4", 1.0), row("t4", 2.0)];
+        assert_eq!(
+            check_rows(&rows, &TIERS, "w.csv").unwrap_err().to_string(),
+            "w.csv: row 2: tier 't4' already has a row (row 1); keep one row per tier"
+        );
+        assert!(check_rows(&rows[..1], &TIERS, "w.csv").is_ok());
+    }
+
+    #[test]
     fn columns_in_any_order_quotes_and_blank_lines() {
-        let rows =
-            parse("cores,tier,wall_seconds,date,commit,cpu\n\n8, t4 ,12.5,2026-01-02,abc,\"A, B\"\n", "w")
-                .unwrap();
+        let rows = parse(
+            "cores,tier,wall_seconds,date,commit,cpu\n\n8, t4 ,12.5,2026-01-02,abc,\"A, B\"\n",
+            "w",
+            &TIERS,
+        )
+        .unwrap();
         assert_eq!(
             rows,
             [Row {

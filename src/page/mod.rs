@@ -54,28 +54,20 @@ pub struct PageInput<'a> {
 }
 
 /// Renders the chapter to one self-contained HTML document. Fails, naming the chapter line,
-/// on any directive it cannot honour; all such problems at once, in line order.
+/// on any directive it cannot honour (all such problems at once, in line order), and on
+/// wall-clock rows `wallclock::parse` would refuse (a tier not the chapter's, a tier twice).
 pub fn render(input: &PageInput) -> Result<String> {
     let (report, md, ch) = (input.report, input.chapter_md, input.chapter);
     let path = ch.show(&ch.md_path());
     let claim = |id: &str| report.claims.iter().find(|c| c.id == id);
 
     let scanned = scan(md);
+    // Repeats, misplaced and malformed directives: the scanner's own list, shared with
+    // `region_refs` so the region lock check refuses the same chapter.md.
     let mut errors: Vec<(usize, String)> = scanned.errors;
     let by_name: BTreeMap<&str, &Region> = input.regions.iter().map(|r| (r.name.as_str(), r)).collect();
-    let mut first_use: BTreeMap<String, usize> = BTreeMap::new();
     let mut shown: Vec<&Region> = Vec::new();
     for (_, loc) in &scanned.found {
-        if let Some(prev) = first_use.insert(loc.directive.key(), loc.line) {
-            errors.push((
-                loc.line,
-                format!(
-                    "{} is already used at line {prev}; each directive may appear once",
-                    loc.directive.key()
-                ),
-            ));
-            continue;
-        }
         match &loc.directive {
             Directive::Region(name) => match by_name.get(name.as_str()) {
                 Some(r) => shown.push(r),
@@ -112,10 +104,10 @@ pub fn render(input: &PageInput) -> Result<String> {
         }
     }
     if !errors.is_empty() {
-        errors.sort();
-        let lines: Vec<String> = errors.iter().map(|(n, e)| format!("{path}:{n}: {e}")).collect();
+        let lines = directives::error_lines(&errors, &path);
         bail!("{}", lines.join("\n"));
     }
+    wallclock::check_rows(input.wallclock, &ch.tier_ids(), &ch.show(&ch.wallclock_path()))?;
 
     let shown_names: BTreeSet<String> = shown.iter().map(|r| r.name.clone()).collect();
     let mut expansions: BTreeMap<usize, String> = BTreeMap::new();
@@ -231,7 +223,7 @@ pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<Pat
     // No wallclock.csv yet: every tier reads "not yet measured".
     let wall_path = chapter.wallclock_path();
     let wall = match std::fs::read_to_string(&wall_path) {
-        Ok(text) => wallclock::parse(&text, &show(&wall_path))?,
+        Ok(text) => wallclock::parse(&text, &show(&wall_path), &chapter.tier_ids())?,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", show(&wall_path))),
     };

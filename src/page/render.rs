@@ -130,23 +130,16 @@ pub(super) fn claim_card(c: &ClaimResult) -> String {
     h
 }
 
-/// The chapter's tiers in its order (then any other tier the file holds), the latest row of
-/// each; and where the seconds of the run behind this page went.
+/// The chapter's tiers in its order, each with its row (the rows are checked to be of those
+/// tiers, one each); and where the seconds of the run behind this page went.
 pub(super) fn wallclock_table(rows: &[Row], tiers: &[Tier], rep: &Report) -> String {
     let mut s = String::from(
         "<figure class=\"figure wallclock\" id=\"wallclock\">\n<table class=\"wallclock-table\" id=\"wallclock-table\">\n\
 <caption>Wall-clock time of one default run of the loop (<code>course-check run</code>), per hardware tier</caption>\n\
 <thead><tr><th scope=\"col\">Tier</th><th scope=\"col\">Wall-clock</th><th scope=\"col\">Date</th><th scope=\"col\">Commit</th><th scope=\"col\">CPU</th><th scope=\"col\">Cores</th></tr></thead>\n<tbody>\n",
     );
-    let latest = |tier: &str| rows.iter().rev().find(|r| r.tier == tier);
-    let mut tiers: Vec<(String, String)> = tiers.iter().map(|t| (t.id.clone(), t.label.clone())).collect();
-    for r in rows {
-        if !tiers.iter().any(|(t, _)| *t == r.tier) {
-            tiers.push((r.tier.clone(), r.tier.clone()));
-        }
-    }
-    for (tier, label) in &tiers {
-        match latest(tier) {
+    for Tier { id: tier, label } in tiers {
+        match rows.iter().find(|r| r.tier == *tier) {
             Some(r) => {
                 let _ = writeln!(
                     s,
@@ -217,7 +210,7 @@ pub(super) fn colophon(input: &PageInput, shown: &[&Region], wall_rows: usize) -
         esc(&rep.chapter),
         esc(&rep.tier),
         seed_list(&rep.seeds),
-        if rep.passed { "checks passed" } else { "checks did not pass" },
+        if passed(rep) { "checks passed" } else { "checks did not pass" },
         rep.seeds[0],
         ro.episode,
         ro.env_seed,
@@ -268,6 +261,13 @@ pub(super) fn colophon(input: &PageInput, shown: &[&Region], wall_rows: usize) -
     s
 }
 
+/// Whether the page may say the checks passed: the report says so *and* every gating claim
+/// it holds held. The verdict follows from the claims; a `passed` that contradicts them (a
+/// hand-edited or stale report) never turns a failed gate into "Checks passed".
+pub(super) fn passed(rep: &Report) -> bool {
+    rep.passed && rep.claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held)
+}
+
 /// Under the title: whether the checks passed and how many claims held.
 pub(super) fn status_strip(rep: &Report) -> String {
     let count = |v: Verdict| rep.claims.iter().filter(|c| c.verdict == v).count();
@@ -282,8 +282,8 @@ pub(super) fn status_strip(rep: &Report) -> String {
         "<p class=\"status {cls}\" id=\"run-status\"><span class=\"status-flag\">{flag}</span> \
 Rendered from a measured run: tier <code>{tier}</code>, seeds {seeds}. Claims checked: {claims}. \
 Exact rates can shift between machines; the direction is what the checks hold to.</p>\n",
-        cls = if rep.passed { "passed" } else { "failed" },
-        flag = if rep.passed { "Checks passed" } else { "Checks did not pass" },
+        cls = if passed(rep) { "passed" } else { "failed" },
+        flag = if passed(rep) { "Checks passed" } else { "Checks did not pass" },
         tier = esc(&rep.tier),
         seeds = seed_list(&rep.seeds),
         claims = parts.join(", "),

@@ -176,6 +176,92 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     let r = course_check(&root, &["page", "ch0.1", "--report", "out/edited"]);
     assert!(r.stderr.contains("says passed: false while its gating claims say held"), "{}", r.stderr);
     assert_eq!(std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap(), html);
+
+    // A wallclock.csv the page cannot show honestly: a second row of a tier (the last one
+    // used to win), a tier the chapter does not list (shown anyway), a date that is not a
+    // day, seconds no run takes (1e308 read "307445734561825860 min 15 s"). Each is one
+    // line naming the file, the line and the value; the page already there is kept.
+    let wall = root.join("chapters/ch0.1_tiny_loop/wallclock.csv");
+    let h = "tier,wall_seconds,date,commit,cpu,cores\n";
+    let row = "cpu-laptop,3.70,2026-12-15,dff90b7,Xeon,2\n";
+    let secs = "is not a number of seconds one run takes (more than 0, under 86400: one day)";
+    for (csv, want) in [
+        (
+            format!("{h}{row}{row}"),
+            "3: tier 'cpu-laptop' already has a row (line 2); keep one row per tier".to_string(),
+        ),
+        (
+            format!("{h}{row}tpu,1.0,2026-12-15,c,X,2\n"),
+            "3: tier 'tpu' is not one of the chapter's tiers (cpu-laptop)".into(),
+        ),
+        (
+            format!("{h}cpu-laptop,3.70,yesterday,c,X,2\n"),
+            "2: date 'yesterday' is not a date like 2026-12-13 (YYYY-MM-DD)".into(),
+        ),
+        (format!("{h}cpu-laptop,1e308,2026-12-15,c,X,2\n"), format!("2: wall_seconds '1e308' {secs}")),
+        (format!("{h}cpu-laptop,NaN,2026-12-15,c,X,2\n"), format!("2: wall_seconds 'NaN' {secs}")),
+        (format!("{h}cpu-laptop,-inf,2026-12-15,c,X,2\n"), format!("2: wall_seconds '-inf' {secs}")),
+        (format!("{h}cpu-laptop,-1,2026-12-15,c,X,2\n"), format!("2: wall_seconds '-1' {secs}")),
+    ] {
+        std::fs::write(&wall, &csv).unwrap();
+        let r = course_check(&root, &["page", "ch0.1"]);
+        assert_eq!(r.code, Some(2), "{csv}: {}", r.stderr);
+        assert_eq!(r.stderr.trim_end(), format!("error: chapters/ch0.1_tiny_loop/wallclock.csv:{want}"));
+    }
+    assert_eq!(std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap(), html);
+}
+
+/// The tester's two silent misses in a chapter's own files, through the commands: a
+/// directive inside an HTML block (the page printed it as text, `regions` ignored it), and a
+/// source folder listed twice or inside another (every region "defined twice" at one line).
+#[test]
+fn a_directive_in_raw_html_and_overlapping_sources_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+    let md = root.join("chapters/ch0.1_tiny_loop/chapter.md");
+    edit(&md, "{{#region expert}}\n", "<div class=\"note\">\n{{#region expert}}\n</div>\n");
+    let want = "chapters/ch0.1_tiny_loop/chapter.md:11: a directive cannot sit inside an HTML block (opened at line 10); \
+close the block first: end it (a blank line ends a <div> block) and give the directive its own paragraph";
+    let r = course_check(&root, &["regions", "ch0.1"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert_eq!(r.stderr.trim_end(), format!("error: ch0.1: {want}"));
+    let r = course_check(&root, &["regions", "ch0.1", "--write"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(!root.join("chapters/ch0.1_tiny_loop/regions.lock").exists(), "no lock written from it");
+    let r = course_check(&root, &["page", "ch0.1"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert_eq!(r.stderr.trim_end(), format!("error: {want}"));
+    // Closed with blank lines, it is a region again.
+    edit(
+        &md,
+        "<div class=\"note\">\n{{#region expert}}\n</div>\n",
+        "<div class=\"note\">\n\n{{#region expert}}\n\n</div>\n",
+    );
+    let r = course_check(&root, &["regions", "ch0.1", "--write"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(r.stdout.contains("(2 regions"), "{}", r.stdout);
+
+    let toml = root.join("chapters/ch0.1_tiny_loop/chapter.toml");
+    let line =
+        std::fs::read_to_string(&toml).unwrap().lines().position(|l| l.starts_with("sources = ")).unwrap()
+            + 1;
+    for (sources, what) in [
+        ("[\"src\", \"src\"]", "'src' is listed twice (also as 'src'); list each folder once"),
+        ("[\"src\", \"src/page\"]", "'src/page' is inside 'src', which already scans it; drop 'src/page'"),
+    ] {
+        let text = std::fs::read_to_string(&toml).unwrap();
+        let start = text.find("sources = ").unwrap();
+        let end = start + text[start..].find('\n').unwrap();
+        std::fs::write(&toml, format!("{}sources = {sources}{}", &text[..start], &text[end..])).unwrap();
+        let r = course_check(&root, &["regions"]);
+        assert_eq!(r.code, Some(2), "{}", r.stderr);
+        assert_eq!(
+            r.stderr.trim_end(),
+            format!("error: chapters/ch0.1_tiny_loop/chapter.toml:{line}: regions.sources: {what}")
+        );
+        assert!(!r.stderr.contains("defined twice"));
+    }
 }
 
 #[test]

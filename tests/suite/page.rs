@@ -255,12 +255,89 @@ fn wallclock_lists_every_tier_and_marks_unmeasured_ones() {
     for (tier, text) in &rows[1..] {
         assert!(text.ends_with("not yet measured"), "{tier}: {text}");
     }
-    // A second measurement of a tier replaces the first; an unknown tier is appended.
-    let csv = "tier,wall_seconds,date,commit,cpu,cores\ncpu-laptop,9.0,2026-01-01,old,X,2\n\
-cpu-laptop,125.4,2026-02-01,new,\"CPU, with comma\",8\nrpi5,300,2026-03-01,c0ffee,Cortex-A76,4\n";
-    let html = render_with(&chapter(), &fixture_regions(), &report(), &rollouts(), csv).unwrap();
-    assert!(html.contains("2 min 05 s") && !html.contains(">9.0 s<"));
-    assert!(html.contains("CPU, with comma") && html.contains("data-tier=\"rpi5\""));
+    let h = "tier,wall_seconds,date,commit,cpu,cores\n";
+    let csv =
+        format!("{h}t4,125.4,2026-02-01,new,\"CPU, with comma\",8\ncpu-laptop,9.0,2026-01-01,old,X,2\n");
+    let html = render_with(&chapter(), &fixture_regions(), &report(), &rollouts(), &csv).unwrap();
+    assert!(html.contains("2 min 05 s") && html.contains("9.0 s") && html.contains("CPU, with comma"));
+    let els = elements(&html);
+    let tiers: Vec<&str> =
+        els.iter().filter(|e| e.name == "tr").filter_map(|e| e.attr("data-tier")).collect();
+    assert_eq!(tiers, ["cpu-laptop", "mps", "t4", "4090"], "the chapter's order, not the file's");
+}
+
+/// What the tester fed wallclock.csv: each is refused, one line naming the file, the line
+/// and the value, instead of a row that silently wins, a tier the chapter does not have, or a
+/// time of "307445734561825860 min 15 s".
+#[test]
+fn a_wallclock_row_the_page_cannot_honestly_show_is_an_error() {
+    let h = "tier,wall_seconds,date,commit,cpu,cores\n";
+    let ok = "cpu-laptop,6.8,2026-12-13,abc1234,AMD EPYC 7B13,2\n";
+    let secs = "is not a number of seconds one run takes (more than 0, under 86400: one day)";
+    for (csv, want) in [
+        (
+            format!("{h}{ok}cpu-laptop,1.0,2026-12-14,def,X,2\n"),
+            "wallclock.csv:3: tier 'cpu-laptop' already has a row (line 2); keep one row per tier"
+                .to_string(),
+        ),
+        (
+            format!("{h}{ok}tpu,1.0,2026-12-14,def,X,2\n"),
+            "wallclock.csv:3: tier 'tpu' is not one of the chapter's tiers (cpu-laptop, mps, t4, 4090)"
+                .into(),
+        ),
+        (
+            format!("{h}cpu-laptop,6.8,yesterday,abc,X,2\n"),
+            "wallclock.csv:2: date 'yesterday' is not a date like 2026-12-13 (YYYY-MM-DD)".into(),
+        ),
+        (
+            format!("{h}cpu-laptop,1e308,2026-12-13,abc,X,2\n"),
+            format!("wallclock.csv:2: wall_seconds '1e308' {secs}"),
+        ),
+        (
+            format!("{h}cpu-laptop,NaN,2026-12-13,abc,X,2\n"),
+            format!("wallclock.csv:2: wall_seconds 'NaN' {secs}"),
+        ),
+        (
+            format!("{h}cpu-laptop,inf,2026-12-13,abc,X,2\n"),
+            format!("wallclock.csv:2: wall_seconds 'inf' {secs}"),
+        ),
+        (
+            format!("{h}cpu-laptop,-3,2026-12-13,abc,X,2\n"),
+            format!("wallclock.csv:2: wall_seconds '-3' {secs}"),
+        ),
+    ] {
+        let e = render_with(&chapter(), &fixture_regions(), &report(), &rollouts(), &csv)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, want);
+    }
+    // The renderer holds rows handed to it in code to the same rules.
+    let rep: course_check::verify::Report = serde_json::from_value(report()).unwrap();
+    let ro: course_check::report::Rollouts = serde_json::from_value(rollouts()).unwrap();
+    let row = course_check::wallclock::Row {
+        tier: "tpu".into(),
+        wall_seconds: 1.0,
+        date: "2026-12-13".into(),
+        commit: "c".into(),
+        cpu: "x".into(),
+        cores: 1,
+    };
+    let ch = the_chapter();
+    let runs = runs();
+    let e = course_check::page::render(&course_check::page::PageInput {
+        chapter: &ch,
+        chapter_md: "# T\n\n{{#wallclock}}\n",
+        regions: &fixture_regions(),
+        report: &rep,
+        rollouts: &ro,
+        wallclock: std::slice::from_ref(&row),
+        runs: Some(&runs),
+    })
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "chapters/ch5.8_real_loop/wallclock.csv: row 1: tier 'tpu' is not one of the chapter's tiers (cpu-laptop, mps, t4, 4090)"
+    );
 }
 
 fn verdict_set(report: &mut Value, id: &str, verdict: &str) {
@@ -392,6 +469,84 @@ fn misplaced_and_repeated_directives_are_errors() {
     .unwrap();
 }
 
+/// The tester's case: a directive inside an HTML block was printed as escaped text, with no
+/// code panel and no error. Now the page refuses it, naming the line, and so does the region
+/// lock's reader, so neither shows or locks a region the other skips.
+#[test]
+fn a_directive_inside_an_html_block_is_an_error_naming_the_line() {
+    let md = "# T\n\nIntro.\n\n<div class=\"note\">\n{{#region train}}\n</div>\n";
+    let want = "chapters/ch5.8_real_loop/chapter.md:6: a directive cannot sit inside an HTML block (opened at line 5); \
+close the block first: end it (a blank line ends a <div> block) and give the directive its own paragraph";
+    assert_eq!(render_err(md), want);
+    assert_eq!(
+        course_check::page::region_refs(md, "chapters/ch5.8_real_loop/chapter.md").unwrap_err().to_string(),
+        want
+    );
+    // With the block closed, the region is a code panel and the region lock check sees it.
+    let closed = "# T\n\n<div class=\"note\">\n\n{{#region train}}\n\n</div>\n";
+    let html = render_with(closed, &fixture_regions(), &report(), &rollouts(), &wallclock()).unwrap();
+    assert!(html.contains("data-region=\"train\"") && !html.contains("{{#region"));
+    assert_eq!(course_check::page::region_refs(closed, "c.md").unwrap(), ["train"]);
+}
+
+/// The headline comes from the claims: a report whose `passed` says true while a gating claim
+/// failed, or one that says false, never reads "Checks passed" anywhere on the page.
+#[test]
+fn the_page_says_checks_passed_only_when_every_gating_claim_held() {
+    let md = "# T\n\n{{#colophon}}\n";
+    let headline = |rep: &Value| {
+        let html = render_with(md, &fixture_regions(), rep, &rollouts(), &wallclock()).unwrap();
+        let els = elements(&html);
+        let status = by_id(&els, "run-status").unwrap();
+        let colophon = squash(&text_of(inner_html(&html, by_id(&els, "colophon-body").unwrap())));
+        (status.attr("class").unwrap().to_string(), squash(&text_of(inner_html(&html, status))), colophon)
+    };
+    let rep = report();
+    assert_eq!(rep["passed"], json!(true));
+    let (class, status, colophon) = headline(&rep);
+    assert_eq!(class, "status passed");
+    assert!(status.starts_with("Checks passed") && colophon.contains("checks passed"), "{status}");
+
+    // A gating claim did not hold, whatever `passed` says.
+    let gating: Vec<String> = rep["claims"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["gate"] == json!(true))
+        .map(|c| c["id"].as_str().unwrap().to_string())
+        .collect();
+    assert!(!gating.is_empty());
+    for verdict in ["failed", "not-reproduced"] {
+        let mut bad = report();
+        verdict_set(&mut bad, &gating[0], verdict);
+        let (class, status, colophon) = headline(&bad);
+        assert_eq!(class, "status failed", "{verdict}");
+        assert!(status.starts_with("Checks did not pass"), "{verdict}: {status}");
+        assert!(
+            colophon.contains("checks did not pass") && !colophon.contains("checks passed"),
+            "{colophon}"
+        );
+    }
+    // A non-gating claim that did not hold leaves the verdict alone.
+    let mut soft = report();
+    let soft_id =
+        soft["claims"].as_array().unwrap().iter().find(|c| c["gate"] == json!(false)).unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+    verdict_set(&mut soft, &soft_id, "failed");
+    assert_eq!(headline(&soft).0, "status passed");
+    // The report says false: never "passed", even with every claim held.
+    let mut no = report();
+    no["passed"] = json!(false);
+    for c in no["claims"].clone().as_array().unwrap() {
+        verdict_set(&mut no, c["id"].as_str().unwrap(), "held");
+    }
+    let (class, status, colophon) = headline(&no);
+    assert_eq!(class, "status failed");
+    assert!(status.starts_with("Checks did not pass") && colophon.contains("checks did not pass"));
+}
+
 fn json_err(report: Value, rollouts: Value) -> String {
     render_with("# T\n", &fixture_regions(), &report, &rollouts, &wallclock()).unwrap_err().to_string()
 }
@@ -472,7 +627,10 @@ fn malformed_inputs_name_file_line_and_column() {
         "tier,wall_seconds,date,commit,cpu,cores\nt4,fast,d,c,x,1\n",
     )
     .unwrap_err();
-    assert_eq!(e.to_string(), "wallclock.csv:2: wall_seconds 'fast' is not a number of seconds");
+    assert_eq!(
+        e.to_string(),
+        "wallclock.csv:2: wall_seconds 'fast' is not a number of seconds one run takes (more than 0, under 86400: one day)"
+    );
 }
 
 #[test]
@@ -659,7 +817,8 @@ fn the_loop_tiers_and_colophon_come_from_the_chapter() {
     rep["chapter"] = json!("ch0.1");
     for n in [1, 3, 7] {
         let ch = other_chapter(n);
-        let html = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+        let csv = "tier,wall_seconds,date,commit,cpu,cores\npi,61,2026-03-01,c0ffee,Cortex-A76,4\n";
+        let html = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), csv).unwrap();
         let els = elements(&html);
         let lp = inner_html(&html, by_id(&els, "loop").unwrap());
         assert_eq!(lp.matches("<li>").count(), n, "{lp}");
@@ -667,11 +826,16 @@ fn the_loop_tiers_and_colophon_come_from_the_chapter() {
         // Linked only where the page shows the region; text from chapter.toml is escaped.
         assert_eq!(lp.matches("<a href=").count(), 1, "{lp}");
         assert!(lp.contains("<a href=\"#region-train\">Stage0</a>") && lp.contains("does &lt;0&gt;"));
-        // The chapter's tiers first (unmeasured here), then the file's other rows.
+        // The chapter's tiers, and only them: another chapter's tier is an error, not a row.
         let tiers: Vec<&str> =
             els.iter().filter(|e| e.name == "tr").filter_map(|e| e.attr("data-tier")).collect();
-        assert_eq!(tiers, ["pi", "cpu-laptop"]);
-        assert!(html.contains("Raspberry Pi 5"));
+        assert_eq!(tiers, ["pi"]);
+        assert!(html.contains("Raspberry Pi 5") && html.contains("1 min 01 s"));
+        let e = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "wallclock.csv:2: tier 'cpu-laptop' is not one of the chapter's tiers (pi)"
+        );
         let colophon = squash(&text_of(inner_html(&html, by_id(&els, "colophon-body").unwrap())));
         assert!(
             colophon
@@ -683,7 +847,15 @@ fn the_loop_tiers_and_colophon_come_from_the_chapter() {
     // The replay's clock is the chapter's frame rate.
     let mut ch = other_chapter(1);
     ch.fps = 25;
-    let html = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), &wallclock()).unwrap();
+    let html = render_in(
+        &ch,
+        md,
+        &fixture_regions(),
+        &rep,
+        &rollouts(),
+        "tier,wall_seconds,date,commit,cpu,cores\n",
+    )
+    .unwrap();
     assert!(html.contains("\"hz\":25"), "frame rate from chapter.toml");
 }
 

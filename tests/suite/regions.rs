@@ -4,7 +4,10 @@ use crate::pagekit;
 
 use std::path::{Path, PathBuf};
 
-use course_check::page::region_refs as page_refs;
+/// The regions a chapter.md shows, read as `course-check regions` reads them.
+fn page_refs(md: &str) -> Vec<String> {
+    course_check::page::region_refs(md, PAGE).unwrap()
+}
 
 use course_check::regions::{
     self, Lock, Problem, check_page, fingerprint, read_lock, scan, scan_source, shown, write_lock,
@@ -350,8 +353,66 @@ fn malformed_lock_names_file_and_line() {
 #[test]
 fn page_refs_follow_the_renderer() {
     let md = "# T\n\n{{#region fetch}}\n\nText `{{#region in-code-span}}`.\n\n```sh\n{{#region in-fence}}\n```\n\n\
-{{#claim direction}}\n\n  {{#region env}}  \n\n{{#region fetch}}\n";
+{{#claim direction}}\n\n  {{#region env}}  \n";
     assert_eq!(page_refs(md), ["fetch", "env"]);
+    // What the page refuses, the lock's reader refuses too, with the page's own message:
+    // nothing is locked that the page would not show, or shown that is not locked.
+    for bad in [
+        format!("{md}\n{{{{#region fetch}}}}\n"),
+        format!("{md}\n<div>\n{{{{#region train}}}}\n</div>\n"),
+        format!("{md}\nProse\n{{{{#region train}}}}\n"),
+        format!("{md}\n{{{{#region Train}}}}\n"),
+    ] {
+        let e = course_check::page::region_refs(&bad, PAGE).unwrap_err().to_string();
+        let page = pagekit::render_with(
+            &bad,
+            &pagekit::fixture_regions(),
+            &pagekit::report(),
+            &pagekit::rollouts(),
+            &pagekit::wallclock(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert_eq!(e.replace(PAGE, pagekit::CHAPTER_PATH), page, "{bad:?}");
+        assert!(e.starts_with(&format!("{PAGE}:1")) && !e.contains('\n'), "{e}");
+    }
+}
+
+/// A chapter that lists one folder twice, or a folder and one inside it, used to scan those
+/// files twice and report every region in them as "defined twice" at one and the same line.
+#[test]
+fn overlapping_source_folders_are_refused_not_scanned_twice() {
+    let p = Project::new(&[
+        ("src/train.rs", TRAIN),
+        ("src/page/eval.rs", "// ANCHOR: page_eval\nx\n// ANCHOR_END: page_eval\n"),
+    ]);
+    let many = |sources: &[&str]| {
+        let sources: Vec<PathBuf> = sources.iter().map(PathBuf::from).collect();
+        regions::scan_many(p.root(), &sources)
+    };
+    assert_eq!(many(&["src"]).unwrap().len(), 2);
+    for (sources, want) in [
+        (
+            &["src", "src"][..],
+            "regions.sources: 'src' is listed twice (also as 'src'); list each folder once",
+        ),
+        (
+            &["src", "src/page"],
+            "regions.sources: 'src/page' is inside 'src', which already scans it; drop 'src/page'",
+        ),
+        (
+            &["src/page", "./src"],
+            "regions.sources: './src' holds 'src/page', listed before it, so its files would be scanned twice; drop 'src/page'",
+        ),
+    ] {
+        let e = many(sources).unwrap_err().to_string();
+        assert_eq!(e, want);
+        assert!(!e.contains("defined twice"));
+    }
+    // Two folders that do not overlap are scanned once each.
+    let p2 = Project::new(&[("src/train.rs", TRAIN), ("code/x.rs", "// ANCHOR: x\nx\n// ANCHOR_END: x\n")]);
+    let found = regions::scan_many(p2.root(), &[PathBuf::from("src"), PathBuf::from("code")]).unwrap();
+    assert_eq!(found.iter().filter(|r| r.name == "x").count(), 1);
 }
 
 #[test]

@@ -75,7 +75,7 @@ pub fn render_in(
     inputs::check_report(&report, "report.json")?;
     let rollouts: Rollouts = inputs::parse_json(&serde_json::to_string_pretty(rollouts)?, "rollouts.json")?;
     inputs::check_rollouts(&rollouts, "rollouts.json")?;
-    let wall = course_check::wallclock::parse(csv, "wallclock.csv")?;
+    let wall = course_check::wallclock::parse(csv, "wallclock.csv", &ch.tier_ids())?;
     let runs = runs();
     render(&PageInput {
         chapter: ch,
