@@ -12,13 +12,19 @@ use std::time::Instant;
 use anyhow::{Context as _, Result, bail};
 
 use super::evidence::FAR_ABOVE;
-use super::expert_check::{CLONE_MIN, Mistake, TOL, check_answers, grid};
-use super::harness::{self, Build, Harness, Reply};
+use super::expert_check::{
+    CLONE_MIN, Mistake, RANDOM_POINTS, TOL, check_answers, check_off_grid, fresh_seed, grid, off_reference,
+    random_points,
+};
+use super::harness::{self, Build, Harness, Printed, Reply};
 use super::runs::describe;
 use super::spec::{Code, CodeCheck, Exercise};
 use super::{Context, LazyModel, Outcome, Request, header, state, watch, workspace, wrapped};
 use crate::expert::PAN_GAIN;
 use crate::pipeline;
+
+/// The last result a passing check records in the state file.
+pub const PASSED: &str = "passed";
 
 /// One check of one file: what it needs besides the file.
 struct Check<'a> {
@@ -27,6 +33,8 @@ struct Check<'a> {
     req: &'a Request,
     /// What the failure message tells the learner to do next.
     again: String,
+    /// How to get the stub back, for a file found empty.
+    restore: String,
 }
 
 pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut dyn Write) -> Result<Outcome> {
@@ -46,7 +54,7 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         return Ok(Outcome::Pass);
     }
     if req.reset {
-        return workspace::reset(ctx, &stub, req.file.as_deref().unwrap_or(&learner), &command, out);
+        return reset(ctx, name, &stub, &learner, req.file.as_deref(), &command, out);
     }
     if req.config.break_.is_some() {
         bail!("{name} closes the clean loop with your expert; --break does not apply");
@@ -61,7 +69,8 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         header(out, ex)?;
         writeln!(out, "Checking the reference solution: {}", ctx.show(&path))?;
         writeln!(out)?;
-        let check = Check { ctx, ex, req, again: format!("run `{command} --solution` again") };
+        let restore = format!("Restore the reference solution {} from the course's git.", ctx.show(&path));
+        let check = Check { ctx, ex, req, again: format!("run `{command} --solution` again"), restore };
         return Ok(check_file(&check, &path, &mut model, out)?.0);
     }
     let (path, is_learners) = match &req.file {
@@ -77,7 +86,14 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         (Some(f), false) => format!("run `{command} --file {}` again", f.display()),
         (None, false) => format!("run `{command}` again"),
     };
-    let check = Check { ctx, ex, req, again };
+    let restore = match &req.file {
+        Some(f) if workspace::resettable(ctx, &stub, f).is_err() => {
+            format!("To start it from the chapter's stub, copy {} into it.", ctx.show(&stub))
+        }
+        Some(f) => format!("To get the chapter's stub back, run `{command} --reset --file {}`.", f.display()),
+        None => format!("To get the chapter's stub back, run `{command} --reset`."),
+    };
+    let check = Check { ctx, ex, req, again, restore };
     let mut once = |out: &mut dyn Write| -> Result<Outcome> {
         header(out, ex)?;
         writeln!(out, "Your file: {}", ctx.show(&path))?;
@@ -94,6 +110,51 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         Ok(outcome)
     };
     if req.watch { watch::watch(&path, &ctx.show(&path), out, &mut once) } else { once(out) }
+}
+
+/// `--reset`: the stub over the learner's copy, or over `file` when it is one of their files
+/// in the workspace. Resetting their copy sets the exercise back to pending, as the stub does
+/// not pass.
+fn reset(
+    ctx: &Context,
+    name: &str,
+    stub: &Path,
+    learner: &Path,
+    file: Option<&Path>,
+    command: &str,
+    out: &mut dyn Write,
+) -> Result<Outcome> {
+    if let Some(f) = file {
+        workspace::resettable(ctx, stub, f)?;
+    }
+    let target = file.unwrap_or(learner);
+    let outcome = workspace::reset(ctx, stub, target, command, out)?;
+    if same_file(target, learner) {
+        forget_result(ctx, name, out)?;
+    }
+    Ok(outcome)
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b)
+}
+
+/// Clears the learner's pass and last result of `name`, saying so when it had passed.
+fn forget_result(ctx: &Context, name: &str, out: &mut dyn Write) -> Result<()> {
+    let state = state::State::load(&ctx.state_file());
+    let Some(s) = state.exercises.get(name) else { return Ok(()) };
+    if !s.passed && s.last_result.is_none() {
+        return Ok(());
+    }
+    let was_passed = s.passed;
+    state::update(&ctx.state_file(), name, |s| {
+        s.passed = false;
+        s.last_result = None;
+    })?;
+    if was_passed {
+        writeln!(out, "{name} is pending again in your progress ({}).", ctx.show(&ctx.state_file()))?;
+    }
+    Ok(())
 }
 
 /// The learner-side failure of a query during the end-to-end run.
@@ -119,16 +180,16 @@ fn check_file(
     model: &mut LazyModel,
     out: &mut dyn Write,
 ) -> Result<(Outcome, String)> {
-    let Check { ctx, ex, req, again } = check;
+    let Check { ctx, ex, req, again, restore } = check;
     let name = ex.name.as_str();
     let command = req.command_for(ctx, name);
     // One check of this exercise at a time: they share the build and run folders, and a
     // second one would run the first one's harness (a stub could pass on another's build).
     let _lock = lock_exercise(ctx, name)?;
-    let fail = |out: &mut dyn Write, m: &Mistake| -> Result<(Outcome, String)> {
+    let fail = |out: &mut dyn Write, m: &Mistake, printed: &Printed| -> Result<(Outcome, String)> {
         writeln!(out, " {}", m.headline())?;
         writeln!(out)?;
-        for paragraph in m.explain() {
+        for paragraph in m.explain().into_iter().chain(printed.note()) {
             if paragraph.contains('\n') {
                 writeln!(out, "{paragraph}")?;
             } else {
@@ -143,46 +204,50 @@ fn check_file(
 
     write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
     out.flush()?;
+    let nothing = Printed::default();
+    if is_empty(path)? {
+        return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
+    }
     let build_dir = build_dir(ctx, name);
     let binary = match harness::build(path, &build_dir)? {
         Build::Built(b) => b,
         Build::CompileError(stderr) => {
             let in_harness = stderr.contains("harness.rs");
             let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
-            return fail(out, &Mistake::DoesNotCompile { stderr, in_harness });
+            return fail(out, &Mistake::DoesNotCompile { stderr, in_harness }, &nothing);
         }
     };
     writeln!(out, " ok")?;
 
-    let points = grid();
+    // The fixed grid gives the telling diagnoses; boxes no file can know in advance catch
+    // answers fitted to the grid.
+    let (points, extra) = (grid(), random_points(RANDOM_POINTS, fresh_seed()));
     write!(
         out,
-        "{name} step 2/3: checking your expert at {} box positions against the reference...",
-        points.len()
+        "{name} step 2/3: checking your expert at {} grid and {} random box positions against the reference...",
+        points.len(),
+        extra.len()
     )?;
     out.flush()?;
     let mut h = Harness::start(&binary)?;
-    let mut replies = Vec::with_capacity(points.len());
-    for &(x, y) in &points {
-        match ask(&mut h, x, y) {
-            Ok(r) => replies.push(r),
-            Err(m) => return fail(out, &m),
+    let steps: [(&[(f64, f64)], Judge); 2] = [(&points, check_answers), (&extra, check_off_grid)];
+    for (boxes, judge) in steps {
+        let replies =
+            match boxes.iter().map(|&(x, y)| ask(&mut h, x, y)).collect::<std::result::Result<Vec<_>, _>>() {
+                Ok(r) => r,
+                Err(m) => return fail(out, &m, &h.printed),
+            };
+        if let Err(m) = judge(boxes, &replies) {
+            return fail(out, &tidy_mistake(m, ctx, path), &h.printed);
         }
-    }
-    if let Err(m) = check_answers(&points, &replies) {
-        let m = match m {
-            Mistake::Panics { x, y, message } => Mistake::Panics { x, y, message: tidy(&message, ctx, path) },
-            other => other,
-        };
-        return fail(out, &m);
     }
     writeln!(out, " ok")?;
     writeln!(
         out,
         "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
     )?;
-    if !h.printed.is_empty() {
-        writeln!(out, "  (your expert printed on stdout, first line: {:?})", h.printed[0])?;
+    if let Some(note) = h.printed.note() {
+        wrapped(out, "  ", &note)?;
     }
 
     let cfg = &req.config;
@@ -202,7 +267,11 @@ fn check_file(
             Reply::Values(v) if v.len() != 6 => Err(fault(Mistake::WrongLength { x, y, len: v.len() })),
             Reply::Values(v) => match v.iter().position(|a| !a.is_finite()) {
                 Some(joint) => Err(fault(Mistake::NotFinite { x, y, joint, value: v[joint] })),
-                None => Ok([v[0], v[1], v[2], v[3], v[4], v[5]]),
+                // Every recorded box is checked too: no check can foresee them all.
+                None => match off_reference(x, y, &v, true) {
+                    Some(m) => Err(fault(m)),
+                    None => Ok([v[0], v[1], v[2], v[3], v[4], v[5]]),
+                },
             },
         }
     };
@@ -220,7 +289,7 @@ fn check_file(
         Err(e) => match e.downcast_ref::<LearnerFault>() {
             Some(LearnerFault(m)) => {
                 write!(out, "...")?;
-                return fail(out, m);
+                return fail(out, m, &h.printed);
             }
             None => return Err(e),
         },
@@ -252,7 +321,7 @@ fn check_file(
         )?;
         writeln!(out)?;
         writeln!(out, "{name} passed.")?;
-        Ok((Outcome::Pass, "passed".into()))
+        Ok((Outcome::Pass, PASSED.into()))
     } else {
         wrapped(
             out,
@@ -265,6 +334,24 @@ fn check_file(
         )?;
         Ok((Outcome::NotYet, "the loop does not close".into()))
     }
+}
+
+/// How step 2 judges the replies at a set of boxes.
+type Judge = fn(&[(f64, f64)], &[Reply]) -> std::result::Result<(), Mistake>;
+
+/// A learner's panic message with its paths as the learner knows them.
+fn tidy_mistake(m: Mistake, ctx: &Context, path: &Path) -> Mistake {
+    match m {
+        Mistake::Panics { x, y, message } => Mistake::Panics { x, y, message: tidy(&message, ctx, path) },
+        other => other,
+    }
+}
+
+/// Whether the file holds nothing but whitespace (rustc would compile it, to a module with no
+/// expert_target, and blame the signature).
+fn is_empty(path: &Path) -> Result<bool> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(bytes.iter().all(u8::is_ascii_whitespace))
 }
 
 /// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.

@@ -2,16 +2,25 @@
 //! `pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64>`, the joint targets for a box
 //! position (the shoulder_pan line is the point). Its answers at a grid of box positions over
 //! the reset range are compared with [`crate::expert::target`] without MuJoCo, and each
-//! mistake is diagnosed from the learner's numbers, with its own message.
+//! mistake is diagnosed from the learner's numbers, with its own message. Then come boxes
+//! drawn at random on every check ([`random_points`]), and every box the loop records at
+//! ([`off_reference`]): a file fitted to the fixed grid (a lookup table) fails there.
+
+use std::hash::{BuildHasher, Hasher};
 
 use super::harness::{self, Reply, Stopped};
 use crate::expert::{self, PAN_GAIN, REACH_POSE};
+use crate::rng::Rng;
 use crate::sim::{BOX_X, BOX_Y, JOINTS};
 
 /// Points per axis of the check grid over the reset range (GRID x GRID positions).
 pub const GRID: usize = 5;
+/// Boxes drawn at random over the reset range on every check, besides the grid.
+pub const RANDOM_POINTS: usize = 25;
 /// How close every target must be to the reference, in radians.
 pub const TOL: f64 = 1e-9;
+/// Within this of the reference everywhere but not within TOL: f32 rounding, not a formula.
+pub const SINGLE_PRECISION: f64 = 1e-6;
 /// The loop closes when the clone reaches at least this share of held-out placements
 /// (the chapter's `direction` claim, `clone_min`), and beats the baselines by
 /// [`super::evidence::FAR_ABOVE`].
@@ -26,9 +35,28 @@ pub fn grid() -> Vec<(f64, f64)> {
     xs.iter().flat_map(|&x| ys.iter().map(move |&y| (x, y))).collect()
 }
 
+/// `n` boxes uniform over the reset range, from `seed`.
+pub fn random_points(n: usize, seed: u64) -> Vec<(f64, f64)> {
+    let mut rng = Rng::new(seed);
+    (0..n).map(|_| (rng.uniform(BOX_X.0, BOX_X.1), rng.uniform(BOX_Y.0, BOX_Y.1))).collect()
+}
+
+/// A seed no learner's file can know in advance: the OS-seeded std hasher, and the clock.
+pub fn fresh_seed() -> u64 {
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos(),
+    );
+    h.finish()
+}
+
 /// What is wrong with the learner's expert, diagnosed from its answers.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Mistake {
+    /// Nothing but whitespace; `restore` says how to get the stub back.
+    EmptyFile {
+        restore: String,
+    },
     NotImplemented {
         message: String,
     },
@@ -80,6 +108,21 @@ pub enum Mistake {
     WrongPan {
         samples: Vec<Sample>,
     },
+    /// Right within f32 precision at every box, not within TOL; `worst` is the largest error.
+    SinglePrecision {
+        worst: f64,
+        samples: Vec<Sample>,
+    },
+    /// Right at the grid, wrong at a box off it: drawn at random for this check, or one the
+    /// loop recorded a demonstration at (`recorded`).
+    OffGrid {
+        x: f64,
+        y: f64,
+        joint: usize,
+        yours: f64,
+        reference: f64,
+        recorded: bool,
+    },
 }
 
 /// The learner's pan next to the reference at one box.
@@ -95,6 +138,7 @@ impl Mistake {
     /// The few words that end step 2's progress line.
     pub fn headline(&self) -> String {
         match self {
+            Mistake::EmptyFile { .. } => "your file is empty".into(),
             Mistake::NotImplemented { .. } => "not yet implemented".into(),
             Mistake::DoesNotCompile { .. } => "does not compile".into(),
             Mistake::Panics { .. } => "panics".into(),
@@ -112,13 +156,43 @@ impl Mistake {
             Mistake::WrongGain { implied, .. } => format!("wrong gain ({implied:.4} instead of {PAN_GAIN})"),
             Mistake::SwappedArguments { .. } => "swapped box_x and box_y".into(),
             Mistake::WrongPan { .. } => "wrong pan".into(),
+            Mistake::SinglePrecision { .. } => "computed in single precision (f32), not f64".into(),
+            Mistake::OffGrid { .. } => "right at the grid only (a lookup table?)".into(),
         }
     }
 
-    /// What went wrong and what to do about it, as paragraphs.
+    /// The box a mistake was seen at, when it is one box.
+    fn point(&self) -> Option<(f64, f64)> {
+        match *self {
+            Mistake::Panics { x, y, .. }
+            | Mistake::Stopped { x, y, .. }
+            | Mistake::WrongLength { x, y, .. }
+            | Mistake::NotFinite { x, y, .. }
+            | Mistake::OffGrid { x, y, .. } => Some((x, y)),
+            _ => None,
+        }
+    }
+
+    /// What went wrong and what to do about it, as paragraphs; a box off the grid is given in
+    /// full, since the next check draws other boxes.
     pub fn explain(&self) -> Vec<String> {
+        let mut v = self.paragraphs();
+        if let Some((x, y)) = self.point()
+            && !grid().contains(&(x, y))
+        {
+            v.push(format!(
+                "That box is not on the fixed grid; to try it yourself, call expert_target({x:?}, {y:?})."
+            ));
+        }
+        v
+    }
+
+    fn paragraphs(&self) -> Vec<String> {
         let at = |x: f64, y: f64| format!("box ({x:.3}, {y:.3})");
         match self {
+            Mistake::EmptyFile { restore } => vec![format!(
+                "There is no code in it, so there is no expert_target to check. {restore}"
+            )],
             Mistake::NotImplemented { message } => vec![
                 format!("Your expert still hits the todo!(): \"{}\".", first_line(message)),
                 "Replace the todo!() with the six joint targets: compute shoulder_pan from box_x and box_y, then return it followed by the five REACH_POSE values.".into(),
@@ -214,6 +288,22 @@ impl Mistake {
                 table(samples),
                 "The pan is the box's azimuth seen from the base, with the opposite sign, divided by PAN_GAIN.".into(),
             ],
+            Mistake::SinglePrecision { worst, samples } => vec![
+                format!("Your shoulder_pan is the reference's to {worst:.1e} rad at every box, but the check asks for {TOL:e}: that is the rounding of f32 arithmetic (or of a constant typed with too few digits), not a wrong formula."),
+                table(samples),
+                "Compute in f64 all the way: box_x, box_y and PAN_GAIN are f64 already, so drop any `as f32` and f32 constants.".into(),
+            ],
+            Mistake::OffGrid { x, y, joint, yours, reference, recorded } => {
+                let which = if *recorded {
+                    "a box the loop recorded a demonstration at"
+                } else {
+                    "one of the boxes drawn at random for this check"
+                };
+                vec![
+                    format!("Your expert matches the reference at the grid's {} boxes, but at {} ({which}) your {} is {yours}, not {reference} (off by {:.1e} rad).", GRID * GRID, at(*x, *y), JOINTS[*joint], (yours - reference).abs()),
+                    "Answers right only at the checked boxes look fitted to them (a lookup table, an interpolation) rather than computed. Compute the targets from box_x and box_y for any box: the pan is the box's azimuth, with the opposite sign, divided by PAN_GAIN.".into(),
+                ]
+            }
         }
     }
 }
@@ -295,6 +385,36 @@ pub fn check_answers(points: &[(f64, f64)], replies: &[Reply]) -> std::result::R
     }
 }
 
+/// The learner's answers at boxes off the grid (after the grid passed): a panic, a wrong
+/// length or a NaN is told as such, and any other difference as [`Mistake::OffGrid`].
+pub fn check_off_grid(points: &[(f64, f64)], replies: &[Reply]) -> std::result::Result<(), Mistake> {
+    let m = match check_answers(points, replies) {
+        Ok(()) => return Ok(()),
+        Err(m @ (Mistake::Panics { .. } | Mistake::WrongLength { .. } | Mistake::NotFinite { .. })) => m,
+        // A todo!() reached off the grid only is a panic at that box, to be told with it.
+        Err(Mistake::NotImplemented { message }) => {
+            let i = replies.iter().position(|r| matches!(r, Reply::Panic(_))).unwrap_or(0);
+            Mistake::Panics { x: points[i].0, y: points[i].1, message }
+        }
+        Err(m) => points
+            .iter()
+            .zip(replies)
+            .find_map(|(&(x, y), r)| match r {
+                Reply::Values(v) => off_reference(x, y, v, false),
+                Reply::Panic(_) => None,
+            })
+            .unwrap_or(m),
+    };
+    Err(m)
+}
+
+/// [`Mistake::OffGrid`] when the six targets `v` for box (x, y) are not the reference's.
+pub fn off_reference(x: f64, y: f64, v: &[f64], recorded: bool) -> Option<Mistake> {
+    let reference = expert::target(x, y);
+    let joint = (0..6).find(|&j| (v[j] - reference[j]).abs() > TOL)?;
+    Some(Mistake::OffGrid { x, y, joint, yours: v[joint], reference: reference[joint], recorded })
+}
+
 /// None when every pan matches the reference within TOL; otherwise what the numbers show.
 pub fn diagnose_pan(points: &[(f64, f64)], pans: &[f64]) -> Option<Mistake> {
     let reference: Vec<f64> = points.iter().map(|&(x, y)| expert::target(x, y)[0]).collect();
@@ -303,6 +423,10 @@ pub fn diagnose_pan(points: &[(f64, f64)], pans: &[f64]) -> Option<Mistake> {
         return None;
     }
     let samples = samples(points, pans);
+    let worst = (0..points.len()).map(|i| (pans[i] - reference[i]).abs()).fold(0.0, f64::max);
+    if worst <= SINGLE_PRECISION {
+        return Some(Mistake::SinglePrecision { worst, samples });
+    }
     if all(&|i| (pans[i] + reference[i]).abs() <= TOL) {
         return Some(Mistake::MirroredReach { samples, gain: None });
     }
@@ -357,6 +481,99 @@ mod tests {
         assert_eq!(g[0], (BOX_X.0, BOX_Y.0));
         assert_eq!(*g.last().unwrap(), (BOX_X.1, BOX_Y.1));
         assert!(g.iter().any(|&(_, y)| y.abs() < 1e-15), "straight ahead is checked");
+    }
+
+    /// The pan of a 25-entry table of the reference at the grid, bilinear in between: what a
+    /// file fitted to the grid returns.
+    fn lookup_table(x: f64, y: f64) -> f64 {
+        let cell = |v: f64, (lo, hi): (f64, f64)| {
+            let t = (v - lo) / (hi - lo) * (GRID - 1) as f64;
+            let i = (t.floor() as usize).min(GRID - 2);
+            (i, t - i as f64)
+        };
+        let axis = |i: usize, (lo, hi): (f64, f64)| lo + (hi - lo) * i as f64 / (GRID - 1) as f64;
+        if let Some(&(gx, gy)) = grid().iter().find(|&&p| p == (x, y)) {
+            return expert::target(gx, gy)[0];
+        }
+        let ((i, u), (j, w)) = (cell(x, BOX_X), cell(y, BOX_Y));
+        let at = |i: usize, j: usize| expert::target(axis(i, BOX_X), axis(j, BOX_Y))[0];
+        (1.0 - u) * ((1.0 - w) * at(i, j) + w * at(i, j + 1))
+            + u * ((1.0 - w) * at(i + 1, j) + w * at(i + 1, j + 1))
+    }
+
+    #[test]
+    fn random_boxes_cover_the_reset_range_and_change_with_every_check() {
+        let a = random_points(RANDOM_POINTS, fresh_seed());
+        let b = random_points(RANDOM_POINTS, fresh_seed());
+        assert_eq!(a.len(), RANDOM_POINTS);
+        assert_ne!(a, b, "two checks draw different boxes");
+        let inside =
+            |&(x, y): &(f64, f64)| (BOX_X.0..BOX_X.1).contains(&x) && (BOX_Y.0..BOX_Y.1).contains(&y);
+        assert!(a.iter().chain(&b).all(inside), "{a:?}");
+        assert_eq!(random_points(3, 7), random_points(3, 7), "a seed gives its boxes again");
+    }
+
+    /// Whatever boxes a check draws, a correct expert passes.
+    #[test]
+    fn the_reference_passes_at_any_random_boxes() {
+        for seed in 0..200 {
+            let points = random_points(RANDOM_POINTS, seed);
+            let replies: Vec<Reply> =
+                points.iter().map(|&(x, y)| Reply::Values(expert::target(x, y).to_vec())).collect();
+            assert_eq!(check_off_grid(&points, &replies), Ok(()), "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn a_lookup_table_passes_the_grid_and_fails_off_it_naming_the_box() {
+        assert_eq!(check_answers(&grid(), &with_pan(lookup_table)), Ok(()), "the grid alone is fooled");
+        let points = random_points(RANDOM_POINTS, fresh_seed());
+        let replies: Vec<Reply> = points
+            .iter()
+            .map(|&(x, y)| {
+                let mut v = vec![lookup_table(x, y)];
+                v.extend_from_slice(&REACH_POSE);
+                Reply::Values(v)
+            })
+            .collect();
+        let m = check_off_grid(&points, &replies).unwrap_err();
+        let Mistake::OffGrid { x, y, joint: 0, recorded: false, .. } = m else { panic!("{m:?}") };
+        assert_eq!(m.headline(), "right at the grid only (a lookup table?)");
+        let text = m.explain().join("\n");
+        assert!(text.contains(&format!("expert_target({x:?}, {y:?})")), "{text}");
+        assert!(text.contains("drawn at random for this check"), "{text}");
+        // A panic off the grid is a panic, at the box given in full.
+        let mut replies = replies;
+        replies[2] = Reply::Panic("too far\nsrc:1:1".into());
+        let (x, y) = points[2];
+        let m = check_off_grid(&points, &replies[..3]).unwrap_err();
+        assert!(matches!(m, Mistake::Panics { .. }), "{m:?}");
+        assert!(m.explain().last().unwrap().contains(&format!("expert_target({x:?}, {y:?})")));
+    }
+
+    #[test]
+    fn a_box_the_loop_records_is_checked_against_the_reference() {
+        let (x, y) = (0.28f32 as f64, -0.05f32 as f64);
+        assert_eq!(off_reference(x, y, &expert::target(x, y), true), None);
+        let mut v = expert::target(x, y);
+        v[3] += 1e-6;
+        let m = off_reference(x, y, &v, true).unwrap();
+        assert!(matches!(m, Mistake::OffGrid { joint: 3, recorded: true, .. }), "{m:?}");
+        assert!(m.explain()[0].contains("a box the loop recorded a demonstration at"), "{m:?}");
+    }
+
+    /// `(-(box_y as f32).atan2(box_x as f32) / PAN_GAIN as f32) as f64` is the right formula:
+    /// the message must say f32, not "wrong gain (0.8700 instead of 0.87)".
+    #[test]
+    fn single_precision_is_told_apart_from_a_wrong_gain() {
+        let f32_pan = |x: f64, y: f64| (-(y as f32).atan2(x as f32) / PAN_GAIN as f32) as f64;
+        let m = check_answers(&grid(), &with_pan(f32_pan)).unwrap_err();
+        assert_eq!(m.headline(), "computed in single precision (f32), not f64");
+        let text = m.explain().join("\n");
+        assert!(text.contains("drop any `as f32`") && !text.contains("gain were"), "{text}");
+        // Farther than f32 rounding, a gain off by a little is still a wrong gain.
+        let m = check_answers(&grid(), &with_pan(|x, y| -y.atan2(x) / 0.8701)).unwrap_err();
+        assert!(matches!(m, Mistake::WrongGain { .. }), "{m:?}");
     }
 
     #[test]
@@ -415,6 +632,9 @@ mod tests {
     fn every_headline_is_distinct() {
         let s = || vec![Sample { x: 0.3, y: 0.0, yours: 0.0, reference: 0.0 }];
         let all = [
+            Mistake::EmptyFile { restore: String::new() },
+            Mistake::SinglePrecision { worst: 1e-7, samples: s() },
+            Mistake::OffGrid { x: 0.3, y: 0.0, joint: 0, yours: 0.1, reference: 0.0, recorded: false },
             Mistake::NotImplemented { message: String::new() },
             Mistake::DoesNotCompile { stderr: String::new(), in_harness: false },
             Mistake::Panics { x: 0.0, y: 0.0, message: String::new() },

@@ -6,8 +6,11 @@
 //!
 //! Protocol (one line each way, numbers as the 16 hex digits of their f64 bits, so nothing is
 //! lost in printing): request `q <x> <y>`; reply `@@expert ok <n> <v1> ... <vn>` or
-//! `@@expert panic <message>` (backslashes and newlines escaped). Any other line on the
-//! harness's stdout is something the learner's code printed.
+//! `@@expert panic <message>` (backslashes and newlines escaped). The learner's code shares
+//! the harness's stdout, so every reply starts with a newline of its own: a `print!` without
+//! one cannot glue itself to the reply. Any other line is something the learner's code
+//! printed, except the empty line that newline makes when the learner's output ended with
+//! one (or there was none).
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -80,7 +83,8 @@ fn main() {
             _ => "error bad request".to_string(),
         };
         let mut out = std::io::stdout().lock();
-        let _ = writeln!(out, "@@expert {reply}");
+        // The newline first: the learner's code may have left a line unfinished.
+        let _ = writeln!(out, "\n@@expert {reply}");
         let _ = out.flush();
     }
 }
@@ -149,10 +153,44 @@ pub struct Harness {
     child: Child,
     stdin: Option<ChildStdin>,
     lines: Receiver<String>,
-    /// Lines the learner's own code printed, kept for the report (at most 20).
-    pub printed: Vec<String>,
+    /// What the learner's own code printed on stdout.
+    pub printed: Printed,
     /// Every request answered so far.
     pub queries: usize,
+}
+
+/// The lines the learner's code printed: how many, and the first few for the report.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Printed {
+    pub lines: usize,
+    pub first: Vec<String>,
+}
+
+impl Printed {
+    fn keep(&mut self, line: String) {
+        self.lines += 1;
+        if self.first.len() < 20 {
+            self.first.push(line);
+        }
+    }
+
+    /// The learner's lines before one reply: the last is the reply's own newline when empty.
+    fn keep_before_reply(&mut self, mut lines: Vec<String>) {
+        if lines.last().is_some_and(String::is_empty) {
+            lines.pop();
+        }
+        lines.into_iter().for_each(|l| self.keep(l));
+    }
+
+    /// One line telling the learner their code printed, or None when it did not.
+    pub fn note(&self) -> Option<String> {
+        let first = self.first.first()?;
+        let s = if self.lines == 1 { "" } else { "s" };
+        Some(format!(
+            "Your expert printed {} line{s} on stdout (the first: {first:?}). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done.",
+            self.lines
+        ))
+    }
 }
 
 impl Harness {
@@ -174,7 +212,7 @@ impl Harness {
                 }
             }
         });
-        Ok(Harness { child, stdin, lines, printed: Vec::new(), queries: 0 })
+        Ok(Harness { child, stdin, lines, printed: Printed::default(), queries: 0 })
     }
 
     /// Asks for `expert_target(x, y)`.
@@ -187,26 +225,30 @@ impl Harness {
         if !sent {
             return Err(self.exited());
         }
+        let mut before = Vec::new();
         loop {
             match self.lines.recv_timeout(ANSWER_TIMEOUT) {
                 Ok(line) => {
                     let Some(reply) = line.strip_prefix(PREFIX) else {
-                        if self.printed.len() < 20 {
-                            self.printed.push(line);
-                        }
+                        before.push(line);
                         continue;
                     };
+                    self.printed.keep_before_reply(before);
                     self.queries += 1;
                     return Ok(
                         parse_reply(reply).unwrap_or_else(|| Reply::Panic(format!("bad reply {reply:?}")))
                     );
                 }
                 Err(RecvTimeoutError::Timeout) => {
+                    self.printed.keep_before_reply(before);
                     let _ = self.child.kill();
                     let _ = self.child.wait();
                     return Err(Stopped::TimedOut);
                 }
-                Err(RecvTimeoutError::Disconnected) => return Err(self.exited()),
+                Err(RecvTimeoutError::Disconnected) => {
+                    self.printed.keep_before_reply(before);
+                    return Err(self.exited());
+                }
             }
         }
     }
@@ -291,6 +333,38 @@ mod tests {
         assert_eq!(parse_reply("ok 0"), Some(Reply::Values(vec![])));
         assert_eq!(parse_reply("ok 2 0000000000000000"), None);
         assert_eq!(parse_reply("panic a\\nb\\\\c"), Some(Reply::Panic("a\nb\\c".into())));
+    }
+
+    /// A debug `print!` without a newline once glued itself to the reply, and the check waited
+    /// 10 s for an answer it had already been given.
+    #[test]
+    fn what_the_learner_prints_neither_hides_nor_corrupts_a_reply() {
+        let dir = tempfile::tempdir().unwrap();
+        let learner = dir.path().join("learner.rs");
+        std::fs::write(
+            &learner,
+            r#"pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64> {
+                if box_y != 0.0 { print!("pan for {box_x},{box_y}: "); }
+                if box_x > 1.0 { println!("far"); println!(); }
+                vec![box_x, box_y]
+            }"#,
+        )
+        .unwrap();
+        let Build::Built(binary) = build(&learner, &dir.path().join("build")).unwrap() else {
+            panic!("the test's learner file does not compile")
+        };
+        let mut h = Harness::start(&binary).unwrap();
+        assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
+        assert_eq!(h.printed, Printed::default(), "the reply's own newline is not the learner's");
+        assert_eq!(h.printed.note(), None);
+        assert_eq!(h.query(0.3, -0.1), Ok(Reply::Values(vec![0.3, -0.1])));
+        assert_eq!(h.query(2.0, 0.5), Ok(Reply::Values(vec![2.0, 0.5])));
+        assert_eq!(h.printed.first, ["pan for 0.3,-0.1: ", "pan for 2,0.5: far", ""]);
+        let note = h.printed.note().unwrap();
+        assert!(
+            note.starts_with("Your expert printed 3 lines on stdout (the first: \"pan for 0.3,-0.1: \")"),
+            "{note}"
+        );
     }
 
     #[test]

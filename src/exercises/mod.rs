@@ -223,7 +223,8 @@ pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
     let ctx = Context::new(chapter);
     let catalog = ctx.catalog()?;
     let state = state::State::load(&ctx.state_file());
-    let done = |name: &str| state.exercises.get(name).is_some_and(|s| s.passed);
+    let status = |ex: &spec::Exercise| Status::of(ex, state.exercises.get(&ex.name));
+    let done = |ex: &spec::Exercise| status(ex) == Status::Done;
     let rows: Vec<[String; 4]> = catalog
         .exercises
         .iter()
@@ -235,11 +236,10 @@ pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
                 }
                 Kind::Code(_) => format!("{} [--watch]", default_command(&ctx, &ex.name)),
             };
-            let status = if done(&ex.name) { "done" } else { "pending" };
-            [ex.name.clone(), ex.kind_name().to_string(), status.to_string(), command]
+            [ex.name.clone(), ex.kind_name().to_string(), status(ex).word().to_string(), command]
         })
         .collect();
-    let passed = catalog.exercises.iter().filter(|e| done(&e.name)).count();
+    let passed = catalog.exercises.iter().filter(|e| done(e)).count();
     writeln!(
         out,
         "{} · {}: {passed} of {} exercises done (progress: {})",
@@ -254,12 +254,39 @@ pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
     for r in [&header].into_iter().chain(&rows) {
         writeln!(out, "  {:<w0$}  {:<w1$}  {:<w2$}  {}", r[0], r[1], r[2], r[3])?;
     }
-    if let Some(next) = catalog.exercises.iter().find(|e| !done(&e.name)) {
+    if let Some(next) = catalog.exercises.iter().find(|e| !done(e)) {
         writeln!(out, "Next: {} ({})", next.name, next.title)?;
     } else {
         writeln!(out, "Every exercise of {} is done.", chapter.id)?;
     }
     Ok(())
+}
+
+/// An exercise's status in the list.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Status {
+    Pending,
+    Done,
+    /// A code exercise that passed once, and whose file failed its latest check: the learner
+    /// broke it since, and the list should not call it done.
+    Failing,
+}
+
+impl Status {
+    fn of(ex: &spec::Exercise, s: Option<&state::ExerciseState>) -> Status {
+        let Some(s) = s.filter(|s| s.passed) else { return Status::Pending };
+        let failing =
+            matches!(ex.kind, Kind::Code(_)) && s.last_result.as_deref().is_some_and(|r| r != code::PASSED);
+        if failing { Status::Failing } else { Status::Done }
+    }
+
+    fn word(self) -> &'static str {
+        match self {
+            Status::Pending => "pending",
+            Status::Done => "done",
+            Status::Failing => "done earlier, now failing",
+        }
+    }
 }
 
 /// Where the SO-101 model comes from; loaded only when an exercise needs to run the loop.
@@ -425,6 +452,43 @@ mod tests {
         assert!(row("ex3").ends_with("course-check exercise ch5.8 ex3 [--watch]"), "{text}");
         assert!(text.starts_with("ch5.8 · The Real Loop: 1 of 3 exercises done"), "{text}");
         assert!(text.contains("Next: ex1 ("), "{text}");
+    }
+
+    /// A code exercise passed once and failing its latest check is not "done": the learner
+    /// broke their file since (a predict-then-run answer stays right).
+    #[test]
+    fn list_tells_a_code_exercise_failing_now_from_one_done() {
+        let (_root, chapter) = course();
+        let ctx = Context::new(&chapter);
+        let set = |name: &str, passed: bool, last: &str| {
+            state::update(&ctx.state_file(), name, |s| {
+                (s.passed, s.last_result) = (passed, Some(last.into()))
+            })
+            .unwrap()
+        };
+        let listed = || {
+            let mut out = Vec::new();
+            list(&chapter, &mut out).unwrap();
+            String::from_utf8(out).unwrap()
+        };
+        let row = |text: &str, name: &str| {
+            text.lines().find(|l| l.trim_start().starts_with(name)).unwrap().to_string()
+        };
+        set("ex1", true, "wrong");
+        set("ex2", true, "right");
+        set("ex3", true, code::PASSED);
+        let text = listed();
+        assert!(
+            text.contains("3 of 3 exercises done") && text.contains("Every exercise of ch5.8 is done"),
+            "{text}"
+        );
+        assert!(row(&text, "ex1").contains(" done "), "{text}");
+        set("ex3", true, "not yet implemented");
+        let text = listed();
+        assert!(row(&text, "ex3").contains("  done earlier, now failing  "), "{text}");
+        assert!(text.contains("2 of 3 exercises done") && text.contains("Next: ex3 ("), "{text}");
+        set("ex3", false, "wrong pan");
+        assert!(row(&listed(), "ex3").contains("  pending  "));
     }
 
     #[test]

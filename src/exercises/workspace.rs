@@ -7,7 +7,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use anyhow::{Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 
 use super::{Context, Outcome};
 use crate::files::write_atomic;
@@ -31,6 +31,27 @@ pub fn ensure(ctx: &Context, stub: &Path, learner: &Path, out: &mut dyn Write) -
         ctx.show(stub)
     )?;
     writeln!(out)?;
+    Ok(())
+}
+
+/// Whether `--reset --file` may write the stub over `file`: only over an existing Rust file in
+/// the learner's workspace, never over a toolkit source or a path that was mistyped.
+pub fn resettable(ctx: &Context, stub: &Path, file: &Path) -> Result<()> {
+    if !file.is_file() {
+        bail!("--file {}: no such file", file.display());
+    }
+    let inside = match (file.canonicalize(), ctx.workspace.canonicalize()) {
+        (Ok(f), Ok(w)) => f.starts_with(w),
+        _ => false,
+    };
+    if !inside || file.extension().is_none_or(|e| e != "rs") {
+        bail!(
+            "--reset --file {}: --reset only writes the stub over a .rs file of yours in {}/; to start another file from the stub, copy {} yourself",
+            file.display(),
+            ctx.show(&ctx.workspace),
+            ctx.show(stub)
+        );
+    }
     Ok(())
 }
 

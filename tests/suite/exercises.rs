@@ -143,7 +143,13 @@ fn ex3_reference_solution_passes_end_to_end() {
     let root = project();
     let r = run_args(root.path(), &with(&["ex3", "--solution"], &SMALL));
     assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
-    assert!(r.stdout.contains("checking your expert at 25 box positions against the reference... ok"));
+    assert!(
+        r.stdout.contains(
+            "checking your expert at 25 grid and 25 random box positions against the reference... ok"
+        ),
+        "{}",
+        r.stdout
+    );
     assert!(
         r.stdout.contains("ex3 step 3/3: closing the loop with your expert (seed 0: 64 demos, 40 epochs")
     );
@@ -206,6 +212,11 @@ fn ex3_planted_mistakes_each_fail_with_their_own_message() {
             "wrong constant joint",
             "let pan = -box_y.atan2(box_x) / PAN_GAIN; return vec![pan, 0.2, 0.0, 0.7, 0.0, 0.3];",
             &["wrong constant joint: elbow_flex", "elbow_flex must be 0.3 at every box"],
+        ),
+        (
+            "single precision",
+            "let pan = (-(box_y as f32).atan2(box_x as f32) / PAN_GAIN as f32) as f64;",
+            &["computed in single precision (f32), not f64", "drop any `as f32`"],
         ),
         (
             "process exit",
@@ -401,6 +412,266 @@ fn ex3_watch_does_not_go_with_reset_or_solution() {
         let r = course_check(root.path(), &["ex3", "--watch", other]);
         assert_eq!(r.code, 2, "{}", r.stderr);
     }
+}
+
+/// A file holding the reference's 25 pans at the grid, bilinear in between, no atan2: it
+/// passed step 2 and the exercise, until step 2 also drew boxes no file can know.
+fn lookup_table_file() -> String {
+    use course_check::exercises::expert_check::{GRID, grid};
+    let points = grid();
+    let row = |i: usize| -> String {
+        let pans: Vec<String> = (0..GRID)
+            .map(|j| {
+                format!(
+                    "{:?}",
+                    course_check::expert::target(points[i * GRID + j].0, points[i * GRID + j].1)[0]
+                )
+            })
+            .collect();
+        format!("[{}]", pans.join(", "))
+    };
+    let xs: Vec<String> = (0..GRID).map(|i| format!("{:?}", points[i * GRID].0)).collect();
+    let ys: Vec<String> = (0..GRID).map(|j| format!("{:?}", points[j].1)).collect();
+    let pans: Vec<String> = (0..GRID).map(row).collect();
+    format!(
+        r#"pub const REACH_POSE: [f64; 5] = [0.2, 0.3, 0.7, 0.0, 0.3];
+const XS: [f64; {GRID}] = [{xs}];
+const YS: [f64; {GRID}] = [{ys}];
+const PAN: [[f64; {GRID}]; {GRID}] = [{pans}];
+
+fn cell(v: f64, axis: &[f64; {GRID}]) -> (usize, f64) {{
+    let mut i = 0;
+    while i + 2 < axis.len() && v > axis[i + 1] {{
+        i += 1;
+    }}
+    (i, (v - axis[i]) / (axis[i + 1] - axis[i]))
+}}
+
+pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64> {{
+    for i in 0..XS.len() {{
+        for j in 0..YS.len() {{
+            if XS[i] == box_x && YS[j] == box_y {{
+                let mut v = vec![PAN[i][j]];
+                v.extend_from_slice(&REACH_POSE);
+                return v;
+            }}
+        }}
+    }}
+    let ((i, u), (j, w)) = (cell(box_x, &XS), cell(box_y, &YS));
+    let pan = (1.0 - u) * ((1.0 - w) * PAN[i][j] + w * PAN[i][j + 1])
+        + u * ((1.0 - w) * PAN[i + 1][j] + w * PAN[i + 1][j + 1]);
+    let mut v = vec![pan];
+    v.extend_from_slice(&REACH_POSE);
+    v
+}}
+"#,
+        xs = xs.join(", "),
+        ys = ys.join(", "),
+        pans = pans.join(", ")
+    )
+}
+
+#[test]
+fn ex3_a_lookup_table_of_the_grid_fails_at_random_boxes_naming_one() {
+    let root = project();
+    let file = root.path().join("table_ex3_expert.rs");
+    std::fs::write(&file, lookup_table_file()).unwrap();
+    let r = course_check(root.path(), &["ex3", "--file", file.to_str().unwrap()]);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(
+        flat.contains("against the reference... right at the grid only (a lookup table?)"),
+        "{}",
+        r.stdout
+    );
+    assert!(flat.contains("matches the reference at the grid's 25 boxes"), "{}", r.stdout);
+    assert!(flat.contains("one of the boxes drawn at random for this check"), "{}", r.stdout);
+    // The box is given in full, so the learner can try it.
+    let call = flat.split("call expert_target(").nth(1).unwrap_or_else(|| panic!("{}", r.stdout));
+    let args: Vec<f64> = call.split(')').next().unwrap().split(", ").map(|a| a.parse().unwrap()).collect();
+    assert_eq!(args.len(), 2, "{call}");
+    assert!(!r.stdout.contains("step 3/3"), "the loop must not run");
+}
+
+/// Every box the loop records at is checked too: a file right at every box step 2 can ask
+/// about, and wrong where the box is an f32 (as every recorded one is), fails in step 3.
+#[test]
+fn ex3_an_expert_wrong_only_at_recorded_boxes_fails_in_step_3() {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let file = root.path().join("sly_ex3_expert.rs");
+    let sly = "let pan = -box_y.atan2(box_x) / PAN_GAIN; let pan = if box_x as f32 as f64 == box_x { pan + 0.01 } else { pan };";
+    std::fs::write(&file, solution.replace(PAN_LINE, sly)).unwrap();
+    let r = run_args(root.path(), &with(&["ex3", "--file", file.to_str().unwrap()], &SMALL));
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("random box positions against the reference... ok"), "{}", r.stdout);
+    assert!(flat.contains("right at the grid only (a lookup table?)"), "{}", r.stdout);
+    assert!(flat.contains("a box the loop recorded a demonstration at"), "{}", r.stdout);
+    assert!(flat.contains("call expert_target("), "{}", r.stdout);
+    assert!(!r.stdout.contains("The loop closes"), "{}", r.stdout);
+}
+
+/// A debug `print!` with no newline once glued the reply to the learner's text: a right
+/// expert was reported as "does not answer (an endless loop?)" after a 10 s wait.
+#[test]
+fn ex3_an_expert_that_prints_is_still_heard_and_told_it_printed() {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let file = root.path().join("chatty_ex3_expert.rs");
+    let chatty = format!("print!(\"pan for {{box_x}},{{box_y}}: \"); {PAN_LINE}");
+    std::fs::write(&file, solution.replace(PAN_LINE, &chatty)).unwrap();
+    let r = run_args(root.path(), &with(&["ex3", "--file", file.to_str().unwrap()], &SMALL));
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("random box positions against the reference... ok"), "{}", r.stdout);
+    assert!(
+        flat.contains("Your expert printed 50 lines on stdout (the first: \"pan for 0.26,-0.14: \")"),
+        "{}",
+        r.stdout
+    );
+    assert!(r.stdout.trim_end().ends_with("ex3 passed."), "{}", r.stdout);
+    assert!(!r.stdout.contains("does not answer"), "{}", r.stdout);
+
+    // A mistake in a printing expert: its own diagnosis, and the same plain note.
+    std::fs::write(&file, solution.replace(PAN_LINE, &chatty.replace("-box_y", "box_y"))).unwrap();
+    let r = course_check(root.path(), &["ex3", "--file", file.to_str().unwrap()]);
+    assert_eq!(r.code, 1);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(
+        flat.contains("... mirrored reach") && flat.contains("Your expert printed 25 lines"),
+        "{}",
+        r.stdout
+    );
+}
+
+#[test]
+fn ex3_an_empty_file_is_called_empty_with_the_way_back_to_the_stub() {
+    let root = project();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    std::fs::write(&learner, "\n  \n").unwrap();
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("(rustc --edition 2021 -O)... your file is empty"), "{}", r.stdout);
+    assert!(flat.contains("run `course-check ex3 --reset`"), "{}", r.stdout);
+    assert!(!flat.contains("keep the function's name"), "{}", r.stdout);
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
+    assert_eq!(state["exercises"]["ex3"]["last_result"], "your file is empty");
+
+    // A file of the learner's elsewhere: --reset does not write there, so copying the stub is the way.
+    let other = root.path().join("empty.rs");
+    std::fs::write(&other, "").unwrap();
+    let r = course_check(root.path(), &["ex3", "--file", other.to_str().unwrap()]);
+    assert_eq!(r.code, 1);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(
+        flat.contains("your file is empty")
+            && flat.contains(&format!("copy {CHAPTER}/exercises/ex3_expert.rs into it")),
+        "{}",
+        r.stdout
+    );
+}
+
+/// `--reset --file src/expert.rs` once wrote the stub over a toolkit source, and
+/// `--reset --file /tmp/nonexist.rs` made a file and called it "Restored".
+#[test]
+fn ex3_reset_file_writes_only_over_a_file_in_the_workspace() {
+    let root = project();
+    let toolkit = root.path().join("src/expert.rs");
+    std::fs::create_dir_all(toolkit.parent().unwrap()).unwrap();
+    std::fs::write(&toolkit, "pub fn target() {}\n").unwrap();
+    let refused = |file: &Path, why: &str| {
+        let r = course_check(root.path(), &["ex3", "--reset", "--file", file.to_str().unwrap()]);
+        assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+        assert!(r.stdout.is_empty(), "{}", r.stdout);
+        assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+        assert!(r.stderr.contains(why), "{}", r.stderr);
+    };
+    let outside = format!(
+        "--reset only writes the stub over a .rs file of yours in {WORKSPACE}/; to start another file from the stub, copy {CHAPTER}/exercises/ex3_expert.rs yourself"
+    );
+    refused(&toolkit, &outside);
+    assert_eq!(
+        std::fs::read_to_string(&toolkit).unwrap(),
+        "pub fn target() {}\n",
+        "the refused file is untouched"
+    );
+    let missing = root.path().join("nonexist.rs");
+    refused(&missing, &format!("--file {}: no such file", missing.display()));
+    assert!(!missing.exists(), "nothing is made");
+    assert!(!root.path().join(WORKSPACE).join("backup").exists(), "nothing to back up");
+
+    // Inside the workspace: a second attempt file of the learner's is reset, with a backup;
+    // the state file is not a Rust file of theirs.
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    let state = root.path().join(WORKSPACE).join("state.json");
+    std::fs::write(&state, "{}").unwrap();
+    refused(&state, &outside);
+    assert_eq!(std::fs::read_to_string(&state).unwrap(), "{}");
+    let second = root.path().join(WORKSPACE).join("try2.rs");
+    std::fs::write(&second, "// my second try\n").unwrap();
+    let r = course_check(root.path(), &["ex3", "--reset", "--file", second.to_str().unwrap()]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains("Kept your file as") && r.stdout.contains("Restored the stub"), "{}", r.stdout);
+    let stub = std::fs::read_to_string(root.path().join(CHAPTER).join("exercises/ex3_expert.rs")).unwrap();
+    assert_eq!(std::fs::read_to_string(&second).unwrap(), stub);
+}
+
+/// After a pass, `--reset` then a check left the list saying "done" next to a stub; and a
+/// pass followed by an edit that breaks the file said "done" too.
+#[test]
+fn ex3_a_reset_or_a_broken_file_after_a_pass_is_not_listed_done() {
+    use course_check::exercises::state;
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    let state_file = root.path().join(WORKSPACE).join("state.json");
+    let row = |root: &Path| {
+        let r = course_check(root, &["exercises", "ch5.8"]);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        r.stdout.lines().find(|l| l.trim_start().starts_with("ex3 ")).unwrap().to_string()
+    };
+    // A pass at the chapter's settings (minutes of training), as the check records it.
+    let passed = || {
+        state::update(&state_file, "ex3", |s| (s.passed, s.last_result) = (true, Some("passed".into())))
+            .unwrap()
+    };
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    std::fs::write(&learner, &solution).unwrap();
+    passed();
+    let ex3 = row(root.path());
+    assert!(ex3.contains("  done  "), "{ex3}");
+
+    let r = course_check(root.path(), &["ex3", "--reset"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(
+        r.stdout.contains(&format!("ex3 is pending again in your progress ({WORKSPACE}/state.json)")),
+        "{}",
+        r.stdout
+    );
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 1);
+    assert!(r.stdout.contains("not yet implemented"), "{}", r.stdout);
+    let ex3 = row(root.path());
+    assert!(ex3.contains("  pending  "), "{ex3}");
+    let s = metrics(&state_file);
+    assert_eq!(
+        (&s["exercises"]["ex3"]["passed"], &s["exercises"]["ex3"]["last_result"]),
+        (&serde_json::json!(false), &serde_json::json!("not yet implemented"))
+    );
+
+    // Passed, then edited into a mistake: passed before, failing now, and next to do.
+    std::fs::write(&learner, solution.replace(PAN_LINE, "let pan = box_y.atan2(box_x) / PAN_GAIN;")).unwrap();
+    passed();
+    assert_eq!(course_check(root.path(), &["ex3"]).code, 1);
+    let r = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert!(row(root.path()).contains("  done earlier, now failing  "), "{}", r.stdout);
+    assert!(r.stdout.contains("0 of 3 exercises done") && r.stdout.contains("Next: ex1"), "{}", r.stdout);
 }
 
 // ---- ex1 and ex2 -----------------------------------------------------------------------
