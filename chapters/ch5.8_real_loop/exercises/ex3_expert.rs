@@ -20,8 +20,9 @@
 //! radians, in that order. Keep the name and the signature of `expert_target`.
 //!
 //! Check your answer with `course-check ex3`: it compiles this file on its own (it is not part
-//! of the toolkit), compares your targets with the reference at 25 box positions, then records
-//! demonstrations with your expert, trains a clone on them and deploys it.
+//! of the toolkit), compares your targets with the reference at 25 grid boxes and 25 drawn at
+//! random on every check, then records demonstrations with your expert (each recorded box checked
+//! against the reference too), trains a clone on them and deploys it.
 //! `course-check ex3 --watch` checks it again every time you save it, until it passes.
 //! Stuck: `course-check ex3 --hint`. Start over: `course-check ex3 --reset` (your current file
 //! is backed up first, then the chapter's stub is written over it).
