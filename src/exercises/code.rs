@@ -291,7 +291,11 @@ fn check_file(
                 write!(out, "...")?;
                 return fail(out, m, &h.printed);
             }
-            None => return Err(e),
+            // The tool's own error goes to stderr on a line of its own, not after " train".
+            None => {
+                writeln!(out)?;
+                return Err(e);
+            }
         },
     };
     writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;

@@ -808,3 +808,17 @@ impl TapSeconds for serde_json::Value {
         self
     }
 }
+
+/// A tool error in step 3 (here a diverged training) ends the progress line first, so on a
+/// terminal the error does not run on after " record train".
+#[test]
+fn ex3_a_tool_error_in_step_3_ends_the_progress_line() {
+    let root = project();
+    let r = course_check(
+        root.path(),
+        &["ex3", "--solution", "--lr", "1e9", "--demos", "4", "--epochs", "2", "--eval-episodes", "2"],
+    );
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert!(r.stderr.contains("training diverged"), "{}", r.stderr);
+    assert!(r.stdout.ends_with("record train\n"), "{:?}", r.stdout);
+}
