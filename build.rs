@@ -43,21 +43,16 @@ fn main() {
 }
 
 /// Every file under src/ with its sha256, into `$OUT_DIR/source_files.rs` for `src/source.rs`:
-/// a check compares them with the checkout it runs in, whose code the page shows. The walk
-/// and its rule (names starting with '.' or ending in '~' are an editor's, not ours) are the
-/// same as `source::checkout_files`.
+/// a check compares them with the checkout it runs in, whose code the page shows.
 fn fingerprint_sources() {
     println!("cargo:rerun-if-changed=src");
-    let mut files = Vec::new();
-    walk(Path::new("src"), &mut files);
-    files.sort();
+    let files = source_files(Path::new("src")).unwrap_or_else(|e| panic!("cannot list src/: {e}"));
     let mut out =
         String::from("/// (path under the crate root, sha256) of every source file, sorted by path.\n");
     out.push_str("pub const FILES: &[(&str, &str)] = &[\n");
-    for path in &files {
+    for (name, path) in &files {
         let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
         let hex: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        let name = path.to_string_lossy().replace('\\', "/");
         out.push_str(&format!("    ({name:?}, {hex:?}),\n"));
     }
     out.push_str("];\n");
@@ -65,15 +60,4 @@ fn fingerprint_sources() {
     std::fs::write(&dest, out).unwrap_or_else(|e| panic!("cannot write {}: {e}", dest.display()));
 }
 
-fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
-    let entries = std::fs::read_dir(dir).unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()));
-    for entry in entries {
-        let entry = entry.expect("a readable directory entry");
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') || name.ends_with('~') {
-            continue;
-        }
-        let path = entry.path();
-        if path.is_dir() { walk(&path, files) } else { files.push(path) }
-    }
-}
+include!("src/source_walk.rs");

@@ -210,6 +210,12 @@ impl Chapter {
     pub fn tier_ids(&self) -> Vec<&str> {
         self.tiers.iter().map(|t| t.id.as_str()).collect()
     }
+
+    /// The settings of the chapter's own check: its `[run]`, from seed 0 (the check's seeds
+    /// are its `seeds`).
+    pub fn check_settings(&self) -> RunConfig {
+        RunConfig { seed: 0, ..self.run.clone() }
+    }
 }
 
 /// One line, `file:LINE: message`: toml's own Display spans several lines with a caret.

@@ -369,6 +369,11 @@ fn describe(t: &Threshold, against: &str) -> String {
     }
 }
 
+/// Whether every gating claim held: a check's verdict.
+pub fn gates_held(claims: &[ClaimResult]) -> bool {
+    claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held)
+}
+
 /// Judges one claim against the figures of every seed.
 pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
     let t = threshold_of(spec)?;

@@ -63,15 +63,21 @@ impl Course {
     /// `flag`, or `<root>/out/<name>`.
     fn out(&self, flag: &Option<PathBuf>, name: &str) -> Result<PathBuf> {
         match flag {
-            Some(p) => self.outside_sources(p.clone(), "--out"),
+            Some(p) => self.outside_sources(p.clone()),
             None => Ok(self.root()?.join("out").join(name)),
         }
     }
 
-    /// `out`, unless it lies inside the course's sources (outside any course, anywhere).
-    fn outside_sources(&self, out: PathBuf, flag: &str) -> Result<PathBuf> {
+    /// `flag`, or `default` (a command's own default folder).
+    fn out_or(&self, flag: Option<PathBuf>, default: impl FnOnce() -> PathBuf) -> Result<PathBuf> {
+        flag.map_or_else(|| Ok(default()), |p| self.outside_sources(p))
+    }
+
+    /// An `--out` given, unless it lies inside the course's sources (outside any course,
+    /// anywhere).
+    fn outside_sources(&self, out: PathBuf) -> Result<PathBuf> {
         if let Ok(root) = self.root() {
-            course_check::root::refuse_output_in_sources(root, &out, flag)?;
+            course_check::root::refuse_output_in_sources(root, &out, "--out")?;
         }
         Ok(out)
     }
@@ -530,10 +536,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
             course_check::source::check_checkout(course.root()?)?;
-            let out = match out {
-                Some(o) => course.outside_sources(o, "--out")?,
-                None => chapter.report_dir(),
-            };
+            let out = course.out_or(out, || chapter.report_dir())?;
             let registry = registry.unwrap_or_else(|| chapter.registry_path());
             let base = check_base(&config, &chapter)?;
             let report = verify::merge(&shards, &registry, &base, &out)?;
@@ -543,10 +546,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         }
         Command::Page { chapter, out, report } => {
             let chapter = course.chapter(&chapter)?;
-            let out = match out {
-                Some(o) => course.outside_sources(o, "--out")?,
-                None => chapter.root.join("site"),
-            };
+            let out = course.out_or(out, || chapter.root.join("site"))?;
             let report = report.unwrap_or_else(|| chapter.report_dir());
             if let Some(code) = regions_drifted(&chapter, "page")? {
                 return Ok(code);
@@ -768,10 +768,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         chapter.title,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let out = match &args.out {
-        Some(o) => course.outside_sources(o.clone(), "--out")?,
-        None => chapter.report_dir(),
-    };
+    let out = course.out_or(args.out.clone(), || chapter.report_dir())?;
     let model = args.model.for_chapter(chapter);
     let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {
@@ -839,7 +836,7 @@ fn check_base(config: &ConfigArgs, chapter: &Chapter) -> Result<RunConfig> {
     if let Some(seed) = config.seed {
         bail!("--seed {seed} is `run`'s; a check takes its seeds as --seeds (e.g. --seeds {seed})");
     }
-    let base = RunConfig { seed: 0, ..config.over(&chapter.run) };
+    let base = config.over(&chapter.check_settings());
     base.validate()?;
     Ok(base)
 }

@@ -36,7 +36,6 @@ pub fn find_from(start: &Path) -> Result<PathBuf> {
     }
 }
 
-/// A path as messages show it: relative to the course root when inside it.
 /// The folders a course keeps under version control: an output there would be mixed into its
 /// sources (and `regions` scans some of them).
 pub const SOURCE_FOLDERS: [&str; 5] = ["src", "chapters", "checks", "golden", "tests"];
@@ -56,6 +55,7 @@ pub fn refuse_output_in_sources(root: &Path, out: &Path, flag: &str) -> Result<(
     Ok(())
 }
 
+/// A path as messages show it: relative to the course root when inside it.
 pub fn show(root: &Path, path: &Path) -> String {
     path.strip_prefix(root).unwrap_or(path).display().to_string()
 }

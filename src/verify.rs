@@ -366,7 +366,7 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
                 "seed {} was measured by more than one shard",
                 fig.seed
             );
-            let recomputed = figures_on_disk(dir, fig.seed, &first.seeds, base, &registry)?;
+            let recomputed = figures_on_disk(dir, fig.seed, first.seeds[0], base, &registry)?;
             anyhow::ensure!(
                 serde_json::to_value(&recomputed)? == serde_json::to_value(fig)?,
                 "{}/shard.json's figures for seed {} are not what its run folders hold; was the shard \
@@ -374,7 +374,7 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
                 dir.display(),
                 fig.seed
             );
-            for (task, _) in tasks_of(&registry, fig.seed, first.seeds[0]) {
+            for task in tasks_of(&registry, fig.seed, first.seeds[0]) {
                 copy_dir(&task.dir(dir), &task.dir(staged.path()))?;
             }
             per_seed.insert(fig.seed, recomputed);
@@ -401,24 +401,25 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
 }
 
 /// Every run a seed has in a check whose first seed is `first`: its clean run, then its named
-/// runs (with whether each is timed alone).
-fn tasks_of(registry: &Registry, seed: u64, first: u64) -> Vec<(Task, bool)> {
-    let mut tasks = vec![(Task::clean(seed), false)];
-    tasks.extend(named_runs(registry, seed, first));
+/// runs.
+fn tasks_of(registry: &Registry, seed: u64, first: u64) -> Vec<Task> {
+    let mut tasks = vec![Task::clean(seed)];
+    tasks.extend(named_runs(registry, seed, first).into_iter().map(|(t, _)| t));
     tasks
 }
 
-/// A seed's figures recomputed from a shard's run folders, each run's metrics.json checked to
-/// be that run's (its seed and settings), so a folder swapped or copied in is named.
+/// A seed's figures recomputed from a shard's run folders (of a check whose first seed is
+/// `first`), each run's metrics.json checked to be that run's (its seed and settings), so a
+/// folder swapped or copied in is named.
 fn figures_on_disk(
     dir: &Path,
     seed: u64,
-    seeds: &[u64],
+    first: u64,
     base: &RunConfig,
     registry: &Registry,
 ) -> Result<SeedFigures> {
     let mut metrics = BTreeMap::new();
-    for (task, _) in tasks_of(registry, seed, seeds[0]) {
+    for task in tasks_of(registry, seed, first) {
         let path = task.dir(dir).join("metrics.json");
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!("cannot read {} (a shard holds every run of its seeds)", path.display())
@@ -484,7 +485,7 @@ fn assemble(
     jobs: usize,
 ) -> Result<Report> {
     let claims = registry.claims.iter().map(|c| judge(c, &per_seed)).collect::<Result<Vec<_>>>()?;
-    let passed = claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held);
+    let passed = crate::claims::gates_held(&claims);
     Ok(Report {
         chapter: registry.chapter.clone(),
         title: registry.title.clone(),

@@ -100,10 +100,10 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         writeln!(out)?;
         let (outcome, word) = check_file(&check, &path, &mut model, out)?;
         if is_learners {
-            let counts = outcome != Outcome::Pass || ctx.counts(&req.config, name, &command, out)?;
+            let earned = ctx.earned(outcome, &req.config, name, &command, out)?;
             state::update(&ctx.state_file(), name, |s| {
                 s.attempts += 1;
-                s.passed |= outcome == Outcome::Pass && counts;
+                s.passed |= earned;
                 s.last_result = Some(word);
             })?;
         }
@@ -360,8 +360,10 @@ fn is_empty(path: &Path) -> Result<bool> {
 
 /// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.
 fn lock_exercise(ctx: &Context, name: &str) -> Result<std::fs::File> {
-    let dir = ctx.workspace.join("build");
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // Beside the exercise's build folder, which is what it guards.
+    let build = build_dir(ctx, name);
+    let dir = build.parent().unwrap_or(&ctx.workspace);
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let path = dir.join(format!("{name}.lock"));
     let file = std::fs::OpenOptions::new()
         .create(true)

@@ -82,10 +82,20 @@ impl Context {
         }
     }
 
-    /// Whether a result at `cfg` counts toward the learner's progress: only at the chapter's
-    /// settings (the seed and thread count aside), since smaller ones can make a wrong answer
-    /// look right. When it does not, says so to the learner.
-    pub fn counts(&self, cfg: &RunConfig, name: &str, command: &str, out: &mut dyn Write) -> Result<bool> {
+    /// Whether `outcome` at `cfg` marks the exercise done: a pass, at the chapter's settings
+    /// (the seed and thread count aside), since smaller ones can make a wrong answer look
+    /// right. A pass that does not count is told to the learner as practice.
+    pub fn earned(
+        &self,
+        outcome: Outcome,
+        cfg: &RunConfig,
+        name: &str,
+        command: &str,
+        out: &mut dyn Write,
+    ) -> Result<bool> {
+        if outcome != Outcome::Pass {
+            return Ok(false);
+        }
         let differ: Vec<String> = crate::config::differences(cfg, &self.settings)
             .into_iter()
             .filter(|d| !d.starts_with("seed ") && !d.starts_with("torch_threads "))

@@ -67,7 +67,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
     writeln!(out)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
-    let counts = outcome != Outcome::Pass || ctx.counts(&req.config, name, &command, out)?;
+    let earned = ctx.earned(outcome, &req.config, name, &command, out)?;
     let result = match (supported, outcome) {
         (None, _) => "unclear",
         (_, Outcome::Pass) => "right",
@@ -76,7 +76,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     state::update(&ctx.state_file(), name, |s| {
         s.attempts += 1;
         s.last_result = Some(result.to_string());
-        s.passed |= outcome == Outcome::Pass && counts;
+        s.passed |= earned;
     })?;
     Ok(outcome)
 }

@@ -150,23 +150,24 @@ pub fn render(input: &PageInput) -> Result<String> {
     Ok(render::document(&title.unwrap_or_else(|| ch.title.clone()), &toc, &body))
 }
 
-/// `course-check page <id>`: reads the report folder with the writers' serde types
-/// (report.json, the first seed's
-/// `seed-N/rollouts.json` and `metrics.json`, and a broken named run's metrics.json when there),
-/// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
-/// `<out_dir>/<id>.html` whole or not at all, and returns its path.
 /// [`build`], once the report is shown to be the chapter's own check, made by this build: the
 /// page states the chapter's claims over its seeds at its settings, so a report of any other
 /// experiment, or of other code, is refused rather than rendered as "Checks passed".
 pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
+    let report = read_report(chapter, report_dir)?;
+    is_the_chapters_check(chapter, &report).with_context(|| {
+        format!("{} cannot be the page's report", chapter.show(&report_dir.join("report.json")))
+    })?;
+    build_from(chapter, out_dir, report_dir, report)
+}
+
+/// report.json, read with the writer's type (its ranges are checked by [`build_from`]).
+fn read_report(chapter: &Chapter, report_dir: &Path) -> Result<Report> {
     let path = report_dir.join("report.json");
     let shown = chapter.show(&path);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {shown}; run `course-check check {}` first", chapter.id))?;
-    let report: Report = inputs::parse_json(&text, &shown)?;
-    is_the_chapters_check(chapter, &report)
-        .with_context(|| format!("{shown} cannot be the page's report"))?;
-    build(chapter, out_dir, report_dir)
+    inputs::parse_json(&text, &shown)
 }
 
 /// The report is of this chapter's check: its seeds, its settings, this build's sources, and
@@ -182,14 +183,11 @@ pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
     if report.seeds != chapter.seeds {
         bail!("it covers seeds {:?}, not the chapter's {:?}; {again}", report.seeds, chapter.seeds);
     }
-    let differ = crate::config::differences(
-        &report.config,
-        &crate::config::RunConfig { seed: 0, ..chapter.run.clone() },
-    );
+    let differ = crate::config::differences(&report.config, &chapter.check_settings());
     if !differ.is_empty() {
         bail!("it was checked with settings other than the chapter's ({}); {again}", differ.join(", "));
     }
-    let held = report.claims.iter().all(|c| !c.gate || c.verdict == crate::claims::Verdict::Held);
+    let held = crate::claims::gates_held(&report.claims);
     if report.passed != held {
         bail!(
             "it says passed: {} while its gating claims say {}",
@@ -200,15 +198,23 @@ pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
     Ok(())
 }
 
+/// `course-check page <id>`: reads the report folder with the writers' serde types
+/// (report.json, the first seed's
+/// `seed-N/rollouts.json` and `metrics.json`, and a broken named run's metrics.json when there),
+/// the chapter's wallclock.csv and chapter.md and the regions of its sources; writes
+/// `<out_dir>/<id>.html` whole or not at all, and returns its path.
 pub fn build(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
+    build_from(chapter, out_dir, report_dir, read_report(chapter, report_dir)?)
+}
+
+/// [`build`] from a report already read.
+fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Report) -> Result<PathBuf> {
     let show = |p: &Path| chapter.show(p);
     let run_first = format!("; run `course-check check {}` first", chapter.id);
     let read = |p: &Path, hint: &str| -> Result<String> {
         std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", show(p)))
     };
-    let report_path = report_dir.join("report.json");
-    let report: Report = inputs::parse_json(&read(&report_path, &run_first)?, &show(&report_path))?;
-    inputs::check_report(&report, &show(&report_path))?;
+    inputs::check_report(&report, &show(&report_dir.join("report.json")))?;
     let first = report.seeds[0];
     let rollouts_path = report_dir.join(format!("seed-{first}")).join("rollouts.json");
     let rollouts: Rollouts = inputs::parse_json(&read(&rollouts_path, &run_first)?, &show(&rollouts_path))?;

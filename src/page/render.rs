@@ -265,7 +265,7 @@ pub(super) fn colophon(input: &PageInput, shown: &[&Region], wall_rows: usize) -
 /// it holds held. The verdict follows from the claims; a `passed` that contradicts them (a
 /// hand-edited or stale report) never turns a failed gate into "Checks passed".
 pub(super) fn passed(rep: &Report) -> bool {
-    rep.passed && rep.claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held)
+    rep.passed && crate::claims::gates_held(&rep.claims)
 }
 
 /// Under the title: whether the checks passed and how many claims held.
