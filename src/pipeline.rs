@@ -175,6 +175,23 @@ pub struct Extras<'a> {
     pub rerun: Option<&'a Path>,
 }
 
+/// A `--rerun` file inside `out` would be written into the folder the run then replaces (and
+/// be deleted with it), and one naming a folder would fail only after the whole run: both are
+/// refused before anything is recorded.
+fn check_rerun_path(rrd: &Path, out: &Path) -> Result<()> {
+    if crate::files::resolved(rrd).starts_with(crate::files::resolved(out)) {
+        anyhow::bail!(
+            "--rerun {} lies inside --out {}, which the run replaces; write the recording elsewhere",
+            rrd.display(),
+            out.display()
+        );
+    }
+    if rrd.is_dir() {
+        anyhow::bail!("--rerun {} is a folder; name the .rrd file to write", rrd.display());
+    }
+    Ok(())
+}
+
 /// The loop with any expert (ex3 passes the learner's).
 pub fn run_with_expert(
     cfg: &RunConfig,
@@ -200,6 +217,9 @@ pub fn run_from(
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     cfg.validate()?;
+    if let Some(rrd) = extras.rerun {
+        check_rerun_path(rrd, out)?;
+    }
     tch::set_num_threads(cfg.torch_threads as i32);
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());

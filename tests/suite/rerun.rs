@@ -192,3 +192,32 @@ fn a_second_recording_replaces_the_first_whole() {
         assert_eq!(loss_rows(&cli, &rrd), 500);
     }
 }
+
+/// A `--rerun` file inside `--out` was written into the old run folder, which the run then
+/// swapped out and deleted: "wrote out/run/run.rrd" for a file that was gone. A folder named as
+/// the recording failed only after the whole run. Both are now refused before any recording,
+/// and the previous run is kept as it was.
+#[test]
+fn a_recording_inside_the_run_folder_or_at_a_folder_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let cfg = RunConfig { demos: 2, epochs: 1, eval_episodes: 2, ..RunConfig::default() };
+    let out = dir.path().join("run");
+    let run = |rrd: &Path| {
+        let expert = &mut |x: f64, y: f64| Ok(expert::target(x, y));
+        let extras = pipeline::Extras { rerun: Some(rrd) };
+        pipeline::run_from(&cfg, &model, "ref", &out, pipeline::Data::Record(expert), extras, &mut |_| {})
+    };
+    run(&dir.path().join("first.rrd")).unwrap();
+    let before = std::fs::read(out.join("metrics.json")).unwrap();
+
+    let inside = out.join("run.rrd");
+    let err = format!("{:#}", run(&inside).err().expect("a recording inside --out is refused"));
+    assert!(err.contains("lies inside --out"), "{err}");
+    assert!(!inside.exists());
+    let folder = dir.path().join("viz");
+    std::fs::create_dir(&folder).unwrap();
+    let err = format!("{:#}", run(&folder).err().expect("a folder as the recording is refused"));
+    assert!(err.contains("is a folder"), "{err}");
+    assert_eq!(std::fs::read(out.join("metrics.json")).unwrap(), before, "the previous run is kept");
+}
