@@ -31,7 +31,12 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 fn sibling(dest: &Path, tag: &str) -> Result<PathBuf> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let dir = parent_of(dest);
-    let name = dest.file_name().with_context(|| format!("{} has no file name", dest.display()))?;
+    let name = dest.file_name().with_context(|| {
+        format!(
+            "{} ends in no name to write under; give the path by its name (e.g. ../run, not . or ..)",
+            dest.display()
+        )
+    })?;
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     Ok(dir.join(format!(".{}.{tag}-{}-{n}", name.to_string_lossy(), std::process::id())))
 }
@@ -157,7 +162,7 @@ impl StagedDir {
                         dest.display()
                     );
                 }
-                if let Some(foreign) = names.iter().find(|n| !n.starts_with('.') && !owns(n)) {
+                if let Some(foreign) = names.iter().find(|n| !is_staging(n) && !owns(n)) {
                     bail!(
                         "{} holds {foreign}, which a course-check {kind} never writes; refusing to replace it \
                          (move {foreign} out, or choose another --out)",
@@ -253,6 +258,19 @@ pub fn sweep_stale(dest: &Path) {
     }
 }
 
+/// Whether `name` is a hidden sibling this module makes (`.<name>.<tmp|part|old>-PID-N`): a
+/// leftover of a nested output, never a user's file. Any other name, hidden or not, is someone's.
+fn is_staging(name: &str) -> bool {
+    let Some(rest) = name.strip_prefix('.') else { return false };
+    let Some((_, tagged)) = rest.rsplit_once('.') else { return false };
+    let Some((tag, ids)) = tagged.split_once('-') else { return false };
+    let mut ids = ids.split('-');
+    matches!(tag, "tmp" | "part" | "old")
+        && ids.next().is_some_and(|p| p.parse::<u32>().is_ok())
+        && ids.next().is_some_and(|n| n.parse::<u64>().is_ok())
+        && ids.next().is_none()
+}
+
 fn alive(pid: u32) -> bool {
     pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists()
 }
@@ -304,6 +322,16 @@ mod tests {
         assert!(err.contains("holds NOTES.txt, which a course-check run folder never writes"), "{err}");
         assert_eq!(fs::read_to_string(dest.join("NOTES.txt")).unwrap(), "mine");
         fs::remove_file(dest.join("NOTES.txt")).unwrap();
+        StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
+
+        // A hidden note (or a `.git`) is someone's too; before, it went with the old output.
+        // Only this module's own staging leftovers are passed over.
+        fs::write(dest.join(".notes.md"), "mine").unwrap();
+        let err = StagedDir::owning(&dest, "run folder", ours, owns).err().unwrap().to_string();
+        assert!(err.contains("holds .notes.md, which a course-check run folder never writes"), "{err}");
+        assert_eq!(fs::read_to_string(dest.join(".notes.md")).unwrap(), "mine");
+        fs::remove_file(dest.join(".notes.md")).unwrap();
+        fs::create_dir(dest.join(".seed-0.tmp-4194304-7")).unwrap();
         StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
     }
 
