@@ -294,6 +294,18 @@ impl BatchPolicy for OnnxPolicy {
                 obs.len() * ACT_DIM
             );
         }
+        // NaN or inf would reach MuJoCo, which warns, resets the arm and scores the episode a
+        // miss; the policy file is what is wrong, so say so once.
+        if let Some(k) = y.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "{}: the graph gave {} for action[{}] '{}' (observation {:?}); a policy must output finite joint targets",
+                self.path.display(),
+                y[k],
+                k % ACT_DIM,
+                JOINTS[k % ACT_DIM],
+                obs[k / ACT_DIM]
+            );
+        }
         Ok(y.chunks_exact(ACT_DIM)
             .map(|row| {
                 let mut a = [0f64; ACT_DIM];

@@ -256,3 +256,22 @@ fn onnxruntime_and_plain_torch_act_like_the_tch_policy() {
     assert!(diff("onnxruntime max abs diff") < 1e-5, "{text}");
     assert!(diff("torch max abs diff") < 1e-6, "{text}");
 }
+
+/// A graph giving NaN drove MuJoCo into 20 lines of "Nan, Inf or huge value in CTRL" on stderr
+/// and the episodes were scored as misses, with no word on the file. Now the first non-finite
+/// action is one error naming the file and the joint.
+#[test]
+fn a_graph_that_outputs_nan_is_one_error_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = synthetic_policy(8);
+    tch::no_grad(|| {
+        let _ = policy.vs.variables()["l2.bias"].get(2).fill_(f64::NAN);
+    });
+    let path = dir.path().join("nan.onnx");
+    onnx::export(&policy, &path).unwrap();
+    let loaded = onnx::load(&path).unwrap();
+    let obs = observations(&policy.obs_norm, 3);
+    let err = format!("{:#}", loaded.act_batch(&obs).expect_err("NaN actions are refused"));
+    assert!(!err.contains('\n'), "{err}");
+    assert!(err.contains("nan.onnx: the graph gave NaN for action[2] 'elbow_flex'"), "{err}");
+}
