@@ -384,3 +384,30 @@ fn corrupt_bytes_never_panic() {
     assert_eq!(tried, 5 * 80);
     assert_eq!(errors_and_warnings(&check(&root)), Vec::<String>::new(), "restored");
 }
+
+/// A recording in degrees (lerobot's SO-101 follower default) has the environment's names and
+/// trained and deployed silently: a clone of 0.000 with nothing said. Now it is one line naming
+/// the column and the value.
+#[test]
+fn a_dataset_in_degrees_does_not_fit() {
+    let (mut ds, t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), crate::sim::JOINTS.to_vec());
+    fits_env(&ds).unwrap();
+    let data = t.path().join("ds/data");
+    let original = ds.action.clone();
+    for (k, a) in ds.action.iter_mut().enumerate() {
+        if k % ds.action_dim == 1 {
+            *a = *a * 57.3 + 20.0;
+        }
+    }
+    let e = err_of(fits_env(&ds));
+    assert!(e.starts_with(&format!("{}: action[1] 'shoulder_lift' reaches ", data.display())), "{e}");
+    assert!(e.contains("past two full turns (4π)") && e.contains("degrees"), "{e}");
+    assert!(!e.contains('\n'), "{e}");
+    ds.action = original;
+    // The box columns are metres and are not joints: only the six joints are checked.
+    ds.state[6] = -40.0;
+    fits_env(&ds).unwrap();
+    ds.state[ds.state_dim + 4] = 180.0;
+    let e = err_of(fits_env(&ds));
+    assert!(e.contains("observation.state[4] 'wrist_roll' reaches 180"), "{e}");
+}
