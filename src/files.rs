@@ -53,6 +53,7 @@ fn parent_of(path: &Path) -> PathBuf {
 pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
     let dir = parent_of(dest);
     fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    sweep_stale(dest);
     let tmp = sibling(dest, "part")?;
     let result = (|| -> std::io::Result<()> {
         let mut f = fs::File::create(&tmp)?;
@@ -73,6 +74,8 @@ pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
 pub fn write_with(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let dir = parent_of(dest);
     fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // A write killed midway (a `--rerun` recording outside any run folder) left its temp file.
+    sweep_stale(dest);
     let tmp = sibling(dest, "part")?;
     let result = write(&tmp).and_then(|()| {
         fs::File::open(&tmp)?.sync_all()?;
@@ -360,6 +363,16 @@ mod tests {
         write_json(&path, &serde_json::json!({"x": 1})).unwrap();
         write_json(&path, &serde_json::json!({"x": 2})).unwrap();
         assert_eq!(fs::read_to_string(&path).unwrap(), "{\n  \"x\": 2\n}\n");
+        assert_eq!(fs::read_dir(dir.path().join("a")).unwrap().count(), 1);
+        // What a killed writer left beside the file goes with the next write (before, it stayed
+        // for good beside a `--rerun` recording).
+        let dead = dir.path().join("a/.b.json.part-4194304-0");
+        fs::write(&dead, "half").unwrap();
+        write_json(&path, &serde_json::json!({"x": 3})).unwrap();
+        assert!(!dead.exists());
+        fs::write(&dead, "half").unwrap();
+        write_with(&path, |tmp| Ok(fs::write(tmp, "{}")?)).unwrap();
+        assert!(!dead.exists());
         assert_eq!(fs::read_dir(dir.path().join("a")).unwrap().count(), 1);
         assert_eq!(sha256_hex(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
     }
