@@ -127,6 +127,7 @@ fn check_into(root: &Path, out: &mut Out) {
         }
     };
     check_info(&info, out);
+    check_videos(root, &info, out);
     let ds = match super::read_dataset(root) {
         Ok(ds) => ds,
         Err(e) => {
@@ -142,6 +143,52 @@ fn check_into(root: &Path, out: &mut Out) {
     check_rows(&ds, out);
     check_constant(&ds, out);
     check_stats(root, &ds, out);
+}
+
+/// A video feature's frames are not read here, but lerobot's loader needs where they are: a
+/// `video_path` in info.json and each episode's `videos/<key>/...` columns in meta/episodes
+/// (without them it stops with a KeyError). Before, such a dataset was "0 errors".
+fn check_videos(root: &Path, info: &Info, out: &mut Out) {
+    let videos: Vec<&str> =
+        info.features.iter().filter(|(_, f)| f.dtype == "video").map(|(k, _)| k).collect();
+    if videos.is_empty() {
+        return;
+    }
+    if info.video_path.is_none() {
+        for key in &videos {
+            out.push(
+                Severity::Error,
+                "meta/info.json",
+                "features",
+                format!("feature '{key}' is video but video_path is null: lerobot cannot find its files"),
+            );
+        }
+    }
+    let Ok(files) = parquet_files(&root.join("meta/episodes")) else { return };
+    for file in files {
+        let Ok(reader) = open(&file) else { continue };
+        let schema = reader.schema().clone();
+        let rel = file.strip_prefix(root).unwrap_or(&file).display().to_string();
+        for key in &videos {
+            let missing: Vec<String> = ["chunk_index", "file_index", "from_timestamp", "to_timestamp"]
+                .iter()
+                .map(|c| format!("videos/{key}/{c}"))
+                .filter(|c| schema.field_with_name(c).is_err())
+                .collect();
+            if !missing.is_empty() {
+                out.push(
+                    Severity::Error,
+                    &rel,
+                    "features",
+                    format!(
+                        "video feature '{key}' has no {} column{}: lerobot's loader cannot find its frames",
+                        missing.join(", "),
+                        if missing.len() > 1 { "s" } else { "" }
+                    ),
+                );
+            }
+        }
+    }
 }
 
 /// The root-relative file a reader message starts with (`<root>/meta/x: ...`).

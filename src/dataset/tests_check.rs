@@ -411,3 +411,33 @@ fn a_dataset_in_degrees_does_not_fit() {
     let e = err_of(fits_env(&ds));
     assert!(e.contains("observation.state[4] 'wrist_roll' reaches 180"), "{e}");
 }
+
+/// A video feature declared in info.json, with no video_path and no `videos/<key>/...` columns
+/// in meta/episodes: lerobot's loader stops with a KeyError, and `dataset check` said
+/// "0 errors" (one note). Now each missing piece is an error.
+#[test]
+fn a_video_feature_lerobot_cannot_find_is_an_error() {
+    let video = || -> serde_json::Value {
+        serde_json::json!({"dtype": "video", "shape": [48, 64, 3], "names": ["height", "width", "channels"]})
+    };
+    let f = checked(|r| edit_info(r, |v| v["features"]["observation.images.front"] = video()));
+    let errors: Vec<&Finding> = f.iter().filter(|x| x.severity == Severity::Error).collect();
+    assert_eq!(errors.len(), 2, "{f:?}");
+    assert_finding(
+        errors[0],
+        Severity::Error,
+        EPISODES0,
+        "video feature 'observation.images.front' has no videos/observation.images.front/chunk_index, videos/observation.images.front/file_index",
+    );
+    assert_finding(errors[1], Severity::Error, "meta/info.json", "is video but video_path is null");
+
+    let f = checked(|r| {
+        edit_info(r, |v| {
+            v["features"]["observation.images.front"] = video();
+            v["video_path"] = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4".into();
+        })
+    });
+    let errors: Vec<&Finding> = f.iter().filter(|x| x.severity == Severity::Error).collect();
+    assert_eq!(errors.len(), 1, "{f:?}");
+    assert_eq!(errors[0].file, EPISODES0);
+}
