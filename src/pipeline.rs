@@ -303,6 +303,15 @@ pub fn run_policy_file(
     progress: &mut dyn FnMut(Event),
 ) -> Result<Metrics> {
     cfg.validate()?;
+    // The run replaces `out`: a policy file inside it would be deleted by its own deployment,
+    // and metrics.json would name a file that is gone.
+    if crate::files::resolved(policy_file).starts_with(crate::files::resolved(out)) {
+        anyhow::bail!(
+            "--policy {} lies inside --out {}, which the run replaces; choose another --out",
+            policy_file.display(),
+            out.display()
+        );
+    }
     let started = Instant::now();
     let policy = crate::onnx::load(policy_file)?;
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;

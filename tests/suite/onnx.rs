@@ -153,7 +153,11 @@ fn load_names_the_file_and_what_is_wrong() {
     assert!(load_error(&text).contains("is not an ONNX model"));
     let st = dir.path().join("bc_policy.safetensors");
     synthetic_policy(8).save(&st).unwrap();
-    assert!(load_error(&st).contains("is not an ONNX model"));
+    let e = load_error(&st);
+    assert!(
+        e.contains("is not an ONNX model (a safetensors file); --policy takes the bc_policy.onnx"),
+        "{e}"
+    );
 
     let narrow = dir.path().join("narrow.onnx");
     with_shape(&good, &narrow, false, [None, Some(8)]);
@@ -274,4 +278,27 @@ fn a_graph_that_outputs_nan_is_one_error_naming_the_file() {
     let err = format!("{:#}", loaded.act_batch(&obs).expect_err("NaN actions are refused"));
     assert!(!err.contains('\n'), "{err}");
     assert!(err.contains("nan.onnx: the graph gave NaN for action[2] 'elbow_flex'"), "{err}");
+}
+
+/// `run --policy R/bc_policy.onnx --out R` deployed the file, then replaced R with a folder of
+/// metrics alone: the policy (and its safetensors and dataset) were gone, and metrics.json named
+/// a file that no longer existed. Now it is refused before anything is written.
+#[test]
+fn a_policy_file_inside_the_run_folder_it_would_replace_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let cfg = RunConfig { demos: 2, epochs: 1, eval_episodes: 2, ..RunConfig::default() };
+    let run = dir.path().join("run");
+    pipeline::run(&cfg, &model, fetch::DEFAULT_REF, &run, &mut |_| {}).unwrap();
+    let file = run.join(onnx::FILE_NAME);
+    let before = std::fs::read(&file).unwrap();
+    let err = pipeline::run_policy_file(&cfg, &model, fetch::DEFAULT_REF, &run, &file, &mut |_| {})
+        .expect_err("a policy inside --out is refused");
+    assert!(format!("{err:#}").contains("lies inside --out"), "{err:#}");
+    assert_eq!(std::fs::read(&file).unwrap(), before);
+    assert!(run.join("dataset").is_dir() && run.join("bc_policy.safetensors").is_file());
+    // Elsewhere it deploys as before.
+    let copy = dir.path().join("kept.onnx");
+    std::fs::copy(&file, &copy).unwrap();
+    pipeline::run_policy_file(&cfg, &model, fetch::DEFAULT_REF, &run, &copy, &mut |_| {}).unwrap();
 }
