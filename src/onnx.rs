@@ -205,6 +205,9 @@ pub fn load(path: &Path) -> Result<OnnxPolicy> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read the ONNX policy {shown}"))?;
     let proto = match ModelProto::decode(bytes.as_slice()) {
         Ok(m) if m.ir_version > 0 && m.graph.as_ref().is_some_and(|g| !g.node.is_empty()) => m,
+        _ if path.extension().is_some_and(|e| e == "safetensors") => bail!(
+            "{shown} is not an ONNX model (a safetensors file); --policy takes the {FILE_NAME} a run writes next to it"
+        ),
         _ => bail!("{shown} is not an ONNX model (no protobuf ModelProto with a graph)"),
     };
     let graph = proto.graph.clone().unwrap_or_default();
