@@ -5,8 +5,12 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// lerobot's datasets beside the checkout, or at their shared home (as the lib's tests find
+/// them): a clone elsewhere, e.g. /tmp/x, has no ../shared.
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/lerobot_v3").join(name)
+    let local = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/lerobot_v3");
+    let root = if local.is_dir() { local } else { PathBuf::from("/work/shared/fixtures/lerobot_v3") };
+    root.join(name)
 }
 
 fn run(args: &[&str]) -> (i32, String, String) {
