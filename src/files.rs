@@ -105,6 +105,13 @@ pub struct StagedDir {
     committed: bool,
 }
 
+/// Whether the file at `path` begins with `magic` (an unreadable one does not).
+pub fn starts_with(path: &Path, magic: &[u8]) -> bool {
+    use std::io::Read;
+    let mut head = vec![0u8; magic.len()];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head == magic
+}
+
 /// `p` made absolute with its symlinks resolved, as far as it exists: a path not made yet is its
 /// nearest existing folder's real path with the rest appended (for comparing outputs with inputs).
 pub fn resolved(p: &Path) -> PathBuf {

@@ -636,22 +636,13 @@ fn run(
     let cfg = config.over(&RunConfig::DEFAULT);
     cfg.validate()?;
     let out = course.out(out, "run")?;
-    // Inputs the run would destroy are refused before anything is fetched.
-    if let Some(dir) = &sources.dataset
-        && course_check::files::resolved(dir).starts_with(course_check::files::resolved(&out))
-    {
-        bail!(
-            "--dataset {} lies inside --out {}, which the run replaces; choose another --out",
-            dir.display(),
-            out.display()
-        );
+    // Inputs the run would destroy or fail on are refused before anything is fetched.
+    pipeline::Inputs {
+        dataset: sources.dataset.as_deref(),
+        policy: sources.policy.as_deref(),
+        rerun: sources.rerun.as_deref(),
     }
-    if let Some(rrd) = &sources.rerun
-        && rrd.is_file()
-        && !starts_with(rrd, b"RRF2")
-    {
-        bail!("--rerun {} exists and is not a Rerun recording; refusing to overwrite it", rrd.display());
-    }
+    .check(&out)?;
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
     shown.begin("Fetch");
     let t = std::time::Instant::now();
@@ -821,13 +812,6 @@ fn verdict(report: &verify::Report) -> ExitCode {
         eprintln!("{line}");
     }
     ExitCode::from(1)
-}
-
-/// Whether the file at `path` begins with `magic` (an unreadable one does not).
-fn starts_with(path: &std::path::Path, magic: &[u8]) -> bool {
-    use std::io::Read;
-    let mut head = vec![0u8; magic.len()];
-    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head == magic
 }
 
 /// The settings of a check (or of the shards a merge joins): the chapter's, with any flags

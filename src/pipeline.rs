@@ -175,21 +175,56 @@ pub struct Extras<'a> {
     pub rerun: Option<&'a Path>,
 }
 
-/// A `--rerun` file inside `out` would be written into the folder the run then replaces (and
-/// be deleted with it), and one naming a folder would fail only after the whole run: both are
-/// refused before anything is recorded.
-fn check_rerun_path(rrd: &Path, out: &Path) -> Result<()> {
-    if crate::files::resolved(rrd).starts_with(crate::files::resolved(out)) {
-        anyhow::bail!(
-            "--rerun {} lies inside --out {}, which the run replaces; write the recording elsewhere",
-            rrd.display(),
-            out.display()
-        );
+/// The files a run reads or writes beside its output, as `run`'s flags name them.
+#[derive(Clone, Copy, Default)]
+pub struct Inputs<'a> {
+    pub dataset: Option<&'a Path>,
+    pub policy: Option<&'a Path>,
+    pub rerun: Option<&'a Path>,
+}
+
+impl Inputs<'_> {
+    /// Refuses, before anything is fetched or written, what the run would destroy or fail on
+    /// only at its end: a dataset or policy inside `out` (deleted with the folder the run
+    /// replaces), a recording written there (swapped out with it), an input that is not there,
+    /// a `--rerun` that is a folder or someone's file that is not a recording.
+    pub fn check(&self, out: &Path) -> Result<()> {
+        let inside = |p: &Path| crate::files::resolved(p).starts_with(crate::files::resolved(out));
+        for (flag, path) in [("--dataset", self.dataset), ("--policy", self.policy), ("--rerun", self.rerun)]
+        {
+            if let Some(p) = path
+                && inside(p)
+            {
+                anyhow::bail!(
+                    "{flag} {} lies inside --out {}, which the run replaces; choose another --out",
+                    p.display(),
+                    out.display()
+                );
+            }
+        }
+        if let Some(d) = self.dataset
+            && !d.is_dir()
+        {
+            anyhow::bail!("--dataset {}: no such folder (give a LeRobotDataset v3.0 folder)", d.display());
+        }
+        if let Some(p) = self.policy
+            && !p.is_file()
+        {
+            anyhow::bail!("--policy {}: no such file (give a bc_policy.onnx)", p.display());
+        }
+        if let Some(r) = self.rerun {
+            if r.is_dir() {
+                anyhow::bail!("--rerun {} is a folder; name the .rrd file to write", r.display());
+            }
+            if r.is_file() && !crate::files::starts_with(r, b"RRF2") {
+                anyhow::bail!(
+                    "--rerun {} exists and is not a Rerun recording; refusing to overwrite it",
+                    r.display()
+                );
+            }
+        }
+        Ok(())
     }
-    if rrd.is_dir() {
-        anyhow::bail!("--rerun {} is a folder; name the .rrd file to write", rrd.display());
-    }
-    Ok(())
 }
 
 /// The loop with any expert (ex3 passes the learner's).
@@ -217,9 +252,11 @@ pub fn run_from(
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     cfg.validate()?;
-    if let Some(rrd) = extras.rerun {
-        check_rerun_path(rrd, out)?;
-    }
+    let dataset = match data {
+        Data::Dataset(dir) => Some(dir),
+        Data::Record(_) => None,
+    };
+    Inputs { dataset, rerun: extras.rerun, policy: None }.check(out)?;
     tch::set_num_threads(cfg.torch_threads as i32);
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
@@ -303,15 +340,7 @@ pub fn run_policy_file(
     progress: &mut dyn FnMut(Event),
 ) -> Result<Metrics> {
     cfg.validate()?;
-    // The run replaces `out`: a policy file inside it would be deleted by its own deployment,
-    // and metrics.json would name a file that is gone.
-    if crate::files::resolved(policy_file).starts_with(crate::files::resolved(out)) {
-        anyhow::bail!(
-            "--policy {} lies inside --out {}, which the run replaces; choose another --out",
-            policy_file.display(),
-            out.display()
-        );
-    }
+    Inputs { policy: Some(policy_file), ..Inputs::default() }.check(out)?;
     let started = Instant::now();
     let policy = crate::onnx::load(policy_file)?;
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;

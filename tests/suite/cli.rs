@@ -262,8 +262,9 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     }
 }
 
-/// Inputs a run would destroy are refused before anything is fetched: a dataset inside the
-/// `--out` the run replaces, and a `--rerun` path holding a file that is not a recording.
+/// Inputs a run would destroy or fail on are refused before anything is fetched: a dataset,
+/// policy or recording inside the `--out` the run replaces, a `--rerun` path holding a file
+/// that is not a recording or a folder, inputs that are not there.
 #[test]
 fn a_run_never_overwrites_its_own_inputs() {
     let dir = tempfile::tempdir().unwrap();
@@ -292,6 +293,27 @@ fn a_run_never_overwrites_its_own_inputs() {
     assert!(err.contains("--rerun notes.txt exists and is not a Rerun recording"), "{err}");
     assert_eq!(std::fs::read_to_string(dir.path().join("notes.txt")).unwrap(), "precious");
     assert!(!dir.path().join("elsewhere").exists());
+
+    // A policy or recording inside --out, inputs that are not there, a folder as --rerun.
+    std::fs::write(dir.path().join("r/bc_policy.onnx"), "onnx").unwrap();
+    for (args, says) in [
+        (
+            &["--policy", "r/bc_policy.onnx", "--out", "r"][..],
+            "--policy r/bc_policy.onnx lies inside --out r",
+        ),
+        (&["--rerun", "r/run.rrd", "--out", "r"], "--rerun r/run.rrd lies inside --out r"),
+        (&["--dataset", "nowhere", "--out", "elsewhere"], "--dataset nowhere: no such folder"),
+        (&["--policy", "nowhere.onnx", "--out", "elsewhere"], "--policy nowhere.onnx: no such file"),
+        (&["--rerun", "r", "--out", "elsewhere"], "--rerun r is a folder"),
+    ] {
+        let r = run(args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says) && err.lines().count() == 1, "{args:?}: {err}");
+    }
+    assert!(dir.path().join("r/bc_policy.onnx").is_file() && !dir.path().join("r/run.rrd").exists());
+    // All of it before the model was fetched.
+    assert!(!dir.path().join("cache").exists());
 
     // Outputs never land among the course's sources.
     let r = run(&["--out", "src/runout"]);
