@@ -205,7 +205,8 @@ impl Mistake {
                 v
             }
             Mistake::Panics { x, y, message } => {
-                let (msg, place) = message.split_once('\n').unwrap_or((message.as_str(), ""));
+                // The harness puts the place on the last line: the message may have lines.
+                let (msg, place) = message.rsplit_once('\n').unwrap_or((message.as_str(), ""));
                 let place = if place.is_empty() { String::new() } else { format!(" at {place}") };
                 vec![
                     format!("  Your expert panicked for {}{place}:\n{}", at(*x, *y), indent(msg, "      ")),
@@ -574,6 +575,18 @@ mod tests {
         // Farther than f32 rounding, a gain off by a little is still a wrong gain.
         let m = check_answers(&grid(), &with_pan(|x, y| -y.atan2(x) / 0.8701)).unwrap_err();
         assert!(matches!(m, Mistake::WrongGain { .. }), "{m:?}");
+    }
+
+    /// A panic message of two lines once had its second line shown as the place.
+    #[test]
+    fn a_panic_message_of_several_lines_keeps_its_place() {
+        let m = Mistake::Panics { x: 0.26, y: 0.14, message: "first\nsecond\nyours.rs:39:22".into() };
+        let text = m.explain()[0].clone();
+        assert!(
+            text.starts_with("  Your expert panicked for box (0.260, 0.140) at yours.rs:39:22:\n"),
+            "{text}"
+        );
+        assert!(text.ends_with("      first\n      second"), "{text}");
     }
 
     #[test]
