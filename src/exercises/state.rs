@@ -38,19 +38,27 @@ pub struct Prediction {
 }
 
 impl State {
-    /// A missing file is a fresh start; an unreadable one is set aside, never silently lost.
+    /// A missing file is a fresh start; an unreadable one (hand-edited, not UTF-8) is set
+    /// aside, never silently lost or overwritten, and the learner is told on stderr.
     pub fn load(path: &Path) -> State {
-        let Ok(text) = std::fs::read_to_string(path) else {
-            return State::default();
+        let why = match std::fs::read_to_string(path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return State::default(),
+            Err(e) => e.to_string(),
+            Ok(text) => match serde_json::from_str(&text) {
+                Ok(state) => return state,
+                Err(e) => e.to_string(),
+            },
         };
-        match serde_json::from_str(&text) {
-            Ok(state) => state,
-            Err(_) => {
-                let aside = path.with_extension(format!("json.unreadable-{}", super::unix_time()));
-                let _ = std::fs::rename(path, &aside);
-                State::default()
-            }
-        }
+        let aside = path.with_extension(format!("json.unreadable-{}", super::unix_time()));
+        let kept = match std::fs::rename(path, &aside) {
+            Ok(()) => format!("kept it as {}", aside.display()),
+            Err(e) => format!("could not set it aside ({e})"),
+        };
+        eprintln!(
+            "warning: your progress file {} is not readable ({why}); {kept}, and progress starts afresh",
+            path.display()
+        );
+        State::default()
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -87,5 +95,18 @@ mod tests {
         assert_eq!(State::load(&path), State::default());
         let aside: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
         assert_eq!(aside.len(), 1, "the unreadable file is kept under another name");
+    }
+
+    /// A file that is not UTF-8 was taken for no file, and the next save overwrote it.
+    #[test]
+    fn a_file_that_is_not_utf8_is_set_aside_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("state.json");
+        std::fs::write(&path, b"{\"exercises\": {\"ex1\": {\"passed\": true}}} \xff").unwrap();
+        assert_eq!(State::load(&path), State::default());
+        assert!(!path.exists());
+        let aside: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+        assert_eq!(aside.len(), 1);
+        assert!(std::fs::read(&aside[0]).unwrap().ends_with(b"\xff"), "kept as it was");
     }
 }

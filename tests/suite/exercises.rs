@@ -674,6 +674,37 @@ fn ex3_a_reset_or_a_broken_file_after_a_pass_is_not_listed_done() {
     assert!(r.stdout.contains("0 of 3 exercises done") && r.stdout.contains("Next: ex1"), "{}", r.stdout);
 }
 
+/// A hand-edited progress file was set aside without a word: the list showed 0 done, as if
+/// the learner's progress were gone.
+#[test]
+fn a_hand_edited_progress_file_is_set_aside_and_said_so() {
+    let root = project();
+    let state_file = root.path().join(WORKSPACE).join("state.json");
+    std::fs::create_dir_all(state_file.parent().unwrap()).unwrap();
+    let edited = r#"{"exercises": {"ex3": {"passed": "yes"}}}"#;
+    std::fs::write(&state_file, edited).unwrap();
+    let r = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+    assert!(
+        r.stderr.starts_with("warning: your progress file ")
+            && r.stderr.contains("state.json is not readable (invalid type")
+            && r.stderr.contains("kept it as ")
+            && r.stderr.contains("state.json.unreadable-"),
+        "{}",
+        r.stderr
+    );
+    let kept: Vec<PathBuf> = std::fs::read_dir(root.path().join(WORKSPACE))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains("unreadable"))
+        .collect();
+    assert_eq!(kept.len(), 1);
+    assert_eq!(std::fs::read_to_string(&kept[0]).unwrap(), edited);
+    let r = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert!(r.stderr.is_empty(), "said once: {}", r.stderr);
+}
+
 // ---- ex1 and ex2 -----------------------------------------------------------------------
 
 fn assert_nothing_revealed(r: &Run) {
