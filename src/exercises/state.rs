@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::report::write_json;
@@ -70,8 +70,21 @@ impl State {
     }
 }
 
-/// Loads, changes and saves the state in one go.
+/// Loads, changes and saves the state in one go, holding `state.json.lock` meanwhile: two
+/// commands at once (ex1 in one terminal, ex3 in another) once each saved over the other's
+/// change, losing a prediction, a pass, or a reset's return to pending.
 pub fn update(path: &Path, id: &str, change: impl FnOnce(&mut ExerciseState)) -> Result<()> {
+    let lock_path = path.with_extension("json.lock");
+    if let Some(dir) = lock_path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .with_context(|| format!("cannot open {}", lock_path.display()))?;
+    lock.lock().with_context(|| format!("cannot lock {}", lock_path.display()))?;
     let mut state = State::load(path);
     let ex = state.exercise(id);
     change(ex);
@@ -93,8 +106,30 @@ mod tests {
         assert_eq!(state.exercises["ex1"].predictions, vec![Prediction { letter: 'B', at: 1 }]);
         std::fs::write(&path, "{ not json").unwrap();
         assert_eq!(State::load(&path), State::default());
-        let aside: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        let aside: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().contains("unreadable"))
+            .collect();
         assert_eq!(aside.len(), 1, "the unreadable file is kept under another name");
+    }
+
+    #[test]
+    fn updates_at_once_all_land() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("state.json");
+        let threads: Vec<_> = (0..6)
+            .map(|t| {
+                let path = path.clone();
+                std::thread::spawn(move || {
+                    for _ in 0..15 {
+                        update(&path, if t % 2 == 0 { "ex1" } else { "ex2" }, |e| e.attempts += 1).unwrap();
+                    }
+                })
+            })
+            .collect();
+        threads.into_iter().for_each(|t| t.join().unwrap());
+        let state = State::load(&path);
+        assert_eq!((state.exercises["ex1"].attempts, state.exercises["ex2"].attempts), (45, 45));
     }
 
     /// A file that is not UTF-8 was taken for no file, and the next save overwrote it.
