@@ -127,6 +127,8 @@ fn reset(
     if let Some(f) = file {
         workspace::resettable(ctx, stub, f)?;
     }
+    // Not while a check runs: it would record its pass after this reset said "pending".
+    let _lock = lock_exercise(ctx, name)?;
     let target = file.unwrap_or(learner);
     let outcome = workspace::reset(ctx, stub, target, command, out)?;
     if same_file(target, learner) {
@@ -441,5 +443,34 @@ mod tests {
         let _other = lock_exercise(&ctx, "ex4").unwrap();
         drop(held);
         lock_exercise(&ctx, "ex3").unwrap();
+    }
+
+    /// A reset during a check (a watch in another terminal) said "pending again", and the
+    /// check then recorded its pass: the list said done over the stub.
+    #[test]
+    fn no_reset_while_a_check_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let ctx = Context {
+            root: root.clone(),
+            chapter_id: "chX".into(),
+            exercises: root.join("ex"),
+            solutions: root.join("sol"),
+            workspace: root.join("out/exercises/chX"),
+            runs: super::super::runs::RunCache::new(&root),
+            settings: crate::config::RunConfig::default(),
+        };
+        let (stub, learner) = (root.join("stub.rs"), ctx.workspace.join("mine.rs"));
+        std::fs::write(&stub, "// stub\n").unwrap();
+        std::fs::create_dir_all(&ctx.workspace).unwrap();
+        std::fs::write(&learner, "// mine\n").unwrap();
+        let held = lock_exercise(&ctx, "ex3").unwrap();
+        let mut out = Vec::new();
+        let err = reset(&ctx, "ex3", &stub, &learner, None, "cmd", &mut out).unwrap_err().to_string();
+        assert!(err.contains("another check of ex3 is running"), "{err}");
+        assert_eq!(std::fs::read_to_string(&learner).unwrap(), "// mine\n");
+        drop(held);
+        reset(&ctx, "ex3", &stub, &learner, None, "cmd", &mut out).unwrap();
+        assert_eq!(std::fs::read_to_string(&learner).unwrap(), "// stub\n");
     }
 }
