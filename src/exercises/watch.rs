@@ -41,6 +41,12 @@ pub fn watch(
         |e: &Event| saves(&e.kind) && e.paths.iter().any(|p| p.file_name() == Some(name.as_os_str()));
     loop {
         match check(out) {
+            // A save during the check: what passed is not what the file holds now.
+            Ok(Outcome::Pass) if saved_meanwhile(&events, &is_save) && settle(&events, file)? => {
+                writeln!(out)?;
+                writeln!(out, "--- {show} changed during that check; checking it again ---")?;
+                continue;
+            }
             Ok(Outcome::Pass) => {
                 writeln!(out)?;
                 writeln!(out, "It passes; the watch ends.")?;
@@ -55,6 +61,26 @@ pub fn watch(
         wait_for_save(&events, &is_save, file)?;
         writeln!(out)?;
         writeln!(out, "--- {show} changed; checking it again ---")?;
+    }
+}
+
+/// Whether a save of the file came in since the last wait (during a check), taking it.
+fn saved_meanwhile(events: &Receiver<notify::Result<Event>>, is_save: &dyn Fn(&Event) -> bool) -> bool {
+    let mut saved = false;
+    while let Ok(e) = events.try_recv() {
+        saved |= matches!(&e, Ok(e) if is_save(e));
+    }
+    saved
+}
+
+/// Waits until the folder is quiet; whether the file is there to check.
+fn settle(events: &Receiver<notify::Result<Event>>, file: &Path) -> Result<bool> {
+    loop {
+        match events.recv_timeout(QUIET) {
+            Ok(_) => continue,
+            Err(RecvTimeoutError::Timeout) => return Ok(file.is_file()),
+            Err(RecvTimeoutError::Disconnected) => bail!("the file watcher stopped"),
+        }
     }
 }
 
@@ -97,6 +123,30 @@ fn wait_for_save(
 mod tests {
     use super::*;
     use notify::event::{CreateKind, DataChange, ModifyKind, RemoveKind};
+
+    /// A save during a check that passed ended the watch with "It passes" over a file
+    /// that no check had seen.
+    #[test]
+    fn a_save_during_a_passing_check_is_checked_before_the_watch_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("mine.rs");
+        std::fs::write(&file, "one").unwrap();
+        let mut calls = 0;
+        let mut out = Vec::new();
+        let outcome = watch(&file, "mine.rs", &mut out, &mut |_| {
+            calls += 1;
+            if calls == 1 {
+                std::fs::write(&file, "two").unwrap();
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Ok(Outcome::Pass)
+        })
+        .unwrap();
+        let text = String::from_utf8(out).unwrap();
+        assert_eq!((outcome, calls), (Outcome::Pass, 2), "{text}");
+        assert!(text.contains("--- mine.rs changed during that check; checking it again ---"), "{text}");
+        assert_eq!(text.matches("It passes; the watch ends.").count(), 1, "{text}");
+    }
 
     #[test]
     fn only_events_that_can_change_the_bytes_count_as_saves() {
