@@ -75,7 +75,8 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
     }
     let (path, is_learners) = match &req.file {
         Some(f) if !f.is_file() => bail!("--file {}: no such file", f.display()),
-        Some(f) => (f.clone(), false),
+        // Your own copy named with --file is still yours: its check counts.
+        Some(f) => (f.clone(), same_file(f, &learner)),
         None => {
             workspace::ensure(ctx, &stub, &learner, out)?;
             (learner.clone(), true)
@@ -99,6 +100,18 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         writeln!(out, "Your file: {}", ctx.show(&path))?;
         writeln!(out)?;
         let (outcome, word) = check_file(&check, &path, &mut model, out)?;
+        if !is_learners {
+            writeln!(out)?;
+            wrapped(
+                out,
+                "",
+                &format!(
+                    "This checked {} (--file), not your copy {}: your progress records only checks of your copy.",
+                    path.display(),
+                    ctx.show(&learner)
+                ),
+            )?;
+        }
         if is_learners {
             let earned = ctx.earned(outcome, &req.config, name, &command, out)?;
             state::update(&ctx.state_file(), name, |s| {

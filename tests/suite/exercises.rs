@@ -674,6 +674,27 @@ fn ex3_a_reset_or_a_broken_file_after_a_pass_is_not_listed_done() {
     assert!(r.stdout.contains("0 of 3 exercises done") && r.stdout.contains("Next: ex1"), "{}", r.stdout);
 }
 
+/// `--file` naming the learner's own copy was not recorded, and a check of another file
+/// did not say that it does not count.
+#[test]
+fn ex3_file_counts_only_for_the_learners_copy_and_says_so() {
+    let root = project();
+    let state_file = root.path().join(WORKSPACE).join("state.json");
+    let other = root.path().join("other.rs");
+    std::fs::copy(root.path().join(CHAPTER).join("exercises/ex3_expert.rs"), &other).unwrap();
+    let r = course_check(root.path(), &["ex3", "--file", other.to_str().unwrap()]);
+    assert_eq!(r.code, 1, "{}", r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("your progress records only checks of your copy"), "{}", r.stdout);
+    assert!(!state_file.exists());
+    assert_eq!(course_check(root.path(), &["ex3"]).code, 1);
+    let mine = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    let r = course_check(root.path(), &["ex3", "--file", mine.to_str().unwrap()]);
+    assert_eq!(r.code, 1, "{}", r.stderr);
+    assert!(!r.stdout.contains("records only checks of your copy"), "{}", r.stdout);
+    assert_eq!(metrics(&state_file)["exercises"]["ex3"]["attempts"], 2);
+}
+
 /// A hand-edited progress file was set aside without a word: the list showed 0 done, as if
 /// the learner's progress were gone.
 #[test]
