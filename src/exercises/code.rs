@@ -113,7 +113,7 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
             )?;
         }
         if is_learners {
-            let earned = ctx.earned(outcome, &req.config, name, &command, out)?;
+            let earned = ctx.earned(outcome, req, name, &command, out)?;
             state::update(&ctx.state_file(), name, |s| {
                 s.attempts += 1;
                 s.passed |= earned;
@@ -435,21 +435,27 @@ fn tidy_compiler_output(stderr: &str, ctx: &Context, learner: &Path, build_dir: 
 mod tests {
     use super::*;
 
+    /// A context over an empty course folder.
+    fn scratch(root: &Path) -> Context {
+        Context {
+            root: root.to_path_buf(),
+            chapter_id: "chX".into(),
+            exercises: root.join("ex"),
+            solutions: root.join("sol"),
+            workspace: root.join("out/exercises/chX"),
+            runs: super::super::runs::RunCache::new(root),
+            settings: crate::config::RunConfig::default(),
+            menagerie_ref: crate::fetch::DEFAULT_REF.to_string(),
+        }
+    }
+
     /// Two checks of one exercise never share its build folder at once (a stub once passed on
     /// the build of a solution checked in another terminal).
     #[test]
     fn one_check_of_an_exercise_at_a_time() {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
-        let ctx = Context {
-            root: root.clone(),
-            chapter_id: "chX".into(),
-            exercises: root.join("ex"),
-            solutions: root.join("sol"),
-            workspace: root.join("out/exercises/chX"),
-            runs: super::super::runs::RunCache::new(&root),
-            settings: crate::config::RunConfig::default(),
-        };
+        let ctx = scratch(&root);
         let held = lock_exercise(&ctx, "ex3").unwrap();
         let err = lock_exercise(&ctx, "ex3").unwrap_err().to_string();
         assert!(err.contains("another check of ex3 is running") && err.contains("ex3.lock"), "{err}");
@@ -464,15 +470,7 @@ mod tests {
     fn no_reset_while_a_check_runs() {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
-        let ctx = Context {
-            root: root.clone(),
-            chapter_id: "chX".into(),
-            exercises: root.join("ex"),
-            solutions: root.join("sol"),
-            workspace: root.join("out/exercises/chX"),
-            runs: super::super::runs::RunCache::new(&root),
-            settings: crate::config::RunConfig::default(),
-        };
+        let ctx = scratch(&root);
         let (stub, learner) = (root.join("stub.rs"), ctx.workspace.join("mine.rs"));
         std::fs::write(&stub, "// stub\n").unwrap();
         std::fs::create_dir_all(&ctx.workspace).unwrap();

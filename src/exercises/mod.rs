@@ -65,8 +65,9 @@ pub struct Context {
     /// `out/exercises/<chapter id>`: the learner's working copies, state, backups, builds.
     pub workspace: PathBuf,
     pub runs: runs::RunCache,
-    /// The chapter's own settings: only a result at these counts toward progress.
+    /// The chapter's own settings and model ref: only a result at these counts toward progress.
     pub settings: RunConfig,
+    pub menagerie_ref: String,
 }
 
 impl Context {
@@ -79,6 +80,7 @@ impl Context {
             workspace: chapter.root.join("out").join("exercises").join(&chapter.id),
             runs: runs::RunCache::new(&chapter.root),
             settings: chapter.run.clone(),
+            menagerie_ref: chapter.model.menagerie_ref.clone(),
         }
     }
 
@@ -88,7 +90,7 @@ impl Context {
     pub fn earned(
         &self,
         outcome: Outcome,
-        cfg: &RunConfig,
+        req: &Request,
         name: &str,
         command: &str,
         out: &mut dyn Write,
@@ -96,20 +98,31 @@ impl Context {
         if outcome != Outcome::Pass {
             return Ok(false);
         }
-        let differ: Vec<String> = crate::config::differences(cfg, &self.settings)
+        let mut differ: Vec<String> = crate::config::differences(&req.config, &self.settings)
             .into_iter()
             .filter(|d| !d.starts_with("seed ") && !d.starts_with("torch_threads "))
             .collect();
+        // Another ref is another model of the arm (a mirror serves whatever ref it is given).
+        if req.model.menagerie_ref != self.menagerie_ref {
+            differ
+                .push(format!("menagerie ref {} instead of {}", req.model.menagerie_ref, self.menagerie_ref));
+        }
         if differ.is_empty() {
             return Ok(true);
         }
+        // A predict-then-run answer is shown once: after a practice reveal it is known.
+        let then = if req.predict.is_some() {
+            "This run showed the answer, so a later prediction will not count either.".to_string()
+        } else {
+            format!("Run `{command}` without those flags for it to count.")
+        };
         writeln!(out)?;
         wrapped(
             out,
             "",
             &format!(
                 "Practice only: this ran with settings other than the chapter's ({}), so {name} is not marked \
-                 done. Run `{command}` without those flags for it to count.",
+                 done. {then}",
                 differ.join(", ")
             ),
         )?;
@@ -264,10 +277,17 @@ pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
     for r in [&header].into_iter().chain(&rows) {
         writeln!(out, "  {:<w0$}  {:<w1$}  {:<w2$}  {}", r[0], r[1], r[2], r[3])?;
     }
-    if let Some(next) = catalog.exercises.iter().find(|e| !done(e)) {
+    let open = |ex: &spec::Exercise| matches!(status(ex), Status::Pending | Status::Failing);
+    if let Some(next) = catalog.exercises.iter().find(|e| open(e)) {
         writeln!(out, "Next: {} ({})", next.name, next.title)?;
-    } else {
+    } else if passed == catalog.exercises.len() {
         writeln!(out, "Every exercise of {} is done.", chapter.id)?;
+    } else {
+        writeln!(
+            out,
+            "Nothing left to do in {}: the other answers were seen before they were predicted.",
+            chapter.id
+        )?;
     }
     Ok(())
 }
@@ -280,11 +300,18 @@ enum Status {
     /// A code exercise that passed once, and whose file failed its latest check: the learner
     /// broke it since, and the list should not call it done.
     Failing,
+    /// A predict-then-run exercise whose answer a run showed before the learner predicted it:
+    /// it can no longer be done, and the list says so rather than "pending".
+    Seen,
 }
 
 impl Status {
     fn of(ex: &spec::Exercise, s: Option<&state::ExerciseState>) -> Status {
-        let Some(s) = s.filter(|s| s.passed) else { return Status::Pending };
+        let Some(s) = s else { return Status::Pending };
+        if !s.passed {
+            let revealed = matches!(ex.kind, Kind::Predict(_)) && s.attempts > 0;
+            return if revealed { Status::Seen } else { Status::Pending };
+        }
         let failing =
             matches!(ex.kind, Kind::Code(_)) && s.last_result.as_deref().is_some_and(|r| r != code::PASSED);
         if failing { Status::Failing } else { Status::Done }
@@ -295,6 +322,7 @@ impl Status {
             Status::Pending => "pending",
             Status::Done => "done",
             Status::Failing => "done earlier, now failing",
+            Status::Seen => "answer seen, not predicted",
         }
     }
 }
@@ -499,6 +527,79 @@ mod tests {
         assert!(text.contains("2 of 3 exercises done") && text.contains("Next: ex3 ("), "{text}");
         set("ex3", false, "wrong pan");
         assert!(row(&listed(), "ex3").contains("  pending  "));
+    }
+
+    /// A pass counts only at the chapter's settings and on the chapter's model: another
+    /// Menagerie ref is another arm.
+    #[test]
+    fn a_pass_counts_only_at_the_chapters_settings_and_model() {
+        let (_root, chapter) = course();
+        let ctx = Context::new(&chapter);
+        let spec = |r: &str| ModelSpec { cache: None, mirror: None, menagerie_ref: r.to_string() };
+        let earned = |req: &Request| {
+            let mut out = Vec::new();
+            let got = ctx.earned(Outcome::Pass, req, "ex3", "course-check ex3", &mut out).unwrap();
+            (got, String::from_utf8(out).unwrap().split_whitespace().collect::<Vec<_>>().join(" "))
+        };
+        let mut req = Request::new(spec(&chapter.model.menagerie_ref), ctx.settings.clone());
+        assert_eq!(earned(&req), (true, String::new()));
+        req.config.seed = 3;
+        assert!(earned(&req).0, "the seed is the learner's to pick");
+        req.model = spec("v0.9");
+        let (got, said) = earned(&req);
+        assert!(
+            !got && said.contains(&format!("menagerie ref v0.9 instead of {}", chapter.model.menagerie_ref)),
+            "{said}"
+        );
+        req.model = spec(&chapter.model.menagerie_ref);
+        req.config.epochs = 40;
+        let (got, said) = earned(&req);
+        assert!(
+            !got && said.contains("Run `course-check ex3` without those flags for it to count."),
+            "{said}"
+        );
+        let mut out = Vec::new();
+        assert!(
+            !ctx.earned(
+                Outcome::NotYet,
+                &Request::new(spec("x"), ctx.settings.clone()),
+                "ex3",
+                "c",
+                &mut out
+            )
+            .unwrap()
+        );
+    }
+
+    /// A predict-then-run exercise whose answer a run showed before it was predicted right
+    /// is listed as such, is no one's next, and is not counted done.
+    #[test]
+    fn list_tells_an_answer_seen_from_one_pending_or_done() {
+        let (_root, chapter) = course();
+        let ctx = Context::new(&chapter);
+        let listed = || {
+            let mut out = Vec::new();
+            list(&chapter, &mut out).unwrap();
+            String::from_utf8(out).unwrap()
+        };
+        state::update(&ctx.state_file(), "ex1", |s| (s.attempts, s.last_result) = (1, Some("wrong".into())))
+            .unwrap();
+        let text = listed();
+        assert!(text.contains("ex1       predict-then-run  answer seen, not predicted  "), "{text}");
+        assert!(text.contains("0 of 3 exercises done") && text.contains("Next: ex2 ("), "{text}");
+        state::update(&ctx.state_file(), "ex2", |s| s.passed = true).unwrap();
+        state::update(&ctx.state_file(), "ex3", |s| {
+            (s.passed, s.last_result) = (true, Some(code::PASSED.into()))
+        })
+        .unwrap();
+        let text = listed();
+        assert!(
+            text.contains("2 of 3 exercises done")
+                && text.contains(
+                    "Nothing left to do in ch5.8: the other answers were seen before they were predicted."
+                ),
+            "{text}"
+        );
     }
 
     #[test]

@@ -23,8 +23,8 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let letters: Vec<String> = p.letter_list().iter().map(char::to_string).collect();
     header(out, ex)?;
     ask(out, p)?;
-    let earlier = State::load(&ctx.state_file()).exercises.get(name).map(|s| s.predictions.clone());
-    let earlier = earlier.unwrap_or_default();
+    let before = State::load(&ctx.state_file()).exercises.get(name).cloned().unwrap_or_default();
+    let earlier = before.predictions;
 
     let Some(letter) = letter else {
         if req.hint {
@@ -67,7 +67,22 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
     writeln!(out)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
-    let earned = ctx.earned(outcome, &req.config, name, &command, out)?;
+    // A prediction is one only before the first reveal: after it, the right letter is known
+    // (a run at small settings names the chapter's answer too), so a later one is not counted.
+    let earned = if outcome == Outcome::Pass && before.attempts > 0 && !before.passed {
+        writeln!(out)?;
+        wrapped(
+            out,
+            "",
+            &format!(
+                "Not counted: an earlier run of {name} already showed the answer, and a prediction counts only \
+                 before its first reveal. `course-check exercises` lists {name} as answer seen."
+            ),
+        )?;
+        false
+    } else {
+        ctx.earned(outcome, req, name, &command, out)?
+    };
     let result = match (supported, outcome) {
         (None, _) => "unclear",
         (_, Outcome::Pass) => "right",

@@ -131,9 +131,25 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     let r = course_check(&root, &["guess", "--predict", "Y", "--cache", cache]);
     assert_eq!(r.code, Some(1), "{}\n{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("What Y missed"), "{}", r.stdout);
+    // The answer was shown: the right letter now is no prediction, and is not counted.
     let r = course_check(&root, &["exercise", "ch0.1", "guess", "--predict", "X", "--cache", cache]);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert!(r.stdout.contains("Right: you predicted X"), "{}", r.stdout);
+    assert!(
+        r.stdout.contains("Not counted: an earlier run of guess already showed the answer"),
+        "{}",
+        r.stdout
+    );
+    let listed = course_check(&root, &["exercises", "ch0.1"]).stdout;
+    assert!(
+        listed.contains("0 of 1 exercises done") && listed.contains("answer seen, not predicted"),
+        "{listed}"
+    );
+    // Right before any reveal, it counts.
+    std::fs::remove_file(root.join("out/exercises/ch0.1/state.json")).unwrap();
+    let r = course_check(&root, &["guess", "--predict", "X", "--cache", cache]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(!r.stdout.contains("Not counted"), "{}", r.stdout);
     assert!(course_check(&root, &["exercises", "ch0.1"]).stdout.contains("1 of 1 exercises done"));
     // Without an id: every chapter's exercises, one table each.
     let r = course_check(&root, &["exercises"]);

@@ -777,9 +777,12 @@ fn ex1_right_and_wrong_predictions_from_one_real_run() {
     assert!(r.stdout.contains("ex1 step 1/2: running the loop (seed 0: 64 demos, 40 epochs, 10 held-out"));
     assert!(r.stdout.contains("The measurements support B)"), "{}", r.stdout);
     assert!(r.stdout.contains("Right: you predicted B, and the run shows B."));
-    // Right, at settings smaller than the chapter's: practice, not progress.
+    // Right, at settings smaller than the chapter's: practice, not progress, and the answer
+    // is out, so the learner is told a later prediction will not count either.
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
     assert!(
-        r.stdout.contains("Practice only: this ran with settings other than the chapter's"),
+        flat.contains("Practice only: this ran with settings other than the chapter's")
+            && flat.contains("This run showed the answer, so a later prediction will not count either."),
         "{}",
         r.stdout
     );
