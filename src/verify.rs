@@ -436,9 +436,127 @@ fn figures_on_disk(
             differ.join(", ")
         );
         m.rates.check(m.eval_episodes).with_context(|| path.display().to_string())?;
+        rates_follow_distances(&m).with_context(|| path.display().to_string())?;
+        anyhow::ensure!(
+            m.final_loss.is_nan() || crate::report::loss_bits(m.final_loss) == m.final_loss_bits,
+            "{}: final_train_loss_bits {} are not the bits of final_train_loss {:e}",
+            path.display(),
+            m.final_loss_bits,
+            m.final_loss
+        );
         metrics.insert(task, m);
     }
+    // Two runs never take the very same seconds at every stage: such a named run is the
+    // clean run's folder copied in, and would "reproduce" the clean run by construction.
+    let clean = &metrics[&Task::clean(seed)];
+    for (task, m) in metrics.iter().filter(|(t, _)| t.run.is_some()) {
+        anyhow::ensure!(
+            m.seconds != clean.seconds,
+            "{} holds {}'s very timings: a copy of that run's folder, not a run of its own",
+            task.dir(dir).display(),
+            Task::clean(seed).dir(dir).display()
+        );
+    }
     seed_figures(seed, &metrics, dir)
+}
+
+/// Each rate of a run's metrics.json is the share of its final distances under the success
+/// tolerance, as the run counted it: a rate edited by hand no longer matches them.
+fn rates_follow_distances(m: &Metrics) -> Result<()> {
+    for (key, rate) in [
+        ("clone", m.rates.clone),
+        ("noop", m.rates.noop),
+        ("random", m.rates.random),
+        ("expert", m.rates.expert),
+        ("obs_swap_clone", m.rates.obs_swap_clone),
+    ] {
+        let d = m.final_distances.get(key).map(Vec::as_slice).unwrap_or_default();
+        let hits = d.iter().filter(|x| **x < m.success_tol).count();
+        anyhow::ensure!(
+            d.len() == m.eval_episodes && hits == crate::interval::successes(rate, m.eval_episodes),
+            "{key}_success_rate {rate} is not what final_distances.{key} says ({hits} of {} under {})",
+            d.len(),
+            m.success_tol
+        );
+    }
+    Ok(())
+}
+
+/// Whether `report` (read from `dir/report.json`) is what its own run folders and the
+/// registry at `registry_path` give: every seed's figures read again from the run folders,
+/// every claim judged again, the pooled rates and the verdict. A report edited after its
+/// check (a figure, a verdict, a threshold, a statement) or judged by another registry than
+/// the chapter's is named, so it is never rendered as the chapter's check.
+/// `registry_name` names the registry in messages.
+pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name: &str) -> Result<()> {
+    let registry = Registry::load(registry_path)?;
+    let reg = registry_name;
+    anyhow::ensure!(
+        registry.chapter == report.chapter,
+        "it is chapter {}'s, but {reg} holds chapter {}'s claims",
+        report.chapter,
+        registry.chapter
+    );
+    let first = *report.seeds.first().context("it lists no seeds")?;
+    let listed: Vec<u64> = report.per_seed.iter().map(|f| f.seed).collect();
+    anyhow::ensure!(
+        listed == report.seeds,
+        "its per_seed lists seeds {listed:?}, not its seeds {:?}",
+        report.seeds
+    );
+    let mut per_seed = Vec::new();
+    for fig in &report.per_seed {
+        let disk = figures_on_disk(dir, fig.seed, first, &report.config, &registry)?;
+        anyhow::ensure!(
+            serde_json::to_value(&disk)? == serde_json::to_value(fig)?,
+            "its figures for seed {} are not what its run folders hold (edited after its check?)",
+            fig.seed
+        );
+        per_seed.push(disk);
+    }
+    let again = assemble(
+        &registry,
+        &report.seeds,
+        &report.tier,
+        &report.config,
+        per_seed,
+        report.seconds.clone(),
+        report.jobs,
+    )?;
+    let ids = |r: &Report| r.claims.iter().map(|c| c.id.clone()).collect::<Vec<_>>();
+    anyhow::ensure!(
+        ids(&again) == ids(report),
+        "it has the claims {:?}, but {reg} has {:?}",
+        ids(report),
+        ids(&again)
+    );
+    for (want, got) in again.claims.iter().zip(&report.claims) {
+        let verdict = |c: &ClaimResult| match c.verdict {
+            Verdict::Held => "held",
+            Verdict::Failed => "failed",
+            Verdict::NotReproduced => "not reproduced",
+        };
+        anyhow::ensure!(
+            serde_json::to_value(want)? == serde_json::to_value(got)?,
+            "its claim '{}' ({}; threshold: {}) is not what {reg} decides from its figures ({}; threshold: \
+             {}): edited after its check, or judged by another registry",
+            got.id,
+            verdict(got),
+            got.threshold,
+            verdict(want),
+            want.threshold
+        );
+    }
+    anyhow::ensure!(
+        serde_json::to_value(&again.pooled)? == serde_json::to_value(&report.pooled)?,
+        "its pooled rates are not its seeds' figures pooled"
+    );
+    anyhow::ensure!(
+        again.passed == report.passed,
+        "it says passed: {} while its claims say otherwise",
+        report.passed
+    );
+    Ok(())
 }
 
 /// An `out` inside a shard folder, or holding one, would copy the merge into itself or

@@ -155,9 +155,11 @@ pub fn render(input: &PageInput) -> Result<String> {
 /// experiment, or of other code, is refused rather than rendered as "Checks passed".
 pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Result<PathBuf> {
     let report = read_report(chapter, report_dir)?;
-    is_the_chapters_check(chapter, &report).with_context(|| {
-        format!("{} cannot be the page's report", chapter.show(&report_dir.join("report.json")))
-    })?;
+    let not_it = || format!("{} cannot be the page's report", chapter.show(&report_dir.join("report.json")));
+    is_the_chapters_check(chapter, &report).with_context(not_it)?;
+    // Its figures and verdicts are the ones its run folders and the chapter's registry give.
+    let registry = chapter.registry_path();
+    crate::verify::recheck(&report, report_dir, &registry, &chapter.show(&registry)).with_context(not_it)?;
     build_from(chapter, out_dir, report_dir, report)
 }
 

@@ -120,6 +120,8 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     let r = course_check(&root, &["ch0.1", "--seeds", "0", "--cache", cache, "--out", "out/planted"]);
     assert_eq!(r.code, Some(1), "{}", r.stderr);
     assert!(r.stderr.contains("error: claim 'reaches' failed: seed 0: clone 1.000 < 1.5"), "{}", r.stderr);
+    // The page states the registry's claims: out/ch0.1 was judged by the one put back here.
+    edit(&root.join("checks/ch0.1.json"), "\"clone_min\": 1.5", "\"clone_min\": 0.8");
 
     // Its one exercise, from its own catalog with its own letters.
     let r = course_check(&root, &["exercises", "ch0.1"]);
@@ -369,4 +371,100 @@ fn chapter_and_registry_mistakes_are_one_line_errors() {
         r.stderr
     );
     assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
+}
+
+/// A report folder changed after its check is not the chapter's check: report.json's figures
+/// or a verdict edited, a run's metrics.json edited along with it, a named run's folder
+/// replaced by a copy of the clean run's (which "reproduces" it by construction), or claims
+/// judged by a registry other than the chapter's own. Before, `page` rendered each of these
+/// as the chapter's checked claims; now each is one line, and the page already there is kept.
+#[test]
+fn a_report_changed_after_its_check_is_not_rendered() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+    let cache = dir.path().join("cache");
+    let cache = cache.to_str().unwrap();
+    // A repeat run (no settings), as ch5.8's `deterministic` claim has.
+    edit(
+        &root.join("checks/ch0.1.json"),
+        "\"runs\": {\n",
+        "\"runs\": {\n    \"again\": { \"on\": \"first_seed\", \"settings\": {} },\n",
+    );
+    assert_eq!(course_check(&root, &["regions", "ch0.1", "--write"]).code, Some(0));
+    let r = course_check(&root, &["check", "ch0.1", "--cache", cache]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let r = course_check(&root, &["page", "ch0.1"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let html = std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap();
+
+    type Json = serde_json::Value;
+    let read = |p: &Path| -> Json { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let write = |p: &Path, v: &Json| std::fs::write(p, serde_json::to_string_pretty(v).unwrap()).unwrap();
+    let edited = root.join("out/edited");
+    let refused = |change: &dyn Fn(&Path), needle: &str| {
+        let _ = std::fs::remove_dir_all(&edited);
+        crate::common::copy_dir(&root.join("out/ch0.1"), &edited);
+        change(&edited);
+        let r = course_check(&root, &["page", "ch0.1", "--report", "out/edited"]);
+        assert_eq!(r.code, Some(2), "expected {needle:?}: {}", r.stderr);
+        assert!(r.stderr.contains(needle), "{needle:?} not in: {}", r.stderr);
+        assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
+        assert_eq!(std::fs::read_to_string(root.join("site/ch0.1.html")).unwrap(), html);
+    };
+    let flip = |r: f64| if r >= 0.5 { r - 0.5 } else { r + 0.5 };
+    // A verdict edited: the non-gating claim shown as held (passed is unchanged).
+    refused(
+        &|d| {
+            let mut rep = read(&d.join("report.json"));
+            let c = rep["claims"].as_array_mut().unwrap().iter_mut().find(|c| c["id"] == "expert-perfect");
+            let c = c.unwrap();
+            c["verdict"] = Json::from(if c["verdict"] == "held" { "not-reproduced" } else { "held" });
+            write(&d.join("report.json"), &rep);
+        },
+        "its claim 'expert-perfect'",
+    );
+    // A seed's rate edited in report.json only.
+    refused(
+        &|d| {
+            let mut rep = read(&d.join("report.json"));
+            let v = rep["per_seed"][1]["clean"]["random"].as_f64().unwrap();
+            rep["per_seed"][1]["clean"]["random"] = Json::from(flip(v));
+            write(&d.join("report.json"), &rep);
+        },
+        "its figures for seed 1 are not what its run folders hold",
+    );
+    // ... and in the run's metrics.json too: its final distances still say what was measured.
+    refused(
+        &|d| {
+            let (rp, mp) = (d.join("report.json"), d.join("seed-1/metrics.json"));
+            let (mut rep, mut m) = (read(&rp), read(&mp));
+            let v = flip(m["random_success_rate"].as_f64().unwrap());
+            m["random_success_rate"] = Json::from(v);
+            rep["per_seed"][1]["clean"]["random"] = Json::from(v);
+            write(&rp, &rep);
+            write(&mp, &m);
+        },
+        "random_success_rate",
+    );
+    // The repeat's folder replaced by a copy of the clean run's.
+    refused(
+        &|d| {
+            std::fs::remove_dir_all(d.join("seed-0-again")).unwrap();
+            crate::common::copy_dir(&d.join("seed-0"), &d.join("seed-0-again"));
+        },
+        "a copy of that run's folder",
+    );
+    // The chapter's registry changed since the check (or the check used `--registry`).
+    let registry = root.join("checks/ch0.1.json");
+    edit(&registry, "\"clone_min\": 0.8", "\"clone_min\": 0.5");
+    refused(
+        &|_| {},
+        "its claim 'reaches' (held; threshold: clone >= 0.8 and clone - max(no-op, random) >= 0.5, on every \
+         seed) is not what checks/ch0.1.json decides from its figures (held; threshold: clone >= 0.5",
+    );
+    edit(&registry, "\"clone_min\": 0.5", "\"clone_min\": 0.8");
+    // The report as its check wrote it renders.
+    let r = course_check(&root, &["page", "ch0.1", "--report", "out/ch0.1"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
 }
