@@ -114,6 +114,9 @@ impl Chapter {
         if spec.seeds.is_empty() {
             bail!("{origin}: seeds is empty; list at least one seed");
         }
+        if let Some((i, s)) = spec.seeds.iter().enumerate().find(|(i, s)| spec.seeds[..*i].contains(s)) {
+            bail!("{origin}: seeds lists seed {s} twice (entry {}); list each seed once", i + 1);
+        }
         if spec.loop_.fps != crate::config::FPS {
             bail!(
                 "{origin}: loop.fps = {} but this checker's environment runs at {} frames per second",
@@ -159,6 +162,25 @@ impl Chapter {
         }
         if spec.tiers.is_empty() {
             bail!("{origin}: tiers is empty; list at least one hardware tier");
+        }
+        if let Some((i, t)) =
+            spec.tiers.iter().enumerate().find(|(i, t)| spec.tiers[..*i].iter().any(|u| u.id == t.id))
+        {
+            bail!(
+                "{origin}: tiers: id '{}' is listed twice (tier {}); give each tier its own id",
+                t.id,
+                i + 1
+            );
+        }
+        // In a real course (not a text parsed on its own), each source folder must be there:
+        // a missing one was an error naming no file ("listing sources in ...").
+        let course = root.join(crate::root::MARKER).is_file();
+        if let Some(s) = spec.regions.sources.iter().find(|s| course && !root.join(s.get_ref()).is_dir()) {
+            bail!(
+                "{origin}:{}: regions.sources: '{}' is not a folder of the course",
+                line_of(s),
+                s.get_ref().display()
+            );
         }
         let run = RunConfig::DEFAULT.with_overrides(&spec.run).with_context(|| format!("{origin}: [run]"))?;
         Ok(Chapter {
@@ -325,6 +347,30 @@ demos = 16
                 .contains("inside the course root")
         );
         assert!(e(&GOOD.replace("epochs = 40", "epochs = 0")).contains("--epochs must be at least 1"));
+        // Before, a seed listed twice was "--seeds lists seed 0 twice" at check time, and a
+        // tier listed twice was accepted.
+        assert_eq!(
+            e(&GOOD.replace("seeds = [0, 1]", "seeds = [0, 1, 0]")),
+            "chapter.toml: seeds lists seed 0 twice (entry 3); list each seed once"
+        );
+        let twice = GOOD.replace("[run]", "[[tiers]]\nid = \"cpu-laptop\"\nlabel = \"Again\"\n[run]");
+        assert_eq!(
+            e(&twice),
+            "chapter.toml: tiers: id 'cpu-laptop' is listed twice (tier 2); give each tier its own id"
+        );
+    }
+
+    #[test]
+    fn a_source_folder_the_course_lacks_is_named_with_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        std::fs::write(root.join(crate::root::MARKER), "").unwrap();
+        std::fs::create_dir(root.join("src")).unwrap();
+        let ch = root.join("chapters/ch7.2_mini");
+        let text = GOOD.replace("sources = [\"src\"]", "sources = [\"src\", \"nosuch\"]");
+        let e = format!("{:#}", Chapter::parse(root, &ch, &text, "chapter.toml").unwrap_err());
+        assert_eq!(e, "chapter.toml:12: regions.sources: 'nosuch' is not a folder of the course");
+        assert!(Chapter::parse(root, &ch, GOOD, "chapter.toml").is_ok());
     }
 
     #[test]

@@ -319,8 +319,23 @@ fn rate_name(t: &serde_json::Value, key: &str) -> Result<&'static str> {
 
 fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
     let t = &c.threshold;
-    if !t.is_object() {
+    let Some(keys) = t.as_object() else {
         bail!("threshold must be an object");
+    };
+    // A key the test does not read would be a condition the registry states and nothing checks.
+    let reads: &[&str] = match c.test {
+        Test::BeatsBaselines => &["clone_min", "margin_min"],
+        Test::MinRate => &["rate", "min"],
+        Test::RateDrop => &["from", "to", "min_drop"],
+        Test::SameLossBits | Test::IdenticalRuns => &[],
+        Test::CloneAdvantage => &["min_advantage"],
+    };
+    if let Some(k) = keys.keys().find(|k| !reads.contains(&k.as_str())) {
+        bail!(
+            "threshold '{k}' is not read by {} (it reads: {})",
+            test_name(c.test),
+            if reads.is_empty() { "nothing; write {}".to_string() } else { reads.join(", ") }
+        );
     }
     Ok(match c.test {
         Test::BeatsBaselines => {
@@ -604,6 +619,17 @@ mod tests {
         );
         assert!(err(&claim("min_rate", r#", "against": "swap""#), runs).contains("drop \"against\""));
         assert!(err(&claim("min_rate", ""), runs).contains("claim 'k': threshold needs 'rate'"));
+        // Before, a key no test reads was accepted, as if it were checked.
+        let extra = claim("same_loss_bits", r#", "against": "swap""#).replace("{}", r#"{"max_loss": 1e-5}"#);
+        assert!(
+            err(&extra, runs).ends_with(
+                "claim 'k': threshold 'max_loss' is not read by same_loss_bits (it reads: nothing; write {})"
+            ),
+            "{}",
+            err(&extra, runs)
+        );
+        let extra = claim("min_rate", "").replace("{}", r#"{"rate": "clone", "min": 0.9, "max": 1.0}"#);
+        assert!(err(&extra, runs).contains("threshold 'max' is not read by min_rate (it reads: rate, min)"));
         assert!(err(&claim("guess", ""), runs).contains("is not a claims registry"));
         let bad_run = r#""swap": {"on": "first_seed", "settings": {"brake": "obs_swap"}}"#;
         assert!(err(&claim("min_rate", ""), bad_run).contains("run 'swap': unknown setting 'brake'"));
