@@ -100,7 +100,19 @@ impl Registry {
     pub fn load(path: &Path) -> Result<Registry> {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        Registry::parse(&text, &path.display().to_string())
+        let reg = Registry::parse(&text, &path.display().to_string())?;
+        // checks/<id>.json is chapter <id>'s: a registry copied for a new chapter that still
+        // names the old one would write the old chapter's report from the new one's runs.
+        let in_checks = path.parent().and_then(Path::file_name).is_some_and(|n| n == "checks");
+        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if in_checks && stem != reg.chapter {
+            bail!(
+                "{}: \"chapter\": \"{}\" is not the chapter this file is for ('{stem}'); write \"chapter\": \"{stem}\"",
+                path.display(),
+                reg.chapter
+            );
+        }
+        Ok(reg)
     }
 
     /// Parses registry JSON text; `origin` (a path) only names the source in errors.
@@ -633,6 +645,25 @@ mod tests {
         assert!(err(&claim("guess", ""), runs).contains("is not a claims registry"));
         let bad_run = r#""swap": {"on": "first_seed", "settings": {"brake": "obs_swap"}}"#;
         assert!(err(&claim("min_rate", ""), bad_run).contains("run 'swap': unknown setting 'brake'"));
+    }
+
+    #[test]
+    fn a_registry_in_checks_is_the_chapter_its_file_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let checks = dir.path().join("checks");
+        std::fs::create_dir(&checks).unwrap();
+        let text = r#"{"chapter": "ch5.8", "title": "t", "claims": []}"#;
+        std::fs::write(checks.join("ch5.9.json"), text).unwrap();
+        let e = format!("{:#}", Registry::load(&checks.join("ch5.9.json")).unwrap_err());
+        assert!(
+            e.ends_with("ch5.9.json: \"chapter\": \"ch5.8\" is not the chapter this file is for ('ch5.9'); write \"chapter\": \"ch5.9\""),
+            "{e}"
+        );
+        std::fs::write(checks.join("ch5.8.json"), text).unwrap();
+        assert!(Registry::load(&checks.join("ch5.8.json")).is_ok());
+        // A registry outside checks/ (`--registry FILE`) is named by its contents alone.
+        std::fs::write(dir.path().join("mine.json"), text).unwrap();
+        assert!(Registry::load(&dir.path().join("mine.json")).is_ok());
     }
 
     #[test]
