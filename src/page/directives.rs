@@ -179,10 +179,25 @@ first: end it (a blank line ends a <div> block) and give the directive its own p
                     "a directive must stand alone in its own paragraph (blank line before and after)".into(),
                 ));
             }
+            // `{{ #claim x }}` was printed as text and its card silently left out.
+            Event::Text(t) if !in_code && !in_directive && spaced_directive(t) => {
+                out.errors.push((
+                    line_of(md, range.start),
+                    "'{{ #' is not a directive: write {{#name ...}} with no space after '{{'".into(),
+                ));
+            }
             _ => {}
         }
     }
     out
+}
+
+/// `{{`, whitespace, then `#`: a directive typed with a space after its braces.
+fn spaced_directive(t: &str) -> bool {
+    t.match_indices("{{").any(|(i, _)| {
+        let rest = &t[i + 2..];
+        rest.starts_with(char::is_whitespace) && rest.trim_start().starts_with('#')
+    })
 }
 
 /// The well-formed directives of a chapter, in order, each once. Malformed, misplaced and

@@ -455,6 +455,11 @@ fn misplaced_and_repeated_directives_are_errors() {
         render_err("{{#figure rates}}\n\ntext\n\n{{#figure rates}}\n"),
         "chapters/ch5.8_real_loop/chapter.md:5: {{#figure rates}} is already used at line 1; each directive may appear once"
     );
+    // Before, a space after the braces printed the directive as text and left its card out.
+    assert_eq!(
+        render_err("# T\n\n{{ #claim direction }}\n"),
+        "chapters/ch5.8_real_loop/chapter.md:3: '{{ #' is not a directive: write {{#name ...}} with no space after '{{'"
+    );
     // All problems at once, in line order.
     let e = render_err("{{#region a b}}\n\n{{#claim nope}}\n\n{{#region Bad}}\n");
     assert_eq!(e.lines().count(), 3, "{e}");
