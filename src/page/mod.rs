@@ -160,6 +160,14 @@ pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Re
     // Its figures and verdicts are the ones its run folders and the chapter's registry give.
     let registry = chapter.registry_path();
     crate::verify::recheck(&report, report_dir, &registry, &chapter.show(&registry)).with_context(not_it)?;
+    // And the replay is its first seed's run.
+    let seed_dir = report_dir.join(format!("seed-{}", report.seeds[0]));
+    let (ro_path, m_path) = (seed_dir.join("rollouts.json"), seed_dir.join("metrics.json"));
+    let read =
+        |p: &Path| std::fs::read_to_string(p).with_context(|| format!("cannot read {}", chapter.show(p)));
+    let rollouts: Rollouts = inputs::parse_json(&read(&ro_path)?, &chapter.show(&ro_path))?;
+    let metrics: crate::report::Metrics = inputs::parse_json(&read(&m_path)?, &chapter.show(&m_path))?;
+    rollouts_follow_metrics(&rollouts, &metrics, &chapter.show(&ro_path), &chapter.show(&m_path))?;
     build_from(chapter, out_dir, report_dir, report)
 }
 
@@ -249,6 +257,44 @@ fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Repo
     let path = out_dir.join(chapter.page_file());
     crate::files::write_atomic(&path, html.as_bytes())?;
     Ok(path)
+}
+
+/// The replay's rollouts are the run's own: held-out episode 0 of the clean clone and the
+/// obs_swap clone, ending at the final distances its metrics.json counted, judged by its
+/// tolerance. A rollouts.json edited (or copied from another run) would replay something the
+/// run never did.
+fn rollouts_follow_metrics(
+    ro: &Rollouts,
+    m: &crate::report::Metrics,
+    origin: &str,
+    metrics_origin: &str,
+) -> Result<()> {
+    let not = |what: String| anyhow::anyhow!("{origin}: {what}, not what {metrics_origin} measured");
+    if ro.episode != 0 || ro.env_seed != crate::config::EVAL_SEED_BASE || ro.success_tol != m.success_tol {
+        return Err(not(format!(
+            "episode {} (env seed {}, tolerance {})",
+            ro.episode, ro.env_seed, ro.success_tol
+        )));
+    }
+    for (key, rate) in [("clone", "clone"), ("obs_swap", "obs_swap_clone")] {
+        let r = if key == "clone" { &ro.clone } else { &ro.obs_swap };
+        let want = m.final_distances.get(rate).and_then(|d| d.first()).copied();
+        // With the loop broken from the start, metrics.json's clone is the broken one.
+        let counted = key == "obs_swap" || m.break_.is_none();
+        let consistent = (!counted || want == Some(r.final_distance))
+            && r.distance.last() == Some(&r.final_distance)
+            && r.success == (r.final_distance < m.success_tol)
+            && r.tip.len() == m.config.steps + 1;
+        if !consistent {
+            return Err(not(format!(
+                "{key}: final distance {} (success {}, {} frames)",
+                r.final_distance,
+                r.success,
+                r.tip.len()
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// The first seed's clean run and, when the registry has one, its first named run made with

@@ -455,6 +455,16 @@ fn a_report_changed_after_its_check_is_not_rendered() {
         },
         "a copy of that run's folder",
     );
+    // The replay's rollouts.json edited: it no longer ends where the run's metrics say.
+    refused(
+        &|d| {
+            let p = d.join("seed-0/rollouts.json");
+            let mut ro = read(&p);
+            ro["obs_swap"]["success"] = Json::from(!ro["obs_swap"]["success"].as_bool().unwrap());
+            write(&p, &ro);
+        },
+        "out/edited/seed-0/rollouts.json: obs_swap: final distance",
+    );
     // The chapter's registry changed since the check (or the check used `--registry`).
     let registry = root.join("checks/ch0.1.json");
     edit(&registry, "\"clone_min\": 0.8", "\"clone_min\": 0.5");
