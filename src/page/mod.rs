@@ -193,6 +193,13 @@ pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
     if report.seeds != chapter.seeds {
         bail!("it covers seeds {:?}, not the chapter's {:?}; {again}", report.seeds, chapter.seeds);
     }
+    if !chapter.tier_ids().contains(&report.tier.as_str()) {
+        bail!(
+            "it was measured on tier '{}', which is not one of the chapter's ({})",
+            report.tier,
+            chapter.tier_ids().join(", ")
+        );
+    }
     let differ = crate::config::differences(&report.config, &chapter.check_settings());
     if !differ.is_empty() {
         bail!("it was checked with settings other than the chapter's ({}); {again}", differ.join(", "));

@@ -424,6 +424,15 @@ fn a_report_changed_after_its_check_is_not_rendered() {
         },
         "its claim 'expert-perfect'",
     );
+    // A tier the chapter does not list (a merge takes its shards' tier as they say it).
+    refused(
+        &|d| {
+            let mut rep = read(&d.join("report.json"));
+            rep["tier"] = Json::from("tpu");
+            write(&d.join("report.json"), &rep);
+        },
+        "it was measured on tier 'tpu', which is not one of the chapter's (cpu-laptop)",
+    );
     // A seed's rate edited in report.json only.
     refused(
         &|d| {
