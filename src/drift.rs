@@ -50,7 +50,11 @@ pub fn check(chapter: &Chapter, write: bool) -> Result<Outcome> {
             problems: Vec::new(),
         });
     }
-    let lock = regions::read_lock(&lock_path, &format!("course-check regions {} --write", chapter.id))?;
+    let lock = regions::read_lock_shown(
+        &lock_path,
+        &lock_shown,
+        &format!("course-check regions {} --write", chapter.id),
+    )?;
     match regions::check_page(&found, &lock, &refs, &page, &fix) {
         Ok(()) => Ok(Outcome {
             ok: true,

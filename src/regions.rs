@@ -410,9 +410,20 @@ pub fn write_lock(path: &Path, chapter: &str, regions: &[Region]) -> Result<()> 
 
 /// `fix` is the command that creates the lock, for the error when it is missing.
 pub fn read_lock(path: &Path, fix: &str) -> Result<Lock> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading {} (create it with: {fix})", path.display()))?;
-    Lock::parse(&text, &path.display().to_string())
+    read_lock_shown(path, &path.display().to_string(), fix)
+}
+
+/// [`read_lock`], with `shown` naming the file in messages (as the course shows paths). Only
+/// a missing lock is told to be created: an unreadable one was told so too, though it is there.
+pub fn read_lock_shown(path: &Path, shown: &str, fix: &str) -> Result<Lock> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            bail!("{shown} is missing (create it with: {fix})")
+        }
+        Err(e) => return Err(e).with_context(|| format!("cannot read {shown} (regenerate it with: {fix})")),
+    };
+    Lock::parse(&text, shown)
 }
 
 /// The regions a page shows, in the order of `refs`; names no source defines are skipped

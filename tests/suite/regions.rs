@@ -348,6 +348,16 @@ fn malformed_lock_names_file_and_line() {
     let missing =
         read_lock(Path::new("/nonexistent/regions.lock"), "course-check regions ch1 --write").unwrap_err();
     assert!(format!("{missing:#}").contains("(create it with: course-check regions ch1 --write)"));
+    // A lock that is there but not text is not told to be created.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("regions.lock");
+    std::fs::write(&path, b"\xff\xfe").unwrap();
+    let e =
+        format!("{:#}", course_check::regions::read_lock_shown(&path, "ch/regions.lock", FIX).unwrap_err());
+    assert!(
+        e.starts_with("cannot read ch/regions.lock (regenerate it with: ") && !e.contains("create"),
+        "{e}"
+    );
 }
 
 #[test]
