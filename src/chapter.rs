@@ -183,6 +183,13 @@ impl Chapter {
             );
         }
         let run = RunConfig::DEFAULT.with_overrides(&spec.run).with_context(|| format!("{origin}: [run]"))?;
+        // The chapter's runs are its clean loop; a break is a named run of the registry's.
+        if run.break_.is_some() {
+            bail!(
+                "{origin}: [run]: break would break every clean run; name it in a run of checks/{}.json instead",
+                spec.id
+            );
+        }
         Ok(Chapter {
             id: spec.id,
             title: spec.title,
@@ -339,6 +346,8 @@ demos = 16
         let e = |t: &str| format!("{:#}", parse(t).unwrap_err());
         assert!(e(&GOOD.replace("epochs = 40", "epocs = 40")).contains("[run]: unknown setting 'epocs'"));
         assert!(e(&GOOD.replace("epochs = 40", "epochs = \"many\"")).contains("[run]"));
+        let broken = e(&GOOD.replace("epochs = 40", "epochs = 40\nbreak = \"obs_swap\""));
+        assert!(broken.contains("[run]: break would break every clean run"), "{broken}");
         assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
         assert!(e(&GOOD.replace("id = \"ch7.2\"", "id = \"ch9\"")).contains("does not match its folder"));
         assert!(e(&GOOD.replace("title = \"Mini\"", "titel = \"Mini\"")).starts_with("chapter.toml:3: "));

@@ -123,6 +123,9 @@ enum Command {
         /// chapter's); a shard run with any other is refused.
         #[command(flatten)]
         config: ConfigArgs,
+        /// The seeds the shards were given [default: the chapter's `seeds`].
+        #[arg(long, value_delimiter = ',')]
+        seeds: Vec<u64>,
         #[arg(long, hide = true)]
         registry: Option<PathBuf>,
     },
@@ -532,16 +535,18 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             };
             regions(&chapters, write)
         }
-        Command::Merge { shards, out, config, registry } => {
+        Command::Merge { shards, out, config, seeds, registry } => {
             let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
             course_check::source::check_checkout(course.root()?)?;
             let out = course.out_or(out, || chapter.report_dir())?;
             let registry = registry.unwrap_or_else(|| chapter.registry_path());
             let base = check_base(&config, &chapter)?;
-            let report = verify::merge(&shards, &registry, &base, &out)?;
+            let seeds = if seeds.is_empty() { chapter.seeds.clone() } else { seeds };
+            let report = verify::merge(&shards, &registry, &base, &seeds, &out)?;
             print!("{}", report.table());
             println!("wrote {} from {} shards", out.join("report.json").display(), shards.len());
+            not_the_chapters(&chapter, &report, &registry);
             Ok(verdict(&report))
         }
         Command::Page { chapter, out, report } => {
@@ -748,6 +753,14 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     if !tiers.contains(&tier.as_str()) {
         bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
     }
+    // A tier's row is that hardware's time: a row measured here under another tier's name
+    // would put this machine's seconds in that row of the page.
+    if args.record_wallclock && !detected && tier != wallclock::detect_tier() {
+        bail!(
+            "--record-wallclock records this machine's tier ({}), not --tier {tier}; run it on that hardware",
+            wallclock::detect_tier()
+        );
+    }
     // The code the page shows is one of the chapter's claims, and the cheapest: judged first.
     if let Some(code) = regions_drifted(chapter, "check")? {
         return Ok(code);
@@ -790,6 +803,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     let report = verify::verify(&scene, &opts)?;
     print!("{}", report.table());
     println!("wrote {}", out.join("report.json").display());
+    not_the_chapters(chapter, &report, &opts.registry);
     if args.record_wallclock {
         let row = wallclock::row_from_report(chapter, &report)?;
         let path = chapter.wallclock_path();
@@ -804,6 +818,26 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
 }
 
 /// Exit 0 when every gating claim held; otherwise one line per failed claim and exit 1.
+/// A check's green at other settings, seeds or claims than the chapter's is not the
+/// chapter's: said under the verdict, so a CI log never passes it off as one.
+fn not_the_chapters(chapter: &Chapter, report: &verify::Report, registry: &std::path::Path) {
+    let why = match course_check::page::is_the_chapters_check(chapter, report) {
+        Err(e) => format!("{e:#}"),
+        Ok(()) if registry != chapter.registry_path() => {
+            format!(
+                "its claims came from {}, not {}",
+                registry.display(),
+                chapter.show(&chapter.registry_path())
+            )
+        }
+        Ok(()) => return,
+    };
+    println!(
+        "note: this is not {}'s own check, and `page {}` will not render it: {why}",
+        chapter.id, chapter.id
+    );
+}
+
 fn verdict(report: &verify::Report) -> ExitCode {
     if report.passed {
         return ExitCode::SUCCESS;

@@ -289,7 +289,15 @@ fn registry_sha256(path: &Path) -> Result<String> {
 
 /// Joins shard folders into one report folder at `out`: the same verdicts a single machine
 /// would reach, judged here from every seed's figures.
-pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out: &Path) -> Result<Report> {
+/// `seeds` are the check's (the chapter's, or the `--seeds` each shard was given): shards of
+/// a check over fewer seeds are refused, not merged into a report over those alone.
+pub fn merge(
+    shard_dirs: &[PathBuf],
+    registry_path: &Path,
+    base: &RunConfig,
+    seeds: &[u64],
+    out: &Path,
+) -> Result<Report> {
     anyhow::ensure!(!shard_dirs.is_empty(), "merge needs at least one shard folder");
     let registry = Registry::load(registry_path)?;
     let sha = registry_sha256(registry_path)?;
@@ -323,10 +331,9 @@ pub fn merge(shard_dirs: &[PathBuf], registry_path: &Path, base: &RunConfig, out
             registry_path.display()
         );
         anyhow::ensure!(
-            s.seeds == first.seeds,
-            "{name} belongs to a check over seeds {:?}, not {:?}",
-            s.seeds,
-            first.seeds
+            s.seeds == seeds,
+            "{name} belongs to a check over seeds {:?}, not {seeds:?} (give merge the --seeds the shards were given)",
+            s.seeds
         );
         let differ = crate::config::differences(&s.config, base);
         anyhow::ensure!(

@@ -119,6 +119,14 @@ fn bad_flags_are_one_line_errors() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A wall-clock row is the tier's own hardware: a machine cannot record another tier's.
+    let here = course_check::wallclock::detect_tier();
+    let other = if here == "4090" { "t4" } else { "4090" };
+    let out = ch58(dir.path(), &["--tier", other, "--record-wallclock"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains(&format!("records this machine's tier ({here}), not --tier {other}")), "{err}");
+    assert!(!dir.path().join("cache").exists(), "fetched before refusing");
 }
 
 /// report.json without what differs between machines and schedules: timings and job counts.
@@ -169,11 +177,18 @@ fn two_shards_merged_give_the_single_machine_report() {
             .output()
             .unwrap()
     };
-    let merge = |shards: &[&std::path::Path], out: &str| merge_with(shards, out, &small);
+    let given: Vec<&str> = small.iter().copied().chain(["--seeds", "0,1,2"]).collect();
+    let merge = |shards: &[&std::path::Path], out: &str| merge_with(shards, out, &given);
     let merged = merge(&[&s2, &s1], "merged");
     assert_eq!(merged.status.code(), whole.status.code(), "{}", String::from_utf8_lossy(&merged.stderr));
     // Shards ran apart: the summary gives the slowest shard, not one wall time and job count.
-    assert!(String::from_utf8_lossy(&merged.stdout).contains("merged from shards, the slowest took"));
+    let said = String::from_utf8_lossy(&merged.stdout);
+    assert!(said.contains("merged from shards, the slowest took"), "{said}");
+    // A green at small settings over three seeds says it is not the chapter's, check and merge.
+    for out in [&whole.stdout, &merged.stdout] {
+        let said = String::from_utf8_lossy(out);
+        assert!(said.contains("note: this is not ch5.8's own check, and `page ch5.8` will not render it: it covers seeds [0, 1, 2], not the chapter's [0, 1, 2, 3, 4]"), "{said}");
+    }
     let read = |p: std::path::PathBuf| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };
@@ -201,9 +216,17 @@ fn two_shards_merged_give_the_single_machine_report() {
         assert!(err.contains(needle), "{needle:?} not in: {err}");
         assert_eq!(err.lines().count(), 1, "{err}");
     };
-    refused(merge_with(&[&s1, &s2], "chapter", &[]), "settings other than ch5.8's: demos 4, not 64");
     refused(
-        merge_with(&[&s1, &s2], "epochs", &["--demos", "4", "--eval-episodes", "4"]),
+        merge_with(&[&s1, &s2], "chapter", &["--seeds", "0,1,2"]),
+        "settings other than ch5.8's: demos 4, not 64",
+    );
+    // Shards of a check over fewer seeds than the chapter's are refused unless merge is told.
+    refused(
+        merge_with(&[&s1, &s2], "seeds", &small),
+        "belongs to a check over seeds [0, 1, 2], not [0, 1, 2, 3, 4] (give merge the --seeds",
+    );
+    refused(
+        merge_with(&[&s1, &s2], "epochs", &["--demos", "4", "--eval-episodes", "4", "--seeds", "0,1,2"]),
         "epochs 30, not 300",
     );
     // A report folder holding something a report never writes is not replaced.
@@ -234,7 +257,7 @@ fn two_shards_merged_give_the_single_machine_report() {
     std::fs::remove_dir_all(swapped.join("seed-0")).unwrap();
     common::copy_dir(&s2.join("seed-1"), &swapped.join("seed-0"));
     refused(merge(&[&swapped, &s2], "t2"), "is not the metrics of seed 0: seed 1, not 0");
-    for out in ["chapter", "epochs", "t1", "t2"] {
+    for out in ["chapter", "seeds", "epochs", "t1", "t2"] {
         assert!(!dir.path().join(out).exists(), "{out} was written");
     }
     // A check's seeds come from --seeds; a --seed it would ignore is refused.
