@@ -122,11 +122,12 @@ fn bad_flags_are_one_line_errors() {
     // A wall-clock row is the tier's own hardware: a machine cannot record another tier's.
     let here = course_check::wallclock::detect_tier();
     let other = if here == "4090" { "t4" } else { "4090" };
-    let out = ch58(dir.path(), &["--tier", other, "--record-wallclock"]);
+    let fresh = tempfile::tempdir().unwrap();
+    let out = ch58(fresh.path(), &["--tier", other, "--record-wallclock"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains(&format!("records this machine's tier ({here}), not --tier {other}")), "{err}");
-    assert!(!dir.path().join("cache").exists(), "fetched before refusing");
+    assert!(!fresh.path().join("cache").exists(), "fetched before refusing");
 }
 
 /// report.json without what differs between machines and schedules: timings and job counts.

@@ -32,6 +32,8 @@ fn project() -> TempDir {
     let root = tempfile::tempdir().unwrap();
     std::fs::copy(manifest().join("course.toml"), root.path().join("course.toml")).unwrap();
     std::fs::create_dir_all(root.path().join(CHAPTER)).unwrap();
+    // The chapter's regions.sources folder: a course without it is refused as broken.
+    std::fs::create_dir_all(root.path().join("src")).unwrap();
     std::fs::copy(
         manifest().join(CHAPTER).join("chapter.toml"),
         root.path().join(CHAPTER).join("chapter.toml"),
@@ -532,7 +534,13 @@ fn ex3_an_expert_that_prints_is_still_heard_and_told_it_printed() {
         "{}",
         r.stdout
     );
-    assert!(r.stdout.trim_end().ends_with("ex3 passed."), "{}", r.stdout);
+    // Passed, and told that a --file check is not the learner's progress.
+    assert!(
+        r.stdout.contains("\nex3 passed.\n")
+            && flat.ends_with("your progress records only checks of your copy."),
+        "{}",
+        r.stdout
+    );
     assert!(!r.stdout.contains("does not answer"), "{}", r.stdout);
 
     // A mistake in a printing expert: its own diagnosis, and the same plain note.
@@ -876,4 +884,90 @@ fn ex3_a_tool_error_in_step_3_ends_the_progress_line() {
     assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
     assert!(r.stderr.contains("training diverged"), "{}", r.stderr);
     assert!(r.stdout.ends_with("record train\n"), "{:?}", r.stdout);
+}
+
+/// The children of process `pid` that are still alive (not zombies), from /proc.
+fn live_children(pid: u32) -> Vec<u32> {
+    let mut kids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        // pid (comm) state ppid ...: the comm may hold spaces, so read after its ')'.
+        let Some((head, rest)) = stat.rsplit_once(") ") else { continue };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        if fields.get(1) == Some(&pid.to_string().as_str()) && fields[0] != "Z" {
+            kids.push(head.split_whitespace().next().unwrap().parse().unwrap());
+        }
+    }
+    kids
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .is_ok_and(|s| s.rsplit_once(") ").is_some_and(|(_, rest)| !rest.starts_with('Z')))
+}
+
+/// A checker killed with SIGKILL while the learner's expert loops for ever once left that
+/// expert spinning a core for good; it now dies with the checker.
+#[cfg(target_os = "linux")]
+#[test]
+fn ex3_a_checker_killed_midway_leaves_no_expert_running() {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let file = root.path().join("spin_ex3_expert.rs");
+    let spin = format!("loop {{ std::hint::spin_loop(); }} #[allow(unreachable_code)] {PAN_LINE}");
+    std::fs::write(&file, solution.replace(PAN_LINE, &spin)).unwrap();
+    let mut checker = Command::new(env!("CARGO_BIN_EXE_course-check"))
+        .args(["ex3", "--file", file.to_str().unwrap()])
+        .env("COURSE_CHECK_ROOT", root.path())
+        .current_dir(root.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // rustc first, then the harness: wait for a child that is the compiled expert.
+    let started = std::time::Instant::now();
+    let harness = loop {
+        let found = live_children(checker.id()).into_iter().find(|&k| {
+            std::fs::read_link(format!("/proc/{k}/exe")).is_ok_and(|e| e.starts_with(root.path()))
+        });
+        if let Some(k) = found {
+            break k;
+        }
+        assert!(started.elapsed().as_secs() < 60, "no harness started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    checker.kill().unwrap();
+    checker.wait().unwrap();
+    let killed = std::time::Instant::now();
+    while alive(harness) && killed.elapsed().as_secs() < 5 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let still = alive(harness);
+    if still {
+        unsafe { libc::kill(harness as i32, libc::SIGKILL) };
+    }
+    assert!(!still, "the expert harness {harness} outlived its checker");
+}
+
+/// A check refused because another check of the exercise runs says so in one line, before
+/// anything else is printed (it once came after the header and "Your file:").
+#[test]
+fn ex3_while_another_check_runs_is_one_line_and_nothing_else() {
+    let root = project();
+    let build = root.path().join(WORKSPACE).join("build");
+    std::fs::create_dir_all(&build).unwrap();
+    let held = std::fs::File::create(build.join("ex3.lock")).unwrap();
+    held.lock().unwrap();
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert!(!r.stdout.contains("ex3 ·") && !r.stdout.contains("Your file:"), "{}", r.stdout);
+    assert!(
+        r.stderr.contains("another check of ex3 is running") && r.stderr.lines().count() == 1,
+        "{}",
+        r.stderr
+    );
+    drop(held);
+    let r = course_check(root.path(), &["ex3"]);
+    assert!(r.code == 1 && r.stdout.contains("not yet implemented"), "{}{}", r.stdout, r.stderr);
 }
