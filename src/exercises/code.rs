@@ -96,6 +96,10 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
     };
     let check = Check { ctx, ex, req, again, restore };
     let mut once = |out: &mut dyn Write| -> Result<Outcome> {
+        // One check of this exercise at a time: they share the build and run folders, and a
+        // second one would run the first one's harness (a stub could pass on another's build).
+        // Taken before anything is printed, so a refusal is the one line it says it is.
+        let _lock = lock_exercise(ctx, name)?;
         header(out, ex)?;
         writeln!(out, "Your file: {}", ctx.show(&path))?;
         writeln!(out)?;
@@ -198,9 +202,6 @@ fn check_file(
     let Check { ctx, ex, req, again, restore } = check;
     let name = ex.name.as_str();
     let command = req.command_for(ctx, name);
-    // One check of this exercise at a time: they share the build and run folders, and a
-    // second one would run the first one's harness (a stub could pass on another's build).
-    let _lock = lock_exercise(ctx, name)?;
     let fail = |out: &mut dyn Write, m: &Mistake, printed: &Printed| -> Result<(Outcome, String)> {
         writeln!(out, " {}", m.headline())?;
         writeln!(out)?;

@@ -200,14 +200,37 @@ impl Printed {
     }
 }
 
+/// A learner's expert stuck in a loop outlived a checker killed with SIGKILL (Ctrl-C kills
+/// the whole group, a kill -9 of the checker alone did not), spinning a core for good: on
+/// Linux the harness is told to die with the thread that starts it, which runs the check.
+#[cfg(target_os = "linux")]
+fn die_with_parent(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let checker = std::process::id();
+    // SAFETY: prctl and getppid are async-signal-safe and touch only the child's own state.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The checker died between the fork and the prctl: nobody will ever read us.
+            if libc::getppid() as u32 != checker {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn die_with_parent(_: &mut Command) {}
+
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
-        let mut child = Command::new(binary)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .with_context(|| format!("cannot start {}", binary.display()))?;
+        let mut command = Command::new(binary);
+        command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        die_with_parent(&mut command);
+        let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
         let stdin = child.stdin.take();
         let stdout = child.stdout.take().context("the harness has no stdout")?;
         let (tx, lines) = channel();
