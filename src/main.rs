@@ -76,9 +76,7 @@ impl Course {
     /// An `--out` given, unless it lies inside the course's sources (outside any course,
     /// anywhere).
     fn outside_sources(&self, out: PathBuf) -> Result<PathBuf> {
-        if let Ok(root) = self.root() {
-            course_check::root::refuse_output_in_sources(root, &out, "--out")?;
-        }
+        course_check::root::refuse_output_in_sources(self.root().ok(), &out, "--out")?;
         Ok(out)
     }
 }

@@ -40,16 +40,22 @@ pub fn find_from(start: &Path) -> Result<PathBuf> {
 /// sources (and `regions` scans some of them).
 pub const SOURCE_FOLDERS: [&str; 5] = ["src", "chapters", "checks", "golden", "tests"];
 
-/// Refuses an output folder inside one of the course's [`SOURCE_FOLDERS`].
-pub fn refuse_output_in_sources(root: &Path, out: &Path, flag: &str) -> Result<()> {
-    let (root, out) = (crate::files::resolved(root), crate::files::resolved(out));
-    for folder in SOURCE_FOLDERS {
-        if out.starts_with(root.join(folder)) {
-            anyhow::bail!(
-                "{flag} {} is inside the course's {folder}/ folder, which holds its sources; write outputs \
-                 under out/ (the default) or outside the course",
-                out.display()
-            );
+/// Refuses an output folder inside one of the [`SOURCE_FOLDERS`] of the course worked on
+/// (`root`, if any) or of the course that holds the folder itself: run from outside, an
+/// `--out` into another checkout's `src/` would make that checkout refuse its own check.
+pub fn refuse_output_in_sources(root: Option<&Path>, out: &Path, flag: &str) -> Result<()> {
+    let out = crate::files::resolved(out);
+    let holder = find_from(&out).ok();
+    for root in root.map(crate::files::resolved).into_iter().chain(holder) {
+        for folder in SOURCE_FOLDERS {
+            if out.starts_with(root.join(folder)) {
+                anyhow::bail!(
+                    "{flag} {} is inside the {folder}/ folder of the course at {}, which holds its sources; \
+                     write outputs under out/ (the default) or outside the course",
+                    out.display(),
+                    root.display()
+                );
+            }
         }
     }
     Ok(())

@@ -319,8 +319,22 @@ fn a_run_never_overwrites_its_own_inputs() {
     let r = run(&["--out", "src/runout"]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(2), "{err}");
-    assert!(err.contains("is inside the course's src/ folder, which holds its sources"), "{err}");
+    assert!(err.contains("is inside the src/ folder of the course at "), "{err}");
+    assert!(err.contains(", which holds its sources"), "{err}");
     assert!(!dir.path().join("src").exists());
+    // Nor among another course's, from outside any course.
+    let outside = tempfile::tempdir().unwrap();
+    let into = dir.path().join("chapters/runout");
+    let r = std::process::Command::new(common::bin())
+        .current_dir(outside.path())
+        .env_remove("COURSE_CHECK_ROOT")
+        .args(["run", "--cache", "c", "--out", into.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("is inside the chapters/ folder of the course at "), "{err}");
+    assert!(!into.exists() && !outside.path().join("c").exists());
 
     // A run folder someone added a file to is not replaced with it.
     let tiny = ["--demos", "2", "--epochs", "1", "--eval-episodes", "2", "--out", "mine", "--mirror"];
