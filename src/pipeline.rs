@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use mujoco_rs::prelude::MjModel;
 
 use crate::config::{FPS, REPO_ID, ROBOT_TYPE, RunConfig};
@@ -268,9 +268,10 @@ pub fn run_from(
     let (ds, trained_on) = match data {
         Data::Record(expert) => (record_dataset(model, cfg, &paths.dataset, expert)?, None),
         Data::Dataset(dir) => {
+            let sha = crate::files::tree_sha256(dir)?;
             let ds = dataset::read_dataset(dir)?;
             dataset::fits_env(&ds)?;
-            (ds, Some(dir.display().to_string()))
+            (ds, Some((dir.display().to_string(), sha)))
         }
     };
     seconds.insert("record".to_string(), t.elapsed().as_secs_f64());
@@ -324,8 +325,9 @@ struct Training {
     frames: usize,
     epoch_loss: Vec<f64>,
     step_loss: Vec<f64>,
-    trained_on: Option<String>,
-    policy_file: Option<String>,
+    /// What the run trained on or deployed when it did not record: the path and its sha256.
+    trained_on: Option<(String, String)>,
+    policy_file: Option<(String, String)>,
 }
 
 /// `course-check run --policy FILE.onnx`: no recording, no training; the file deployed through
@@ -342,6 +344,9 @@ pub fn run_policy_file(
     cfg.validate()?;
     Inputs { policy: Some(policy_file), ..Inputs::default() }.check(out)?;
     let started = Instant::now();
+    let bytes =
+        std::fs::read(policy_file).with_context(|| format!("cannot read {}", policy_file.display()))?;
+    let sha = crate::files::sha256_hex(&bytes);
     let policy = crate::onnx::load(policy_file)?;
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
@@ -351,7 +356,7 @@ pub fn run_policy_file(
         epoch_loss: Vec::new(),
         step_loss: Vec::new(),
         trained_on: None,
-        policy_file: Some(policy_file.display().to_string()),
+        policy_file: Some((policy_file.display().to_string(), sha)),
     };
     let (metrics, _) = deploy_and_report(
         cfg,
@@ -432,8 +437,10 @@ fn deploy_and_report(
         config: cfg.clone(),
         final_distances,
         epoch_loss: training.epoch_loss,
-        trained_on: training.trained_on,
-        policy_file: training.policy_file,
+        trained_on_sha256: training.trained_on.as_ref().map(|(_, sha)| sha.clone()),
+        trained_on: training.trained_on.map(|(path, _)| path),
+        policy_sha256: training.policy_file.as_ref().map(|(_, sha)| sha.clone()),
+        policy_file: training.policy_file.map(|(path, _)| path),
         seconds,
         versions: versions(menagerie_ref),
     };

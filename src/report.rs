@@ -106,12 +106,18 @@ pub struct Metrics {
     pub final_distances: BTreeMap<String, Vec<f64>>,
     /// Mean minibatch loss of every epoch, in the loss's own space (the page's loss curves).
     pub epoch_loss: Vec<f64>,
-    /// The dataset trained on, when it was not recorded by this run (`--dataset DIR`).
+    /// The dataset trained on, when it was not recorded by this run (`--dataset DIR`), and
+    /// the sha256 of its files as read (`files::tree_sha256`): a path alone proves nothing.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trained_on: Option<String>,
-    /// The policy file deployed, when this run trained nothing (`--policy FILE.onnx`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_on_sha256: Option<String>,
+    /// The policy file deployed, when this run trained nothing (`--policy FILE.onnx`), and
+    /// the sha256 of its bytes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy_file: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_sha256: Option<String>,
     pub seconds: BTreeMap<String, f64>,
     pub versions: Versions,
 }

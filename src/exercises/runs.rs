@@ -172,6 +172,8 @@ mod tests {
             epoch_loss: vec![1e-3, 1e-5],
             trained_on: None,
             policy_file: None,
+            trained_on_sha256: None,
+            policy_sha256: None,
             seconds: Default::default(),
             versions: versions(),
         };

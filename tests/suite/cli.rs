@@ -142,6 +142,10 @@ fn a_run_exports_onnx_and_deploying_that_file_gives_the_same_rates() {
     }
     assert_eq!(b["final_train_loss"], serde_json::Value::Null, "nothing was trained");
     assert_eq!(b["policy_file"], onnx.to_str().unwrap());
+    // What was deployed is named by its bytes too, not by a path alone.
+    let sha = course_check::files::sha256_hex(&std::fs::read(&onnx).unwrap());
+    assert_eq!(b["policy_sha256"], sha.as_str());
+    assert!(a.get("policy_sha256").is_none() && a.get("trained_on_sha256").is_none(), "{a}");
     assert!(!dir.path().join("deployed/dataset").exists());
     let stdout = String::from_utf8_lossy(&deployed.stdout);
     assert!(stdout.contains("nothing was recorded or trained"), "{stdout}");
@@ -171,6 +175,19 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
     let (a, b) = (metrics_of(&dir.path().join("recorded")), metrics_of(&dir.path().join("again")));
     assert_eq!(a["final_train_loss_bits"], b["final_train_loss_bits"]);
     assert_eq!(b["trained_on"], copy.to_str().unwrap());
+    // And by the sha256 of its files: the recorded folder and its copy hash alike, and one
+    // changed byte anywhere in it changes the hash.
+    let tree = course_check::files::tree_sha256(&copy).unwrap();
+    assert_eq!(b["trained_on_sha256"], tree.as_str());
+    assert_eq!(course_check::files::tree_sha256(&ds).unwrap(), tree);
+    let tasks = copy.join("meta/tasks.parquet");
+    let mut bytes = std::fs::read(&tasks).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    let scratch = dir.path().join("scratch");
+    common::copy_dir(&copy, &scratch);
+    std::fs::write(scratch.join("meta/tasks.parquet"), &bytes).unwrap();
+    assert_ne!(course_check::files::tree_sha256(&scratch).unwrap(), tree);
 
     // Columns in another order than the environment's: refused, naming the mismatch.
     let info = copy.join("meta/info.json");
