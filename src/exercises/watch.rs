@@ -100,7 +100,15 @@ fn wait_for_save(
     file: &Path,
 ) -> Result<()> {
     loop {
-        match events.recv() {
+        let event = events.recv();
+        // The folder itself removed (its workspace deleted): no save can come any more, and
+        // a watch that waited on would sit silent for good.
+        if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty())
+            && !dir.is_dir()
+        {
+            bail!("{} was removed, so no save of the file can come; the watch ends", dir.display());
+        }
+        match event {
             Ok(Ok(e)) if is_save(&e) => {}
             Ok(_) => continue,
             Err(_) => bail!("the file watcher stopped"),
@@ -146,6 +154,29 @@ mod tests {
         assert_eq!((outcome, calls), (Outcome::Pass, 2), "{text}");
         assert!(text.contains("--- mine.rs changed during that check; checking it again ---"), "{text}");
         assert_eq!(text.matches("It passes; the watch ends.").count(), 1, "{text}");
+    }
+
+    /// The watched folder removed (the learner's workspace deleted) once left the watch
+    /// waiting in silence for good.
+    #[test]
+    fn a_removed_folder_ends_the_watch_with_one_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("ws");
+        std::fs::create_dir(&sub).unwrap();
+        let file = sub.join("mine.rs");
+        std::fs::write(&file, "one").unwrap();
+        let (done_tx, done) = channel();
+        let watched = file.clone();
+        std::thread::spawn(move || {
+            let mut out = Vec::new();
+            let got = watch(&watched, "mine.rs", &mut out, &mut |_| Ok(Outcome::NotYet));
+            let _ = done_tx.send(got.map_err(|e| format!("{e:#}")));
+        });
+        std::thread::sleep(Duration::from_millis(300));
+        std::fs::remove_dir_all(&sub).unwrap();
+        let got = done.recv_timeout(Duration::from_secs(10)).expect("the watch still waits");
+        let err = got.unwrap_err();
+        assert!(err.contains("was removed, so no save of the file can come; the watch ends"), "{err}");
     }
 
     #[test]
