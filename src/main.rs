@@ -740,6 +740,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     let jobs = args.jobs.unwrap_or_else(course_check::budget::cores);
     let base = check_base(&args.config, chapter)?;
     let seeds = if args.seeds.is_empty() { chapter.seeds.clone() } else { args.seeds.clone() };
+    verify::check_seeds(&base, &seeds)?;
     let (detected, tier) = match &args.tier {
         Some(t) => (false, t.clone()),
         None => (true, wallclock::detect_tier()),

@@ -194,14 +194,21 @@ pub struct ShardReport {
 
 fn check_inputs(opts: &VerifyOptions) -> Result<Registry> {
     let registry = Registry::load(&opts.registry)?;
-    opts.base.validate()?;
-    anyhow::ensure!(!opts.seeds.is_empty(), "--seeds needs at least one seed");
-    let mut seen = std::collections::BTreeSet::new();
-    for s in &opts.seeds {
-        anyhow::ensure!(seen.insert(s), "--seeds lists seed {s} twice");
-        RunConfig { seed: *s, ..opts.base.clone() }.validate().with_context(|| format!("seed {s}"))?;
-    }
+    check_seeds(&opts.base, &opts.seeds)?;
     Ok(registry)
+}
+
+/// The settings and seeds of a check, each seed's run valid (the CLI asks before it prints
+/// anything, the library again before it runs).
+pub fn check_seeds(base: &RunConfig, seeds: &[u64]) -> Result<()> {
+    base.validate()?;
+    anyhow::ensure!(!seeds.is_empty(), "--seeds needs at least one seed");
+    let mut seen = std::collections::BTreeSet::new();
+    for s in seeds {
+        anyhow::ensure!(seen.insert(s), "--seeds lists seed {s} twice");
+        RunConfig { seed: *s, ..base.clone() }.validate().with_context(|| format!("seed {s}"))?;
+    }
+    Ok(())
 }
 
 /// Runs the experiments, judges every claim, writes `out/report.json`.

@@ -113,6 +113,11 @@ fn bad_flags_are_one_line_errors() {
     assert_eq!(out.status.code(), Some(2));
     assert!(err.contains("--epochs must be at least 1"), "{err}");
     assert!(!err.contains("panicked"));
+    // A seed listed twice: one line, before the header a check prints.
+    let out = ch58(dir.path(), &["--seeds", "0,0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim_end(), "error: --seeds lists seed 0 twice");
     let out = ch58(dir.path(), &["--seeds", "9999"]);
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("held-out"),
