@@ -140,6 +140,14 @@ impl Chapter {
                 );
             }
         }
+        // Every stage shows a region: with no folder to find them in, each would fail alone.
+        if spec.regions.sources.is_empty() && !spec.loop_.stages.is_empty() {
+            bail!(
+                "{origin}: regions.sources is empty, but the loop's stages show regions ({}); list the folders \
+                 that hold their code, e.g. sources = [\"src\"]",
+                spec.loop_.stages.iter().map(|s| s.region.as_str()).collect::<Vec<_>>().join(", ")
+            );
+        }
         let line_of =
             |s: &toml::Spanned<PathBuf>| text[..s.span().start.min(text.len())].matches('\n').count() + 1;
         if let Some(s) =
@@ -389,6 +397,7 @@ demos = 16
             assert!(!e.contains('\n'), "one line: {e}");
             e
         };
+        assert!(e("sources = []").contains("regions.sources is empty, but the loop's stages show regions ("));
         assert_eq!(
             e("sources = [\"src\", \"src\"]"),
             "chapter.toml:12: regions.sources: 'src' is listed twice (also as 'src'); list each folder once"
