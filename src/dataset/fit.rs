@@ -2,11 +2,12 @@
 //!
 //! Training only sees numbers, so a dataset whose columns mean something else (another robot,
 //! a state without the box, joints in another order) would train and deploy silently wrong.
-//! The check is on info.json's declared widths and component names.
+//! The check is on info.json's frame rate, robot, declared widths and component names.
 
 use anyhow::{Result, bail};
 
 use super::{ACTION_KEY, LoadedDataset, STATE_KEY};
+use crate::config::{FPS, ROBOT_TYPE};
 use crate::sim::{JOINTS, OBS_NAMES};
 
 /// `observation.state` is 9 wide and `action` 6, with names in the env's order
@@ -17,11 +18,36 @@ pub fn fits_env(ds: &LoadedDataset) -> Result<()> {
     let under =
         |rel: &str| root.map(|r| r.join(rel).display().to_string()).unwrap_or_else(|| rel.to_string());
     let info = under("meta/info.json");
+    same_rate_and_robot(ds, &info)?;
     fits(ds, STATE_KEY, ds.state_dim, &OBS_NAMES, &info)?;
     fits(ds, ACTION_KEY, ds.action_dim, &JOINTS, &info)?;
     let data = under("data");
     in_radians(&ds.state, ds.state_dim, STATE_KEY, &data)?;
     in_radians(&ds.action, ds.action_dim, ACTION_KEY, &data)
+}
+
+/// The clone is deployed at the env's rate, one action a frame: demonstrations at 30 fps would
+/// be replayed three times slower than they were shown. And another arm's recording (an SO-100,
+/// a Koch) can carry the same joint names on a body of other lengths. lerobot leaves
+/// `robot_type` out for some datasets, so only a declared other robot is refused.
+fn same_rate_and_robot(ds: &LoadedDataset, info: &str) -> Result<()> {
+    if ds.info.fps != FPS {
+        bail!(
+            "{info}: fps is {} but the environment runs its policy at {FPS} frames per second; \
+             resample the recording to {FPS} fps first",
+            ds.info.fps
+        );
+    }
+    if let Some(robot) = ds.info.robot_type.as_deref() {
+        let bare: String = robot.to_ascii_lowercase().chars().filter(|c| c.is_ascii_alphanumeric()).collect();
+        if !bare.starts_with("so101") {
+            bail!(
+                "{info}: robot_type is '{robot}' but the environment is the SO-101 arm ({ROBOT_TYPE}); \
+                 a recording of another robot does not fit its body"
+            );
+        }
+    }
+    Ok(())
 }
 
 /// No joint of the arm turns even once (its ranges are about ±2.8 rad), so a value past two

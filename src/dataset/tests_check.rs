@@ -340,6 +340,33 @@ fn mismatched_datasets_do_not_fit() {
     assert!(e.contains("observation.state declares no component names"), "{e}");
 }
 
+/// A 30 fps recording or another arm's, with the environment's names and widths, trained and
+/// deployed silently before: the clone replays at 10 fps, or on a body of other lengths.
+#[test]
+fn another_rate_or_robot_does_not_fit() {
+    let (mut ds, t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), crate::sim::JOINTS.to_vec());
+    let info = t.path().join("ds/meta/info.json");
+    ds.info.fps = 30;
+    assert_eq!(
+        err_of(fits_env(&ds)),
+        format!(
+            "{}: fps is 30 but the environment runs its policy at 10 frames per second; resample the recording to 10 fps first",
+            info.display()
+        )
+    );
+    ds.info.fps = 10;
+    for other in ["koch_follower", "so100_follower", "aloha"] {
+        ds.info.robot_type = Some(other.to_string());
+        let e = err_of(fits_env(&ds));
+        assert!(e.contains(&format!("robot_type is '{other}' but the environment is the SO-101 arm")), "{e}");
+    }
+    // What lerobot and people write for this arm, and no robot_type at all, fit.
+    for same in [Some("so101_follower"), Some("so101"), Some("SO-101"), Some("so_101_leader"), None] {
+        ds.info.robot_type = same.map(String::from);
+        fits_env(&ds).unwrap();
+    }
+}
+
 /// A deterministic sweep of the fuzz target's corruptions (tests/fuzz/ explores further):
 /// every file truncated at many lengths and patched at many offsets. Reading and checking
 /// must give errors, never a panic; read errors are one line naming a file of the dataset.
