@@ -760,6 +760,9 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
             wallclock::detect_tier()
         );
     }
+    if args.record_wallclock {
+        wallclock::can_record(chapter, &base)?;
+    }
     // The code the page shows is one of the chapter's claims, and the cheapest: judged first.
     if let Some(code) = regions_drifted(chapter, "check")? {
         return Ok(code);

@@ -195,11 +195,7 @@ pub fn check_rows(rows: &[Row], tiers: &[&str], origin: &str) -> Result<()> {
 /// only with rows [`parse`] reads back.
 pub fn record(path: &Path, row: Row, tiers: &[&str]) -> Result<()> {
     let shown = path.display().to_string();
-    let mut rows = match std::fs::read_to_string(path) {
-        Ok(text) => parse(&text, &shown, tiers)?,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {shown}")),
-    };
+    let mut rows = rows_of(path, tiers)?;
     rows.retain(|r| r.tier != row.tier);
     rows.push(row);
     rows.sort_by_key(|r| tiers.iter().position(|t| *t == r.tier));
@@ -213,11 +209,33 @@ pub fn record(path: &Path, row: Row, tiers: &[&str]) -> Result<()> {
     crate::files::write_atomic(path, text.as_bytes())
 }
 
+/// The rows already in `path`, none when there is no file yet.
+fn rows_of(path: &Path, tiers: &[&str]) -> Result<Vec<Row>> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => parse(&text, &path.display().to_string(), tiers),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
+    }
+}
+
+/// What would stop `--record-wallclock` at its end, asked before the check runs: settings that
+/// are not the chapter's, or a wallclock.csv [`record`] would refuse to rewrite. Otherwise the
+/// whole check ran, wrote report.json, and only then said nothing could be recorded.
+pub fn can_record(chapter: &Chapter, base: &crate::config::RunConfig) -> Result<()> {
+    if *base != chapter.run {
+        bail!("{RECORDS_DEFAULTS}");
+    }
+    rows_of(&chapter.wallclock_path(), &chapter.tier_ids()).map(drop).map_err(|e| anyhow!("{e}; nothing run"))
+}
+
+const RECORDS_DEFAULTS: &str =
+    "--record-wallclock records the chapter's default settings only; drop the config flags";
+
 /// The wall-clock row of a check: one run of the chapter's own settings, timed alone after
 /// the parallel part (`--record-wallclock`).
 pub fn row_from_report(chapter: &Chapter, report: &Report) -> Result<Row> {
     if report.config != chapter.run {
-        bail!("--record-wallclock records the chapter's default settings only; drop the config flags");
+        bail!("{RECORDS_DEFAULTS}");
     }
     let wall_seconds =
         report.seconds.get("one_run_alone").copied().context("the report has no run timed alone")?;

@@ -133,6 +133,52 @@ fn bad_flags_are_one_line_errors() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains(&format!("records this machine's tier ({here}), not --tier {other}")), "{err}");
     assert!(!fresh.path().join("cache").exists(), "fetched before refusing");
+    // Other settings than the chapter's: refused before the check, not after it (before, the
+    // whole check ran and wrote report.json first).
+    let out = ch58(fresh.path(), &["--epochs", "5", "--record-wallclock"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        "error: --record-wallclock records the chapter's default settings only; drop the config flags"
+    );
+    assert!(!fresh.path().join("cache").exists() && !fresh.path().join("report").exists());
+}
+
+/// A wallclock.csv that `--record-wallclock` could not rewrite (a row of a tier the chapter no
+/// longer has) is said before the check runs: before, the check ran whole, wrote report.json,
+/// and only then refused to record.
+#[test]
+fn record_wallclock_refuses_a_stale_file_before_running() {
+    let course = tempfile::tempdir().unwrap();
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for dir in ["src", "chapters", "checks"] {
+        common::copy_dir(&manifest.join(dir), &course.path().join(dir));
+    }
+    std::fs::copy(manifest.join("course.toml"), course.path().join("course.toml")).unwrap();
+    let csv = course.path().join("chapters/ch5.8_real_loop/wallclock.csv");
+    let mut text = std::fs::read_to_string(&csv).unwrap();
+    text.push_str("a100,1.50,2026-12-01,abc1234,Some GPU,8\n");
+    let stale_line = text.lines().count();
+    std::fs::write(&csv, &text).unwrap();
+    let out = Command::new(common::bin())
+        .current_dir(course.path())
+        .env_remove("COURSE_CHECK_ROOT")
+        .args(["ch5.8", "--record-wallclock", "--mirror"])
+        .arg(common::mirror())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("wallclock.csv:{stale_line}: tier 'a100' is not one of the chapter's tiers"))
+            && err.trim_end().ends_with("; nothing run")
+            && err.trim_end().lines().count() == 1,
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), text, "the file is untouched");
+    let made: Vec<_> = std::fs::read_dir(course.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(made.len(), 4, "nothing but the copied course: {made:?}");
 }
 
 /// report.json without what differs between machines and schedules: timings and job counts.
