@@ -194,7 +194,9 @@ impl StagedDir {
                         dest.display()
                     );
                 }
-                if let Some(foreign) = names.iter().find(|n| !is_staging(n) && !owns(n)) {
+                if let Some(foreign) =
+                    names.iter().find(|n| !is_staging(n) && !is_browser_litter(n) && !owns(n))
+                {
                     bail!(
                         "{} holds {foreign}, which a course-check {kind} never writes; refusing to replace it \
                          (move {foreign} out, or choose another --out)",
@@ -303,6 +305,13 @@ fn is_staging(name: &str) -> bool {
         && ids.next().is_none()
 }
 
+/// What a file browser leaves in every folder it shows (Finder's `.DS_Store`, Explorer's
+/// `Thumbs.db` and `desktop.ini`): nobody's work, and on a Mac opening a run folder in Finder
+/// would otherwise stop the next run from replacing it.
+fn is_browser_litter(name: &str) -> bool {
+    matches!(name, ".DS_Store" | "Thumbs.db" | "desktop.ini")
+}
+
 fn alive(pid: u32) -> bool {
     pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists()
 }
@@ -365,6 +374,14 @@ mod tests {
         fs::remove_file(dest.join(".notes.md")).unwrap();
         fs::create_dir(dest.join(".seed-0.tmp-4194304-7")).unwrap();
         StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
+        // What Finder or Explorer leaves in a folder it showed goes with the old output.
+        for litter in [".DS_Store", "Thumbs.db", "desktop.ini"] {
+            fs::write(dest.join(litter), "").unwrap();
+        }
+        let s = StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
+        fs::write(s.path().join("done.txt"), "4").unwrap();
+        s.commit().unwrap();
+        assert!(!dest.join(".DS_Store").exists() && dest.join("done.txt").is_file());
     }
 
     #[test]
