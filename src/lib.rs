@@ -18,6 +18,7 @@ pub mod fetch;
 pub mod files;
 pub mod interval;
 pub mod mlp;
+#[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod page;
 pub mod pipeline;

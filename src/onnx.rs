@@ -28,7 +28,7 @@ use crate::policy::{MIN_RANGE, MinMax, Policy};
 use crate::sim::{ACT_DIM, Action, JOINTS, OBS_DIM, OBS_NAMES, Obs};
 
 /// What a run writes next to `bc_policy.safetensors`.
-pub const FILE_NAME: &str = "bc_policy.onnx";
+pub const FILE_NAME: &str = crate::pipeline::ONNX_FILE;
 /// The graph's input and output, named like the dataset's features.
 pub const INPUT: &str = "observation.state";
 pub const OUTPUT: &str = "action";

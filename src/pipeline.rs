@@ -37,10 +37,13 @@ impl RunPaths {
             policy: out.join("bc_policy.safetensors"),
             metrics: out.join("metrics.json"),
             rollouts: out.join("rollouts.json"),
-            onnx: out.join(crate::onnx::FILE_NAME),
+            onnx: out.join(ONNX_FILE),
         }
     }
 }
+
+/// What a run writes next to `bc_policy.safetensors` (`onnx::FILE_NAME`).
+pub const ONNX_FILE: &str = "bc_policy.onnx";
 
 /// The stages a progress display can show.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -284,7 +287,7 @@ pub fn run_from(
             progress(Event::Epoch { epoch, epochs, loss })
         })?;
     policy.save(&paths.policy)?;
-    crate::onnx::export(&policy, &paths.onnx)?;
+    export_onnx(&policy, &paths.onnx)?;
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
     let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
@@ -304,6 +307,33 @@ pub fn run_from(
     progress(Event::Stage(Stage::Done));
     let Evaluations { clone, noop, random, expert, obs_swap, .. } = ev;
     Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap })
+}
+
+#[cfg(feature = "onnx")]
+fn export_onnx(policy: &Policy, path: &Path) -> Result<()> {
+    crate::onnx::export(policy, path)
+}
+
+#[cfg(feature = "onnx")]
+fn load_onnx(path: &Path) -> Result<Box<dyn BatchPolicy>> {
+    Ok(Box::new(crate::onnx::load(path)?))
+}
+
+// Builds without ONNX (the fuzz crate's: tract is its slowest build by far) never run the loop.
+#[cfg(not(feature = "onnx"))]
+fn export_onnx(_: &Policy, path: &Path) -> Result<()> {
+    anyhow::bail!(
+        "cannot write {}: this course-check was built without ONNX (build it with `make build`)",
+        path.display()
+    )
+}
+
+#[cfg(not(feature = "onnx"))]
+fn load_onnx(path: &Path) -> Result<Box<dyn BatchPolicy>> {
+    anyhow::bail!(
+        "cannot deploy {}: this course-check was built without ONNX (build it with `make build`)",
+        path.display()
+    )
 }
 
 #[cfg(feature = "rerun")]
@@ -347,7 +377,7 @@ pub fn run_policy_file(
     let bytes =
         std::fs::read(policy_file).with_context(|| format!("cannot read {}", policy_file.display()))?;
     let sha = crate::files::sha256_hex(&bytes);
-    let policy = crate::onnx::load(policy_file)?;
+    let policy = load_onnx(policy_file)?;
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
     let none = Training {
@@ -362,7 +392,7 @@ pub fn run_policy_file(
         cfg,
         model,
         menagerie_ref,
-        &policy,
+        policy.as_ref(),
         &paths,
         none,
         Extras::default(),
