@@ -187,6 +187,7 @@ impl StagedDir {
                 let names: Vec<String> = fs::read_dir(dest)
                     .with_context(|| format!("cannot list {}", dest.display()))?
                     .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+                    .filter(|n| !is_browser_litter(n))
                     .collect();
                 if !names.is_empty() && !is_ours(dest) {
                     bail!(
@@ -194,9 +195,7 @@ impl StagedDir {
                         dest.display()
                     );
                 }
-                if let Some(foreign) =
-                    names.iter().find(|n| !is_staging(n) && !is_browser_litter(n) && !owns(n))
-                {
+                if let Some(foreign) = names.iter().find(|n| !is_staging(n) && !owns(n)) {
                     bail!(
                         "{} holds {foreign}, which a course-check {kind} never writes; refusing to replace it \
                          (move {foreign} out, or choose another --out)",
@@ -382,6 +381,11 @@ mod tests {
         fs::write(s.path().join("done.txt"), "4").unwrap();
         s.commit().unwrap();
         assert!(!dest.join(".DS_Store").exists() && dest.join("done.txt").is_file());
+        // A folder holding nothing but what Finder left is an empty folder, not someone's.
+        let shown = dir.path().join("shown");
+        fs::create_dir(&shown).unwrap();
+        fs::write(shown.join(".DS_Store"), "").unwrap();
+        StagedDir::owning(&shown, "run folder", ours, owns).unwrap();
     }
 
     #[test]

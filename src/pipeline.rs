@@ -322,16 +322,18 @@ fn load_onnx(path: &Path) -> Result<Box<dyn BatchPolicy>> {
 // Builds without ONNX (the fuzz crate's: tract is its slowest build by far) never run the loop.
 #[cfg(not(feature = "onnx"))]
 fn export_onnx(_: &Policy, path: &Path) -> Result<()> {
-    anyhow::bail!(
-        "cannot write {}: this course-check was built without ONNX (build it with `make build`)",
-        path.display()
-    )
+    Err(without_onnx("write", path))
 }
 
 #[cfg(not(feature = "onnx"))]
 fn load_onnx(path: &Path) -> Result<Box<dyn BatchPolicy>> {
-    anyhow::bail!(
-        "cannot deploy {}: this course-check was built without ONNX (build it with `make build`)",
+    Err(without_onnx("deploy", path))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn without_onnx(verb: &str, path: &Path) -> anyhow::Error {
+    anyhow::anyhow!(
+        "cannot {verb} {}: this course-check was built without ONNX (build it with `make build`)",
         path.display()
     )
 }

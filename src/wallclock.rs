@@ -195,7 +195,7 @@ pub fn check_rows(rows: &[Row], tiers: &[&str], origin: &str) -> Result<()> {
 /// only with rows [`parse`] reads back.
 pub fn record(path: &Path, row: Row, tiers: &[&str]) -> Result<()> {
     let shown = path.display().to_string();
-    let mut rows = rows_of(path, tiers)?;
+    let mut rows = read(path, &shown, tiers)?;
     rows.retain(|r| r.tier != row.tier);
     rows.push(row);
     rows.sort_by_key(|r| tiers.iter().position(|t| *t == r.tier));
@@ -209,12 +209,12 @@ pub fn record(path: &Path, row: Row, tiers: &[&str]) -> Result<()> {
     crate::files::write_atomic(path, text.as_bytes())
 }
 
-/// The rows already in `path`, none when there is no file yet.
-fn rows_of(path: &Path, tiers: &[&str]) -> Result<Vec<Row>> {
+/// [`parse`] of the file at `path` (named `origin` in errors); no rows when there is no file yet.
+pub fn read(path: &Path, origin: &str, tiers: &[&str]) -> Result<Vec<Row>> {
     match std::fs::read_to_string(path) {
-        Ok(text) => parse(&text, &path.display().to_string(), tiers),
+        Ok(text) => parse(&text, origin, tiers),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-        Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
+        Err(e) => Err(e).with_context(|| format!("cannot read {origin}")),
     }
 }
 
@@ -225,7 +225,8 @@ pub fn can_record(chapter: &Chapter, base: &crate::config::RunConfig) -> Result<
     if *base != chapter.run {
         bail!("{RECORDS_DEFAULTS}");
     }
-    rows_of(&chapter.wallclock_path(), &chapter.tier_ids()).map(drop).map_err(|e| anyhow!("{e}; nothing run"))
+    let path = chapter.wallclock_path();
+    read(&path, &chapter.show(&path), &chapter.tier_ids()).map(drop).map_err(|e| anyhow!("{e}; nothing run"))
 }
 
 const RECORDS_DEFAULTS: &str =

@@ -245,11 +245,7 @@ fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Repo
     let runs = first_seed_runs(chapter, report_dir, first, &run_names, &run_first)?;
     // No wallclock.csv yet: every tier reads "not yet measured".
     let wall_path = chapter.wallclock_path();
-    let wall = match std::fs::read_to_string(&wall_path) {
-        Ok(text) => wallclock::parse(&text, &show(&wall_path), &chapter.tier_ids())?,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {}", show(&wall_path))),
-    };
+    let wall = wallclock::read(&wall_path, &show(&wall_path), &chapter.tier_ids())?;
     let chapter_md = read(&chapter.md_path(), "")?;
     let regions = crate::regions::scan_many(&chapter.root, &chapter.sources)?;
     let html = render(&PageInput {
