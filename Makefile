@@ -113,7 +113,7 @@ test-build: native
 fuzz-build: native
 	tests/fuzz/run.sh build
 
-# Longer fuzzing: `make fuzz FUZZ_SECONDS=600`.
+# Longer fuzzing, with the targets fully optimised: `FUZZ_OPT_LEVEL=3 make fuzz FUZZ_SECONDS=600`.
 FUZZ_SECONDS ?= 15
 fuzz: native
 	tests/fuzz/run.sh all $(FUZZ_SECONDS)

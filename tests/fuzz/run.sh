@@ -36,9 +36,11 @@ if ! cargo fuzz --version >/dev/null 2>&1; then
   cargo install cargo-fuzz --locked
 fi
 
-# 16 codegen units, not cargo-fuzz's release default of 1: every crate under the targets
-# (parquet, arrow, tch, mujoco-rs) is compiled instrumented, and one unit per crate made that
-# build most of CI's fuzz step, for 15 s of fuzzing per target. The runs are somewhat slower.
+# 16 codegen units, not cargo-fuzz's release default of 1, and opt-level 1 (FUZZ_OPT_LEVEL):
+# every crate under the targets (parquet, arrow, tch, mujoco-rs) is compiled instrumented, and
+# that build was most of CI's fuzz step, for 15 s of fuzzing per target. The runs are slower;
+# for long fuzzing, `FUZZ_OPT_LEVEL=3 make fuzz FUZZ_SECONDS=600`.
+export CARGO_PROFILE_RELEASE_OPT_LEVEL="${FUZZ_OPT_LEVEL:-1}"
 build() {
   mkdir -p "$here/logs"
   (cd "$root" && cargo +nightly fuzz build --fuzz-dir "$here" --codegen-units 16 ${1:+"$1"}) \
