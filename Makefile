@@ -16,7 +16,7 @@ CARGO      ?= cargo
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB)
 export LIBTORCH := $(TORCH_VENV)/lib/python3.11/site-packages/torch
 
-.PHONY: all native build run test test-build fuzz-build fuzz lerobot rerun chromium bench wallclock clean-native fmt lint
+.PHONY: all native build run test test-build fuzz lerobot rerun chromium bench wallclock clean-native fmt lint
 
 all: build
 
@@ -88,30 +88,25 @@ run: build
 	$(BIN) ch5.8 --mirror "$(MIRROR)"
 
 # The test suite, then what course CI runs: the region fingerprints, the chapter's claims
-# over five seeds, the page rendered from that report, and a short fuzz of every parser of
-# untrusted input. The first time, the builds run beside the downloads: lerobot's venv alone
-# unpacks 8.5 GB of torch and CUDA wheels, which is network and disk, not CPU, so a fresh
-# machine waits for the longer of the two instead of their sum. `cargo test` builds the
+# over five seeds and the page rendered from that report. The first time, the build runs
+# beside the downloads (lerobot's venv alone unpacks 8.5 GB of torch and CUDA wheels). Fuzzing
+# is `make fuzz`, not part of this: the fuzz crate's instrumented build took 20 minutes alone
+# on a 2-core Xeon, for 15 s of fuzzing per target, and CI has 90. `cargo test` builds the
 # binary too (with the tests' feature set), so the steps after it reuse that build instead of
 # compiling every crate a second time. Two test threads on two cores: each test's runs get
 # one core (COURSE_CHECK_CORES), so training's second lane never fights the other test for
 # it; the tests that need two cores say so.
 test: native
-	$(MAKE) --no-print-directory -j5 test-build fuzz-build lerobot rerun chromium
+	$(MAKE) --no-print-directory -j4 test-build lerobot rerun chromium
 	COURSE_CHECK_MIRROR="$(MIRROR)" COURSE_CHECK_LEROBOT_PYTHON=$(LEROBOT_VENV)/bin/python \
 	  COURSE_CHECK_RERUN=$(RERUN_VENV)/bin/rerun COURSE_CHECK_CORES=1 \
 	  $(CARGO) test --release --no-fail-fast -- --test-threads=2
 	$(BIN) regions
 	$(BIN) ch5.8 --mirror "$(MIRROR)" --out out/ch5.8
 	$(BIN) page ch5.8 --report out/ch5.8 --out site
-	tests/fuzz/run.sh all $(FUZZ_SECONDS)
 
 test-build: native
 	$(CARGO) test --release --no-run
-
-# The fuzz targets' instrumented build (its own target dir), so that `run.sh` only runs them.
-fuzz-build: native
-	tests/fuzz/run.sh build
 
 # Longer fuzzing, with the targets fully optimised: `FUZZ_OPT_LEVEL=3 make fuzz FUZZ_SECONDS=600`.
 FUZZ_SECONDS ?= 15
