@@ -2,7 +2,6 @@
 # Fuzz one target for a bounded time and print what happened:
 #
 #     tests/fuzz/run.sh TARGET SECONDS      # TARGET: dataset_reader regions_scan page_directives claims_registry chapter_toml, or all
-#     tests/fuzz/run.sh build               # only build every target (make test does it beside the main build)
 #
 # Builds the fuzz crate (nightly + cargo-fuzz, installed from crates.io if missing), seeds the
 # corpus from the course's own files, runs libFuzzer for SECONDS, and prints one line per target:
@@ -14,11 +13,11 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 targets=(dataset_reader regions_scan page_directives claims_registry chapter_toml)
 
-if [ $# -lt 2 ] && [ "${1:-}" != build ]; then
-  echo "usage: $0 TARGET|all SECONDS [CRASH_FILE], or $0 build   (targets: ${targets[*]})" >&2
+if [ $# -lt 2 ]; then
+  echo "usage: $0 TARGET|all SECONDS [CRASH_FILE]   (targets: ${targets[*]})" >&2
   exit 2
 fi
-target="$1" secs="${2:-0}" replay="${3:-}"
+target="$1" secs="$2" replay="${3:-}"
 case "$secs" in ''|*[!0-9]*) echo "$0: SECONDS must be a whole number, got '$secs'" >&2; exit 2 ;; esac
 
 # The native libraries course-check links (same defaults as the Makefile).
@@ -38,22 +37,9 @@ fi
 
 # 16 codegen units, not cargo-fuzz's release default of 1, and opt-level 1 (FUZZ_OPT_LEVEL):
 # every crate under the targets (parquet, arrow, tch, mujoco-rs) is compiled instrumented, and
-# that build was most of CI's fuzz step, for 15 s of fuzzing per target. The runs are slower;
-# for long fuzzing, `FUZZ_OPT_LEVEL=3 make fuzz FUZZ_SECONDS=600`.
+# that build is most of a `make fuzz` of 15 s per target. The runs are slower; for long
+# fuzzing, `FUZZ_OPT_LEVEL=3 make fuzz FUZZ_SECONDS=600`.
 export CARGO_PROFILE_RELEASE_OPT_LEVEL="${FUZZ_OPT_LEVEL:-1}"
-build() {
-  mkdir -p "$here/logs"
-  (cd "$root" && cargo +nightly fuzz build --fuzz-dir "$here" --codegen-units 16 ${1:+"$1"}) \
-    >"$here/logs/${1:-all}.build.log" 2>&1 || {
-    tail -n 30 "$here/logs/${1:-all}.build.log" >&2
-    echo "$0: building the fuzz target${1:+ $1} failed (log: $here/logs/${1:-all}.build.log)" >&2
-    exit 2
-  }
-}
-if [ "$target" = build ]; then
-  build
-  exit 0
-fi
 
 if [ "$target" = all ]; then
   status=0
@@ -76,8 +62,12 @@ case "$target" in
   dataset_reader) printf '\001\001' >"$corpus/patch-info" ; printf '\000\001' >"$corpus/patch-data" ;;
 esac
 
-build "$target"
 cd "$root"
+cargo +nightly fuzz build --fuzz-dir "$here" --codegen-units 16 "$target" >"$here/logs/$target.build.log" 2>&1 || {
+  tail -n 30 "$here/logs/$target.build.log" >&2
+  echo "$0: building the fuzz target failed (log: $here/logs/$target.build.log)" >&2
+  exit 2
+}
 bin="$here/target/x86_64-unknown-linux-gnu/release/$target"
 if [ -n "$replay" ]; then
   exec "$bin" "$replay"
