@@ -35,6 +35,10 @@ fn main() {
         .unwrap_or_else(|| "unknown".to_string());
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rustc-env=COURSE_CHECK_LIBTORCH_VERSION={version}");
+    // MKL's vendor check answered by src/mkl.rs: its definition must be in the executable's
+    // dynamic symbol table to come before libtorch_cpu.so's own. GNU ld puts it there anyway,
+    // as libtorch_cpu.so defines the name too; the flag does not leave that to the linker.
+    println!("cargo:rustc-link-arg=-Wl,--export-dynamic-symbol=mkl_serv_intel_cpu_true");
     fingerprint_sources();
     // torch-sys (a direct dependency so that this variable reaches us) reports where it linked.
     if let Ok(dir) = env::var("DEP_TCH_LIBTORCH_LIB") {

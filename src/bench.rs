@@ -116,6 +116,32 @@ pub fn physics_steps(cfg: &RunConfig) -> (usize, usize) {
     (cfg.demos * per_episode, 5 * cfg.eval_episodes * per_episode)
 }
 
+/// The CPU's family and model numbers and its widest vector unit, from /proc/cpuinfo: its
+/// model name alone ("AMD EPYC") does not tell one generation from another, and the GEMM
+/// floor depends on which it is.
+fn cpu_kind() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    let flags = field("flags").unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let vector = if has("avx512f") {
+        "AVX-512"
+    } else if has("avx2") {
+        "AVX2"
+    } else {
+        "no AVX2"
+    };
+    match (field("cpu family"), field("model")) {
+        (Some(f), Some(m)) => format!("family {f}, model {m}, {vector}"),
+        _ => std::env::consts::ARCH.to_string(),
+    }
+}
+
 /// The one-minute load average, so a reader can tell a quiet machine's figures from a busy one's.
 fn load_average() -> String {
     std::fs::read_to_string("/proc/loadavg")
@@ -355,8 +381,9 @@ pub fn bench(
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "measured on {} ({} cores), load average {load} at the start",
+        "measured on {} ({}; {} cores), load average {load} at the start",
         crate::wallclock::cpu_model(),
+        cpu_kind(),
         crate::wallclock::cores()
     );
     let _ = writeln!(
@@ -370,6 +397,7 @@ pub fn bench(
         env!("COURSE_CHECK_LIBTORCH_VERSION"),
         gemm_library()
     );
+    let _ = writeln!(o, "    MKL: {}", crate::mkl::dispatch());
     let _ =
         writeln!(o, "    {:>5.0}  1024 x 1024 x 1024 ({:.0} on all cores)", peak_one / 1e9, mkl_all / 1e9);
     for ((name, (m, k, n)), f) in shapes.iter().zip(&shape_flops) {

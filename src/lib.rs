@@ -17,6 +17,7 @@ pub mod expert;
 pub mod fetch;
 pub mod files;
 pub mod interval;
+pub mod mkl;
 pub mod mlp;
 #[cfg(feature = "onnx")]
 pub mod onnx;

@@ -260,6 +260,12 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     assert!(out.status.success(), "{stderr}");
     assert!(stdout.contains("the 2 runs' metrics apart from timings: identical"), "{stdout}");
     assert!(stdout.contains("python loop side by side: skipped"), "{stdout}");
+    // The binary exports its answer to MKL's vendor check (build.rs), so MKL picks its
+    // kernels by the CPU's features in the process that trains.
+    assert!(stdout.contains("MKL: kernels by the CPU's features"), "{stdout}");
+    // Which CPU the figures came from: its model name does not tell generations apart.
+    let header = stdout.lines().next().unwrap_or("");
+    assert!(header.starts_with("measured on ") && header.contains(", model "), "{header}");
     for stage in ["record", "train", "eval", "total"] {
         let line = stdout
             .lines()

@@ -91,3 +91,10 @@ fn a_huge_learning_rate_stops_with_a_one_line_error() {
     assert!(err.ends_with("(loss is NaN/inf); lower --lr"), "{err}");
     assert!(!err.contains('\n'), "{err}");
 }
+
+/// The test binary, like the CLI, answers MKL's vendor check itself (src/mkl.rs, exported by
+/// build.rs): the training these tests run takes the same kernels as `course-check run`.
+#[test]
+fn mkl_sees_the_executables_answer_to_its_vendor_check() {
+    assert!(course_check::mkl::picks_by_features());
+}
