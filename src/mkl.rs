@@ -17,12 +17,16 @@ pub extern "C" fn mkl_serv_intel_cpu_true() -> c_int {
 }
 
 /// Whether MKL sees the definition above: the process's first `mkl_serv_intel_cpu_true` is
-/// ours only when the executable exports it (a binary linked without build.rs's flag, like
-/// the fuzz crate's, leaves MKL its own).
+/// ours only in an executable that links this module and exports it (build.rs), and the
+/// answer counts only where a later object, libtorch's MKL, defines the name too: an MKL
+/// without that function would never ask it.
 pub fn picks_by_features() -> bool {
-    // SAFETY: dlsym with RTLD_DEFAULT and a NUL-terminated name only looks the symbol up.
-    let first = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"mkl_serv_intel_cpu_true".as_ptr()) };
-    std::ptr::eq(first, mkl_serv_intel_cpu_true as *const c_void)
+    let name = c"mkl_serv_intel_cpu_true";
+    // SAFETY: dlsym with a NUL-terminated name only looks the symbol up.
+    let (first, mkls) = unsafe {
+        (libc::dlsym(libc::RTLD_DEFAULT, name.as_ptr()), libc::dlsym(libc::RTLD_NEXT, name.as_ptr()))
+    };
+    std::ptr::eq(first, mkl_serv_intel_cpu_true as *const c_void) && !mkls.is_null()
 }
 
 /// How MKL chooses its kernels in this process, for `bench` to print.
@@ -32,6 +36,6 @@ pub fn dispatch() -> &'static str {
     } else if picks_by_features() {
         "kernels by the CPU's features (course-check answers MKL's vendor check)"
     } else {
-        "kernels by CPU vendor (MKL's own vendor check: generic code off Intel)"
+        "kernels by CPU vendor, or a vendor check this build does not answer (generic code off Intel)"
     }
 }
