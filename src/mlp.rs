@@ -543,6 +543,9 @@ impl Mlp {
         lr: f64,
         lanes: Option<usize>,
     ) -> Mlp {
+        // Takes src/mkl.rs's answer to MKL's vendor check into any executable that trains, so
+        // every trainer gets the kernels `course-check run` gets.
+        std::hint::black_box(crate::mkl::mkl_serv_intel_cpu_true as extern "C" fn() -> std::ffi::c_int);
         let layers = policy.layers();
         let mut dims = vec![layers[0].0.size()[1]];
         dims.extend(layers.iter().map(|(w, _)| w.size()[0]));
