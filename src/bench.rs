@@ -120,14 +120,8 @@ pub fn physics_steps(cfg: &RunConfig) -> (usize, usize) {
 /// model name alone ("AMD EPYC") does not tell one generation from another, and the GEMM
 /// floor depends on which it is.
 fn cpu_kind() -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let field = |name: &str| {
-        info.lines()
-            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))
-            .and_then(|l| l.split_once(':'))
-            .map(|(_, v)| v.trim().to_string())
-    };
-    let flags = field("flags").unwrap_or_default();
+    use crate::wallclock::cpuinfo;
+    let flags = cpuinfo("flags").unwrap_or_default();
     let has = |f: &str| flags.split_whitespace().any(|x| x == f);
     let vector = if has("avx512f") {
         "AVX-512"
@@ -136,7 +130,7 @@ fn cpu_kind() -> String {
     } else {
         "no AVX2"
     };
-    match (field("cpu family"), field("model")) {
+    match (cpuinfo("cpu family"), cpuinfo("model")) {
         (Some(f), Some(m)) => format!("family {f}, model {m}, {vector}"),
         _ => std::env::consts::ARCH.to_string(),
     }
