@@ -1,18 +1,21 @@
 //! The policy's MLP written out for training speed: parameters, gradients and Adam's moments
-//! each live in one flat buffer, the forward and backward passes are a dozen `mm`/`addmm`
-//! calls into preallocated tensors, and no autograd graph is built. The maths is exactly what
-//! `Policy::forward` + `mse_loss` + `backward` + `nn::Adam` compute (PyTorch's formulas); only
-//! the bookkeeping differs, and every op is a deterministic single-threaded libtorch kernel,
-//! so a run stays a pure function of its seed.
+//! each live in one flat buffer, no autograd graph is built, and a step is the hidden layers'
+//! GEMMs (`mm` into preallocated tensors, MKL) plus a few fused loops for the rest: the first
+//! layer, whose inner width is the 9 observations, the last with the loss, and Adam
+//! (`kernels`). The maths is what `Policy::forward` + `mse_loss` + `backward` + `nn::Adam`
+//! compute (PyTorch's formulas); only the bookkeeping and the order of some sums differ, and
+//! every op is deterministic and single-threaded, so a run stays a pure function of its seed.
 //!
 //! A step is cut into two parts that write disjoint memory. First each part takes half the
 //! minibatch's rows through the forward, the loss and the chain of input gradients; then each
 //! takes its share of the layers' output units through their weight and bias gradients (sums
-//! over all rows) and Adam: half of each hidden layer's, with the small first layer whole to
+//! over all rows) and Adam: half of each middle layer's, with the small first layer whole to
 //! part 0 and the last whole to part 1. With two lanes, part 1 runs on a second thread, so a
 //! step waits on it twice. One lane runs the same cuts one after the other: each op is the
 //! same kernel on the same data whichever thread runs it, so the bits do not depend on the
 //! lane count.
+
+mod kernels;
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -23,6 +26,8 @@ use tch::{Kind, Tensor};
 
 use crate::config::LossSpace;
 use crate::policy::Policy;
+use crate::sim::{ACT_DIM, OBS_DIM};
+use kernels::AdamStep;
 
 /// Slices of a flat buffer, one (weight, bias) pair per layer. `w` is the weight as
 /// nn.Linear holds it, [out, in]; `wt` is its transpose, [in, out]. One of the two is the
@@ -31,24 +36,27 @@ struct Layers {
     w: Vec<Tensor>,
     wt: Vec<Tensor>,
     b: Vec<Tensor>,
-    /// The last layer's bias as a column, [out, 1], for its transposed output.
-    b_col: Tensor,
 }
 
-/// Whether layer (fan_in, fan_out) keeps its weight as [in, out]: its weight gradient is
-/// then the GEMM input^T x grad with the long side contiguous, which MKL runs in half the
-/// time of the [out, in] one when the input is narrow (the 9 observations: 10 us vs 27 us).
-fn stored_transposed(fan_in: i64, fan_out: i64) -> bool {
-    fan_in < fan_out
+/// Whether layer `i` keeps its weight as [in, out]. The first layer's loops walk its rows per
+/// input, [in, out]; the last's per output, [out, in]. A middle layer is [in, out] when it
+/// widens: its weight gradient is then the GEMM input^T x grad with the long side contiguous,
+/// which MKL runs faster.
+fn stored_transposed(dims: &[i64], i: usize) -> bool {
+    match i {
+        0 => true,
+        i if i == dims.len() - 2 => false,
+        i => dims[i] < dims[i + 1],
+    }
 }
 
 impl Layers {
     fn views(flat: &Tensor, dims: &[i64]) -> Layers {
         let (mut w, mut wt, mut b, mut at) = (Vec::new(), Vec::new(), Vec::new(), 0);
-        for d in dims.windows(2) {
+        for (i, d) in dims.windows(2).enumerate() {
             let (fan_in, fan_out) = (d[0], d[1]);
             let slab = flat.narrow(0, at, fan_in * fan_out);
-            if stored_transposed(fan_in, fan_out) {
+            if stored_transposed(dims, i) {
                 let t = slab.view([fan_in, fan_out]);
                 w.push(t.tr());
                 wt.push(t);
@@ -61,14 +69,12 @@ impl Layers {
             b.push(flat.narrow(0, at, fan_out));
             at += fan_out;
         }
-        let last = &b[b.len() - 1];
-        let b_col = last.view([last.numel() as i64, 1]);
-        Layers { w, wt, b, b_col }
+        Layers { w, wt, b }
     }
 
     fn shallow(&self) -> Layers {
         let all = |v: &[Tensor]| v.iter().map(Tensor::shallow_clone).collect();
-        Layers { w: all(&self.w), wt: all(&self.wt), b: all(&self.b), b_col: self.b_col.shallow_clone() }
+        Layers { w: all(&self.w), wt: all(&self.wt), b: all(&self.b) }
     }
 }
 
@@ -76,49 +82,55 @@ fn n_params(dims: &[i64]) -> i64 {
     dims.windows(2).map(|d| d[0] * d[1] + d[1]).sum()
 }
 
-/// The minibatch rows one lane takes through the forward, the loss and the backward chain:
-/// the first half (part 0) or the rest (part 1), cut the same way whatever the lane count.
+/// The minibatch rows one lane takes through the forward, the loss and the backward chain,
+/// and a middle layer's output units it takes through their gradients and Adam: the first
+/// half (part 0) or the rest (part 1), cut the same way whatever the lane count.
 fn row_part(rows: i64, part: usize) -> (i64, i64) {
     let half = rows / 2;
     if part == 0 { (0, half) } else { (half, rows - half) }
 }
 
-/// The output units of hidden layer `layer` whose weight and bias gradients, and Adam, a part
-/// takes: halves, except that part 0 takes the first layer whole (its GEMM is small) when a
-/// layer lies between it and the last, which part 1 takes whole.
-fn unit_part(dims: &[i64], layer: usize, part: usize) -> (i64, i64) {
-    let fan_out = dims[layer + 1];
-    if layer == 0 && dims.len() > 3 {
-        if part == 0 { (0, fan_out) } else { (fan_out, 0) }
-    } else {
-        row_part(fan_out, part)
+/// The f32 elements of a contiguous CPU tensor or view.
+///
+/// # Safety
+/// Nothing may write these elements while the slice lives (the parts' disjoint cuts).
+unsafe fn floats(t: &Tensor) -> &[f32] {
+    // SAFETY: as for `floats_mut`, shared.
+    unsafe { floats_mut(t) }
+}
+
+/// The f32 elements of a contiguous CPU tensor or view, to write.
+///
+/// # Safety
+/// Nothing else may read or write these elements while the slice lives.
+#[allow(clippy::mut_from_ref)] // the tensor is a handle; the caller owns the elements' cut
+unsafe fn floats_mut(t: &Tensor) -> &mut [f32] {
+    assert!(t.is_contiguous() && t.kind() == Kind::Float && t.device() == tch::Device::Cpu);
+    let n = t.numel();
+    if n == 0 {
+        return &mut [];
     }
+    // SAFETY: a contiguous f32 CPU tensor's n elements start at data_ptr (checked above).
+    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
 }
 
 /// One part's share of a batch's buffers, as views made once (each view is a dispatch, and a
 /// step would otherwise make about eighty).
 struct Part {
-    // The Rows job: its rows of the input, of y (transposed), of each hidden layer's output
-    // and output gradient, and of the last hidden output transposed (the last layer's input).
+    // The Rows job: its rows of the input, the targets, each hidden layer's output and
+    // output gradient, and the network's output gradient.
     x: Tensor,
-    y_t: Tensor,
+    y: Tensor,
     h: Vec<Tensor>,
     dh: Vec<Tensor>,
-    h_last_t: Tensor,
-    /// Its rows of the last layer's output, stored transposed, [out, rows]: with 6 outputs
-    /// that GEMM is W x h^T, which MKL runs 2.5 times faster than h x W^T. Each part has its
-    /// own contiguous block, so its squared error is one dot product; the loss's gradient
-    /// then overwrites the block in place.
-    out_t: Tensor,
-    out_grad: Tensor,
-    flat: Tensor,
+    g_out: Tensor,
     /// Its sum of squared errors (a 0-dim view into `Work::sq`).
     sq: Tensor,
-    /// The Update job: its output units of each hidden layer.
+    /// The Update job: its output units of each middle layer.
     units: Vec<Units>,
 }
 
-/// A hidden layer's weight gradient for some output units, `grad = a x b` over every row,
+/// A middle layer's weight gradient for some output units, `grad = a x b` over every row,
 /// and their bias gradient, `bias = sum of dh over rows`.
 struct Units {
     a: Tensor,
@@ -128,25 +140,18 @@ struct Units {
     bias: Tensor,
 }
 
-/// The last layer's weight gradient: a sum over the two row parts' blocks, `grad = a0 x b0
-/// + a1 x b1` in that order; its bias gradient likewise, through `bias_tmp`.
-struct LastGrads {
-    ab: [(Tensor, Tensor); 2],
-    grad: Tensor,
-    bias: Tensor,
-    bias_tmp: Tensor,
-}
-
 /// A minibatch and the buffers of one batch size, allocated once: each hidden layer's output
-/// (post-ReLU) and output gradient, [rows, out], and the last layer's output, seen through
-/// the two parts' views.
+/// (post-ReLU) and output gradient, [rows, out], and the network's output gradient [rows,
+/// actions], whole and seen through the two parts' views.
 struct Work {
     rows: i64,
     /// The step's minibatch, copied in so either lane can read it.
     x: Tensor,
     y: Tensor,
+    h: Vec<Tensor>,
+    dh: Vec<Tensor>,
+    g_out: Tensor,
     parts: [Part; 2],
-    last: LastGrads,
     /// The two parts' sums of squared errors, added in a fixed order at the end of a step.
     sq: Tensor,
 }
@@ -159,57 +164,35 @@ impl Work {
         let h: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
         let dh: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
         let (x, y) = (Tensor::zeros([rows, dims[0]], f32), Tensor::zeros([rows, outs], f32));
-        let input = |i: usize| if i == 0 { &x } else { &h[i - 1] };
-        let out = Tensor::zeros([outs * rows], f32);
+        let g_out = Tensor::zeros([rows, outs], f32);
         let sq = Tensor::zeros([2], f32);
         let part = |p: usize| {
             let (from, len) = row_part(rows, p);
             let r = |t: &Tensor| t.narrow(0, from, len);
-            let flat = out.narrow(0, outs * from, outs * len);
-            let out_t = flat.view([outs, len]);
-            let units = (0..last)
-                .map(|i| (i, unit_part(dims, i, p)))
-                .filter(|&(_, (_, n))| n > 0)
-                .map(|(i, (o0, n))| {
+            let units = (1..last)
+                .map(|i| {
+                    let (o0, n) = row_part(dims[i + 1], p);
                     let dh_units = dh[i].narrow(1, o0, n);
-                    let (a, b, grad) = if stored_transposed(dims[i], dims[i + 1]) {
-                        (input(i).tr(), dh_units.shallow_clone(), g.wt[i].narrow(1, o0, n))
+                    let (a, b, grad) = if stored_transposed(dims, i) {
+                        (h[i - 1].tr(), dh_units.shallow_clone(), g.wt[i].narrow(1, o0, n))
                     } else {
-                        (dh_units.tr(), input(i).shallow_clone(), g.w[i].narrow(0, o0, n))
+                        (dh_units.tr(), h[i - 1].shallow_clone(), g.w[i].narrow(0, o0, n))
                     };
                     Units { a, b, grad, dh: dh_units, bias: g.b[i].narrow(0, o0, n) }
                 })
                 .collect();
             Part {
                 x: r(&x),
-                y_t: r(&y).tr(),
+                y: r(&y),
                 h: h.iter().map(r).collect(),
                 dh: dh.iter().map(r).collect(),
-                h_last_t: r(input(last)).tr(),
-                out_grad: out_t.tr(),
-                out_t,
-                flat,
+                g_out: r(&g_out),
                 sq: sq.get(p as i64),
                 units,
             }
         };
         let parts = [part(0), part(1)];
-        // The part's rows of the last layer's input times its block of output gradients.
-        let ab = |o: &Part| {
-            if stored_transposed(dims[last], outs) {
-                (o.h_last_t.shallow_clone(), o.out_grad.shallow_clone())
-            } else {
-                (o.out_t.shallow_clone(), o.h_last_t.tr())
-            }
-        };
-        let grad = if stored_transposed(dims[last], outs) { &g.wt[last] } else { &g.w[last] };
-        let last = LastGrads {
-            ab: [ab(&parts[0]), ab(&parts[1])],
-            grad: grad.shallow_clone(),
-            bias: g.b[last].shallow_clone(),
-            bias_tmp: Tensor::zeros([outs], f32),
-        };
-        Work { rows, x, y, parts, last, sq }
+        Work { rows, x, y, h, dh, g_out, parts, sq }
     }
 
     fn shallow(&self) -> Work {
@@ -223,29 +206,21 @@ impl Work {
         };
         let part = |p: &Part| Part {
             x: p.x.shallow_clone(),
-            y_t: p.y_t.shallow_clone(),
+            y: p.y.shallow_clone(),
             h: all(&p.h),
             dh: all(&p.dh),
-            h_last_t: p.h_last_t.shallow_clone(),
-            out_t: p.out_t.shallow_clone(),
-            out_grad: p.out_grad.shallow_clone(),
-            flat: p.flat.shallow_clone(),
+            g_out: p.g_out.shallow_clone(),
             sq: p.sq.shallow_clone(),
             units: p.units.iter().map(units).collect(),
         };
-        let l = &self.last;
-        let ab = |(a, b): &(Tensor, Tensor)| (a.shallow_clone(), b.shallow_clone());
         Work {
             rows: self.rows,
             x: self.x.shallow_clone(),
             y: self.y.shallow_clone(),
+            h: all(&self.h),
+            dh: all(&self.dh),
+            g_out: self.g_out.shallow_clone(),
             parts: [part(&self.parts[0]), part(&self.parts[1])],
-            last: LastGrads {
-                ab: [ab(&l.ab[0]), ab(&l.ab[1])],
-                grad: l.grad.shallow_clone(),
-                bias: l.bias.shallow_clone(),
-                bias_tmp: l.bias_tmp.shallow_clone(),
-            },
             sq: self.sq.shallow_clone(),
         }
     }
@@ -262,9 +237,8 @@ struct Buffers {
     g: Layers,
     works: Vec<Work>,
     loss: LossSpace,
-    /// Per-output scale from normalised to raw units, as a column [out, 1] for the
-    /// transposed output (used by `LossSpace::Raw` only).
-    raw_scale: Tensor,
+    /// Per-output scale from normalised to raw units (used by `LossSpace::Raw` only).
+    raw_scale: Vec<f32>,
     /// The flat-buffer ranges whose gradients each part computes, and so updates.
     adam_ranges: [Vec<(usize, usize)>; 2],
 }
@@ -298,7 +272,7 @@ impl Buffers {
             g: self.g.shallow(),
             works: self.works.iter().map(Work::shallow).collect(),
             loss: self.loss,
-            raw_scale: self.raw_scale.shallow_clone(),
+            raw_scale: self.raw_scale.clone(),
             adam_ranges: self.adam_ranges.clone(),
         }
     }
@@ -320,55 +294,81 @@ impl Buffers {
         let (wk, p) = (&self.works[k], &self.p);
         let o = &wk.parts[part];
         let last = p.w.len() - 1;
-        // h_i = relu(h_{i-1} W_i^T + b_i), the bias and ReLU in one pass after a plain GEMM
-        // (addmm's bias path costs more than the add).
-        for i in 0..last {
-            let input = if i == 0 { &o.x } else { &o.h[i - 1] };
-            let _ = input.mm_out(&o.h[i], &p.wt[i]);
+        let scale = (self.loss == LossSpace::Raw).then_some(&self.raw_scale[..]);
+        // SAFETY: a Rows job writes only its own rows of h, dh and g_out and its own sum
+        // slot; it reads its rows of the minibatch and the parameters, which nothing writes
+        // until the Update jobs start (after both parts' Rows are done).
+        unsafe {
+            kernels::first_forward::<OBS_DIM>(
+                floats(&o.x),
+                floats(&p.wt[0]),
+                floats(&p.b[0]),
+                floats_mut(&o.h[0]),
+            );
+        }
+        // The middle layers: h_i = relu(h_{i-1} W_i^T + b_i), the bias and ReLU in one pass
+        // after a plain GEMM (addmm's bias path costs more than the add).
+        for i in 1..last {
+            let _ = o.h[i - 1].mm_out(&o.h[i], &p.wt[i]);
             let _ = o.h[i].shallow_clone().internal_add_relu_(&p.b[i]);
         }
-        // The last layer, without ReLU, as out^T = W h^T + b.
-        let _ = p.b_col.addmm_out(&o.out_t, &p.w[last], &o.h_last_t);
-        // MSE = mean(d^2) with d = out - y (times the raw scale for the raw-space loss);
-        // d(MSE)/d(out) = 2 d (scale) / count, over the whole minibatch's count.
-        let mut d = o.out_t.shallow_clone();
-        let count = wk.y.numel() as f64;
-        let _ = d.g_sub_(&o.y_t);
-        if self.loss == LossSpace::Raw {
-            let _ = d.g_mul_(&self.raw_scale);
+        // The last layer and MSE = mean(d^2), d = out - y (times the raw scale for the
+        // raw-space loss), in one pass that also writes d(MSE)/d(out) = 2 d (scale) / count,
+        // over the whole minibatch's count; then the gradient into its input, through ReLU.
+        unsafe {
+            let loss = kernels::Loss { y: floats(&o.y), scale, coef: (2.0 / wk.y.numel() as f64) as f32 };
+            let h_last = floats(&o.h[last - 1]);
+            let sq = kernels::last_forward_loss::<ACT_DIM>(
+                h_last,
+                floats(&p.w[last]),
+                floats(&p.b[last]),
+                &loss,
+                floats_mut(&o.g_out),
+            );
+            floats_mut(&o.sq)[0] = sq;
+            kernels::last_backward::<ACT_DIM>(
+                floats(&o.g_out),
+                floats(&p.w[last]),
+                h_last,
+                floats_mut(&o.dh[last - 1]),
+            );
         }
-        let _ = o.flat.dot_out(&o.sq, &o.flat);
-        if self.loss == LossSpace::Raw {
-            let _ = d.g_mul_(&self.raw_scale);
-        }
-        let _ = d.g_mul_scalar_(2.0 / count);
-        // Each layer's input gradient, through ReLU, down to the first layer's output.
-        for i in (1..=last).rev() {
-            let grad = if i == last { &o.out_grad } else { &o.dh[i] };
+        // The middle layers' input gradients, through ReLU, down to the first layer's output.
+        for i in (1..last).rev() {
             let dh = &o.dh[i - 1];
-            let _ = grad.mm_out(dh, &p.w[i]);
+            let _ = o.dh[i].mm_out(dh, &p.w[i]);
             // ReLU's backward: keep the gradient where the activation was positive.
             let _ = o.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
         }
     }
 
-    /// Weight and bias gradients of the part's output units of every hidden layer; part 1
-    /// also takes the last layer (its output gradient lives in the two row parts' blocks).
+    /// Weight and bias gradients of the part's output units: part 0 takes the first layer,
+    /// part 1 the last, and each half of every middle layer's units.
     fn weight_grads(&self, k: usize, part: usize) {
-        let wk = &self.works[k];
+        let (wk, g) = (&self.works[k], &self.g);
+        let last = g.w.len() - 1;
+        // SAFETY: every row of x, h, dh and g_out is written (both Rows jobs are done) and
+        // nothing writes them until the next step; each layer's gradients are one part's.
+        if part == 0 {
+            unsafe {
+                kernels::outer_sum::<OBS_DIM>(
+                    floats(&wk.x),
+                    floats(&wk.dh[0]),
+                    floats_mut(&g.wt[0]),
+                    Some(floats_mut(&g.b[0])),
+                );
+            }
+        }
         for u in &wk.parts[part].units {
             let _ = u.a.mm_out(&u.grad, &u.b);
             let _ = u.dh.sum_intlist_out(&u.bias, &[0i64][..], false, None::<Kind>);
         }
         if part == 1 {
-            let l = &wk.last;
-            let [(a0, b0), (a1, b1)] = &l.ab;
-            let _ = a0.mm_out(&l.grad, b0);
-            let _ = l.grad.shallow_clone().addmm_(a1, b1);
-            let [o0, o1] = &wk.parts;
-            let _ = o0.out_t.sum_intlist_out(&l.bias, &[1i64][..], false, None::<Kind>);
-            let _ = o1.out_t.sum_intlist_out(&l.bias_tmp, &[1i64][..], false, None::<Kind>);
-            let _ = l.bias.shallow_clone().g_add_(&l.bias_tmp);
+            unsafe {
+                let g_out = floats(&wk.g_out);
+                kernels::outer_sum::<ACT_DIM>(g_out, floats(&wk.h[last - 1]), floats_mut(&g.w[last]), None);
+                kernels::column_sums::<ACT_DIM>(g_out, floats_mut(&g.b[last]));
+            }
         }
     }
 
@@ -376,28 +376,13 @@ impl Buffers {
     fn adam(&self, from: usize, to: usize, s: AdamStep) {
         let n = self.params.numel();
         assert!(from <= to && to <= n);
-        let ptr = |t: &Tensor| {
-            assert!(
-                t.is_contiguous()
-                    && t.kind() == Kind::Float
-                    && t.numel() == n
-                    && t.device() == tch::Device::Cpu
-            );
-            // SAFETY: `from` is within the n elements just checked.
-            unsafe { (t.data_ptr() as *mut f32).add(from) }
-        };
-        let len = to - from;
-        // SAFETY: four distinct flat f32 buffers of n elements (checked above) that this
-        // trainer owns; each lane's range is its own, and no op reads them during Adam.
+        // SAFETY: four distinct flat f32 buffers of n elements that this trainer owns; each
+        // lane's range is its own, and no op reads them during Adam.
         let (ps, gs, ms, vs) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(ptr(&self.params), len),
-                std::slice::from_raw_parts(ptr(&self.grads) as *const f32, len),
-                std::slice::from_raw_parts_mut(ptr(&self.m), len),
-                std::slice::from_raw_parts_mut(ptr(&self.v), len),
-            )
+            (floats_mut(&self.params), floats(&self.grads), floats_mut(&self.m), floats_mut(&self.v))
         };
-        adam_update(ps, gs, ms, vs, s);
+        assert!(gs.len() == n && ms.len() == n && vs.len() == n);
+        kernels::adam_update(&mut ps[from..to], &gs[from..to], &mut ms[from..to], &mut vs[from..to], s);
     }
 }
 
@@ -489,9 +474,9 @@ impl Drop for Helper {
     }
 }
 
-/// The flat-buffer ranges of the parameters each part updates: the weights and biases of its
-/// output units in every hidden layer (see [`unit_part`]), and for part 1 all of the last
-/// layer. Together they cover every parameter once.
+/// The flat-buffer ranges of the parameters each part updates: all of the first layer for
+/// part 0 and of the last for part 1, and each part's half of every middle layer's output
+/// units (weights and biases). Together they cover every parameter once.
 fn adam_ranges(dims: &[i64]) -> [Vec<(usize, usize)>; 2] {
     let mut parts = [Vec::new(), Vec::new()];
     let (mut at, last) = (0i64, dims.len() - 2);
@@ -499,12 +484,12 @@ fn adam_ranges(dims: &[i64]) -> [Vec<(usize, usize)>; 2] {
         let (fan_in, fan_out) = (d[0], d[1]);
         let bias = at + fan_in * fan_out;
         let r = |a: i64, b: i64| (a as usize, b as usize);
-        if i == last {
-            parts[1].push(r(at, bias + fan_out));
+        if i == 0 || i == last {
+            parts[usize::from(i == last)].push(r(at, bias + fan_out));
         } else {
             for (p, ranges) in parts.iter_mut().enumerate() {
-                let (o0, n) = unit_part(dims, i, p);
-                if stored_transposed(fan_in, fan_out) {
+                let (o0, n) = row_part(fan_out, p);
+                if stored_transposed(dims, i) {
                     ranges.extend(
                         (0..fan_in).map(|row| r(at + row * fan_out + o0, at + row * fan_out + o0 + n)),
                     );
@@ -549,6 +534,10 @@ impl Mlp {
         let layers = policy.layers();
         let mut dims = vec![layers[0].0.size()[1]];
         dims.extend(layers.iter().map(|(w, _)| w.size()[0]));
+        // The fused loops are built for the policy's widths (and a first layer apart from
+        // the last).
+        assert!(dims.len() >= 3 && dims[0] == OBS_DIM as i64 && dims[dims.len() - 1] == ACT_DIM as i64);
+        assert_eq!(raw_scale.len(), ACT_DIM);
         let n = n_params(&dims);
         let z = || Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
         let (params, grads) = (z(), z());
@@ -570,7 +559,7 @@ impl Mlp {
             g,
             works: Vec::new(),
             loss,
-            raw_scale: Tensor::from_slice(raw_scale).view([raw_scale.len() as i64, 1]),
+            raw_scale: raw_scale.to_vec(),
         };
         let mut mlp = Mlp { buf, adam: Adam { lr, t: 0 }, helper: None, lanes };
         mlp.set_lanes(lanes.unwrap_or_else(crate::budget::cores));
@@ -639,7 +628,11 @@ impl Mlp {
         self.both_parts(|part| Job::Rows { work, part });
         let step = self.adam.next();
         self.both_parts(|part| Job::Update { work, part, step });
-        let _ = self.buf.works[work].sq.sum_intlist_out(sq_err, &[0i64][..], false, None::<Kind>);
+        // SAFETY: both parts are done; `sq_err` is the caller's own slot.
+        unsafe {
+            let sq = floats(&self.buf.works[work].sq);
+            floats_mut(sq_err)[0] = sq[0] + sq[1];
+        }
     }
 }
 
@@ -655,17 +648,6 @@ const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const EPS: f64 = 1e-8;
 
-/// One step's coefficients: p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps),
-/// PyTorch's update, with the bias corrections folded into one divisor: sqrt(v) + eps * c2,
-/// times k = -bc1 / (lr * c2).
-#[derive(Clone, Copy)]
-struct AdamStep {
-    w1: f32,
-    w2: f32,
-    eps: f32,
-    k: f32,
-}
-
 impl Adam {
     fn next(&mut self) -> AdamStep {
         self.t += 1;
@@ -677,38 +659,6 @@ impl Adam {
             eps: (EPS * c2) as f32,
             k: (-bc1 / (self.lr * c2)) as f32,
         }
-    }
-}
-
-/// Adam's element-wise update. Compiled twice, for AVX2 and for the x86-64 baseline (SSE2),
-/// and picked at run time: the same IEEE operations in the same order on each element (no
-/// FMA contraction), so the bits are the same either way, 8 lanes at a time instead of 4.
-fn adam_update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { adam_update_avx2(p, g, m, v, s) };
-    }
-    adam_update_portable(p, g, m, v, s)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn adam_update_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
-    adam_update_portable(p, g, m, v, s)
-}
-
-#[inline(always)]
-fn adam_update_portable(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        // torch.lerp's formula for weights below one half.
-        *m += s.w1 * (g - *m);
-        *v += s.w2 * (g * g - *v);
-        // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
-        // eps * c2 (>= 3.2e-10); the clamp keeps sqrt off zeros and subnormals (dead units'
-        // moments), which take 10 to 30 times longer per element on these CPUs.
-        let v_safe = if *v > f32::MIN_POSITIVE { *v } else { f32::MIN_POSITIVE };
-        *p += *m / ((v_safe.sqrt() + s.eps) * s.k);
     }
 }
 

@@ -1,0 +1,458 @@
+//! The step's small pieces as plain loops over f32 slices: the first layer (its inner width is
+//! the 9 observations), the last (6 actions) with the loss fused into its forward, and Adam.
+//! As libtorch ops they were a dozen dispatches of about 2 us each around GEMMs that touch a
+//! few thousand floats; here each is one pass with its accumulators in registers.
+//!
+//! Every output element is computed by the same sequence of IEEE operations whatever the
+//! vector width: reductions run along one element's own index in a fixed order (a dot product
+//! keeps 16 partial sums and adds them as a fixed tree), and products are fused with
+//! `mul_add`, which is exactly rounded everywhere (one instruction with FMA, libm without).
+//! So each kernel is compiled for AVX-512, AVX2 + FMA and the x86-64 baseline, picked at run
+//! time, and the bits do not depend on which one runs.
+
+/// Lanes of the partial sums in a dot product: one AVX-512 register, two AVX2 ones.
+const L: usize = 16;
+/// Output elements a row kernel keeps in registers at once.
+const C: usize = 128;
+
+/// Defines `pub fn $name(args)`, which runs `$body` (an `#[inline(always)]` fn with the same
+/// signature) compiled for the best of AVX-512, AVX2 + FMA and the baseline this CPU has.
+macro_rules! multiversion {
+    ($(#[$doc:meta])* pub fn $name:ident$(<const $k:ident: usize>)?($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident;) => {
+        $(#[$doc])*
+        pub fn $name$(<const $k: usize>)?($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512$(<const $k: usize>)?($($arg: $ty),*) $(-> $ret)? {
+                    $body$(::<$k>)?($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2$(<const $k: usize>)?($($arg: $ty),*) $(-> $ret)? {
+                    $body$(::<$k>)?($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F (checked just above).
+                    return unsafe { avx512$(::<$k>)?($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                    return unsafe { avx2$(::<$k>)?($($arg),*) };
+                }
+            }
+            $body$(::<$k>)?($($arg),*)
+        }
+    };
+}
+
+/// ReLU that keeps a NaN (so a diverging run still shows as NaN in its loss).
+#[inline(always)]
+fn relu(v: f32) -> f32 {
+    if v < 0.0 { 0.0 } else { v }
+}
+
+/// Runs `$block::<.., W>(.., j)` over columns [j, j + W) of a row of width `$n`, with `W` the
+/// register block `C` or 1 for the tail: each element gets the same operations either way. A
+/// macro, not a closure: closures do not inherit the target features of the function they
+/// are written in, and would run the baseline build.
+macro_rules! in_blocks {
+    ($n:expr, $block:ident::<$k:ident>($($arg:expr),*)) => {{
+        let (n, mut j) = ($n, 0);
+        while j + C <= n {
+            $block::<$k, C>($($arg,)* j);
+            j += C;
+        }
+        while j < n {
+            $block::<$k, 1>($($arg,)* j);
+            j += 1;
+        }
+    }};
+}
+
+/// `h = relu(x w^T + b)` for the first layer, with `wt` its weight as [K, n] (inputs by
+/// outputs) and `x` [rows, K], `h` [rows, n].
+#[inline(always)]
+fn first_forward_block<const K: usize, const W: usize>(
+    xr: &[f32; K],
+    wt: &[f32],
+    b: &[f32],
+    hr: &mut [f32],
+    j: usize,
+) {
+    let n = b.len();
+    let mut acc = [0f32; W];
+    for (k, &a) in xr.iter().enumerate() {
+        let w = &wt[k * n + j..k * n + j + W];
+        for c in 0..W {
+            acc[c] = a.mul_add(w[c], acc[c]);
+        }
+    }
+    // Sub-slices first: indexing rows at j + c would keep a bounds check per element, and
+    // the loop scalar.
+    let (hb, bb) = (&mut hr[j..j + W], &b[j..j + W]);
+    for c in 0..W {
+        hb[c] = relu(acc[c] + bb[c]);
+    }
+}
+
+multiversion! {
+    /// The first layer forward: `h = relu(x wt + b)`, `x` [rows, K], `wt` [K, n], `h` [rows, n].
+    pub fn first_forward<const K: usize>(x: &[f32], wt: &[f32], b: &[f32], h: &mut [f32]) = first_forward_body;
+}
+
+#[inline(always)]
+fn first_forward_body<const K: usize>(x: &[f32], wt: &[f32], b: &[f32], h: &mut [f32]) {
+    let n = b.len();
+    assert!(wt.len() == K * n && x.len() * n == h.len() * K);
+    for (xr, hr) in x.as_chunks::<K>().0.iter().zip(h.chunks_exact_mut(n)) {
+        in_blocks!(n, first_forward_block::<K>(xr, wt, b, hr));
+    }
+}
+
+/// A row's dot products with each of the O rows of `w` ([O, n]), all at once so the O sums
+/// run side by side: 16 partial sums each, added as a fixed tree, then the tail.
+#[inline(always)]
+fn dots<const O: usize>(w: &[f32], hr: &[f32]) -> [f32; O] {
+    let n = hr.len();
+    let (hc, ht) = hr.as_chunks::<L>();
+    let mut acc = [[0f32; L]; O];
+    for (ci, hv) in hc.iter().enumerate() {
+        for (o, acc) in acc.iter_mut().enumerate() {
+            let at = o * n + ci * L;
+            let wv: &[f32; L] = w[at..at + L].try_into().unwrap();
+            for l in 0..L {
+                acc[l] = hv[l].mul_add(wv[l], acc[l]);
+            }
+        }
+    }
+    let mut out = [0f32; O];
+    for (o, acc) in acc.iter_mut().enumerate() {
+        let mut width = L;
+        while width > 1 {
+            width /= 2;
+            for l in 0..width {
+                acc[l] += acc[l + width];
+            }
+        }
+        let mut s = acc[0];
+        for (i, h) in ht.iter().enumerate() {
+            s = h.mul_add(w[o * n + hc.len() * L + i], s);
+        }
+        out[o] = s;
+    }
+    out
+}
+
+/// What the loss needs besides the layer: targets, per-output scale (the raw-space loss), and
+/// the factor from an element's error to its gradient (2 / the minibatch's element count).
+pub struct Loss<'a> {
+    pub y: &'a [f32],
+    pub scale: Option<&'a [f32]>,
+    pub coef: f32,
+}
+
+multiversion! {
+    /// The last layer forward and the MSE in one pass: `out = h w^T + b` ([rows, O], `w` [O, n],
+    /// `h` [rows, n]); `d = (out - y) * scale`; returns the sum of `d^2` in row-major order and
+    /// writes `g = d * scale * coef`, the output gradient, [rows, O].
+    pub fn last_forward_loss<const O: usize>(
+        h: &[f32],
+        w: &[f32],
+        b: &[f32],
+        loss: &Loss,
+        g: &mut [f32],
+    ) -> f32 = last_forward_loss_body;
+}
+
+#[inline(always)]
+fn last_forward_loss_body<const O: usize>(
+    h: &[f32],
+    w: &[f32],
+    b: &[f32],
+    loss: &Loss,
+    g: &mut [f32],
+) -> f32 {
+    let n = w.len() / O;
+    assert!(w.len() == O * n && b.len() == O && loss.y.len() == g.len() && h.len() * O == g.len() * n);
+    let mut sq = 0f32;
+    for ((hr, yr), gr) in h.chunks_exact(n).zip(loss.y.as_chunks::<O>().0).zip(g.as_chunks_mut::<O>().0) {
+        let out = dots::<O>(w, hr);
+        for o in 0..O {
+            let mut d = (out[o] + b[o]) - yr[o];
+            if let Some(s) = loss.scale {
+                d *= s[o];
+            }
+            sq = d.mul_add(d, sq);
+            if let Some(s) = loss.scale {
+                d *= s[o];
+            }
+            gr[o] = d * loss.coef;
+        }
+    }
+    sq
+}
+
+#[inline(always)]
+fn last_backward_block<const O: usize, const W: usize>(
+    gr: &[f32; O],
+    w: &[f32],
+    hr: &[f32],
+    dr: &mut [f32],
+    j: usize,
+) {
+    let n = hr.len();
+    let mut acc = [0f32; W];
+    for (o, &a) in gr.iter().enumerate() {
+        let wr = &w[o * n + j..o * n + j + W];
+        for c in 0..W {
+            acc[c] = a.mul_add(wr[c], acc[c]);
+        }
+    }
+    let (hb, db) = (&hr[j..j + W], &mut dr[j..j + W]);
+    for c in 0..W {
+        // ReLU's backward as libtorch's threshold_backward has it: zero where h <= 0.
+        db[c] = if hb[c] <= 0.0 { 0.0 } else { acc[c] };
+    }
+}
+
+multiversion! {
+    /// The gradient into the last layer's input, through the ReLU before it: `dh = (g w) * [h >
+    /// 0]`, `g` [rows, O], `w` [O, n], `h` and `dh` [rows, n].
+    pub fn last_backward<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32]) = last_backward_body;
+}
+
+#[inline(always)]
+fn last_backward_body<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32]) {
+    let n = w.len() / O;
+    assert!(w.len() == O * n && h.len() == dh.len() && g.len() * n == h.len() * O);
+    for ((gr, hr), dr) in g.as_chunks::<O>().0.iter().zip(h.chunks_exact(n)).zip(dh.chunks_exact_mut(n)) {
+        in_blocks!(n, last_backward_block::<O>(gr, w, hr, dr));
+    }
+}
+
+/// Width of a weight-gradient block: (narrow width + 1) x this many sums stay in registers.
+const G: usize = 32;
+
+/// Columns [j, j + W) of `out[k] += narrow[r, k] * wide[r]` over every row, and of `sum +=
+/// wide[r]` when asked: each element's sum runs over the rows in order.
+#[inline(always)]
+fn outer_block<const K: usize, const W: usize>(
+    narrow: &[f32],
+    wide: &[f32],
+    out: &mut [f32],
+    sum: Option<&mut [f32]>,
+    j: usize,
+) {
+    let n = out.len() / K;
+    let mut acc = [[0f32; W]; K];
+    let mut total = [0f32; W];
+    for (a, wr) in narrow.as_chunks::<K>().0.iter().zip(wide.chunks_exact(n)) {
+        let wr = &wr[j..j + W];
+        for k in 0..K {
+            for c in 0..W {
+                acc[k][c] = a[k].mul_add(wr[c], acc[k][c]);
+            }
+        }
+        for c in 0..W {
+            total[c] += wr[c];
+        }
+    }
+    for k in 0..K {
+        out[k * n + j..k * n + j + W].copy_from_slice(&acc[k]);
+    }
+    if let Some(s) = sum {
+        s[j..j + W].copy_from_slice(&total);
+    }
+}
+
+multiversion! {
+    /// A weight gradient over every row of the minibatch, `out = narrow^T wide` ([K, n] from
+    /// `narrow` [rows, K] and `wide` [rows, n]); with `sum`, also `sum = the rows of wide added`
+    /// (a bias gradient). The first layer's is `x^T dh` with `dh`'s sum; the last's `g^T h`.
+    pub fn outer_sum<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32], sum: Option<&mut [f32]>) = outer_sum_body;
+}
+
+#[inline(always)]
+fn outer_sum_body<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32], sum: Option<&mut [f32]>) {
+    let (n, mut sum) = (out.len() / K, sum);
+    assert!(out.len() == K * n && narrow.len() * n == wide.len() * K);
+    assert!(sum.as_ref().is_none_or(|s| s.len() == n));
+    let mut j = 0;
+    while j + G <= n {
+        outer_block::<K, G>(narrow, wide, out, sum.as_deref_mut(), j);
+        j += G;
+    }
+    while j < n {
+        outer_block::<K, 1>(narrow, wide, out, sum.as_deref_mut(), j);
+        j += 1;
+    }
+}
+
+multiversion! {
+    /// The rows of `x` ([rows, K]) added: the last layer's bias gradient.
+    pub fn column_sums<const K: usize>(x: &[f32], out: &mut [f32]) = column_sums_body;
+}
+
+#[inline(always)]
+fn column_sums_body<const K: usize>(x: &[f32], out: &mut [f32]) {
+    assert!(out.len() == K);
+    let mut total = [0f32; K];
+    for r in x.as_chunks::<K>().0 {
+        for k in 0..K {
+            total[k] += r[k];
+        }
+    }
+    out.copy_from_slice(&total);
+}
+
+/// One Adam step's coefficients: p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps),
+/// PyTorch's update, with the bias corrections folded into one divisor: sqrt(v) + eps * c2,
+/// times k = -bc1 / (lr * c2) (`super::Adam::next`).
+#[derive(Clone, Copy)]
+pub struct AdamStep {
+    pub w1: f32,
+    pub w2: f32,
+    pub eps: f32,
+    pub k: f32,
+}
+
+multiversion! {
+    /// Adam's element-wise update: PyTorch's formulas, with separate multiplies and adds (no
+    /// FMA) as they were checked against nn::Adam; 16 lanes at a time with AVX-512.
+    pub fn adam_update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) = adam_update_body;
+}
+
+#[inline(always)]
+fn adam_update_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        // torch.lerp's formula for weights below one half.
+        *m += s.w1 * (g - *m);
+        *v += s.w2 * (g * g - *v);
+        // sqrt(max(v, MIN_POSITIVE)) is within 1.1e-19 of sqrt(v), under half an ulp of
+        // eps * c2 (>= 3.2e-10); the clamp keeps sqrt off zeros and subnormals (dead units'
+        // moments), which take 10 to 30 times longer per element on these CPUs.
+        let v_safe = if *v > f32::MIN_POSITIVE { *v } else { f32::MIN_POSITIVE };
+        *p += *m / ((v_safe.sqrt() + s.eps) * s.k);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in [-1, 1), some exactly zero or negative (ReLU's edges).
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        (0..n as u32)
+            .map(|i| {
+                let x = (i.wrapping_mul(2654435761) ^ seed.wrapping_mul(40503)).rotate_left(7);
+                if x.is_multiple_of(11) { 0.0 } else { (x % 2001) as f32 / 1000.0 - 1.0 }
+            })
+            .collect()
+    }
+
+    /// Each kernel against the same sums in f64: a layout or index slip shows as an error far
+    /// above f32 rounding. Widths cover full register blocks and tails.
+    #[test]
+    fn kernels_compute_what_they_say() {
+        const K: usize = 9;
+        const O: usize = 6;
+        for (rows, n) in [(5usize, 70usize), (3, 256), (1, 1)] {
+            let (x, wt, b) = (values(rows * K, 1), values(K * n, 2), values(n, 3));
+            let mut h = vec![0f32; rows * n];
+            first_forward::<K>(&x, &wt, &b, &mut h);
+            for r in 0..rows {
+                for j in 0..n {
+                    let v =
+                        b[j] as f64 + (0..K).map(|k| x[r * K + k] as f64 * wt[k * n + j] as f64).sum::<f64>();
+                    assert!((h[r * n + j] as f64 - v.max(0.0)).abs() < 1e-5, "first_forward {r},{j}");
+                }
+            }
+            let (w, bo, y, s) = (values(O * n, 4), values(O, 5), values(rows * O, 6), values(O, 7));
+            let mut g = vec![0f32; rows * O];
+            let loss = Loss { y: &y, scale: Some(&s), coef: 0.5 };
+            let sq = last_forward_loss::<O>(&h, &w, &bo, &loss, &mut g);
+            let mut want_sq = 0f64;
+            for r in 0..rows {
+                for o in 0..O {
+                    let out =
+                        bo[o] as f64 + (0..n).map(|i| w[o * n + i] as f64 * h[r * n + i] as f64).sum::<f64>();
+                    let d = (out - y[r * O + o] as f64) * s[o] as f64;
+                    want_sq += d * d;
+                    assert!((g[r * O + o] as f64 - d * s[o] as f64 * 0.5).abs() < 1e-4, "gradient {r},{o}");
+                }
+            }
+            assert!(
+                (sq as f64 - want_sq).abs() < 1e-4 * want_sq.max(1.0),
+                "sum of squares {sq} vs {want_sq}"
+            );
+            let mut dh = vec![0f32; rows * n];
+            last_backward::<O>(&g, &w, &h, &mut dh);
+            for r in 0..rows {
+                for j in 0..n {
+                    let v = (0..O).map(|o| g[r * O + o] as f64 * w[o * n + j] as f64).sum::<f64>();
+                    let want = if h[r * n + j] <= 0.0 { 0.0 } else { v };
+                    assert!((dh[r * n + j] as f64 - want).abs() < 1e-5, "last_backward {r},{j}");
+                }
+            }
+            let (mut gw, mut gb) = (vec![0f32; K * n], vec![0f32; n]);
+            outer_sum::<K>(&x, &dh, &mut gw, Some(&mut gb));
+            for j in 0..n {
+                let col = (0..rows).map(|r| dh[r * n + j] as f64).sum::<f64>();
+                assert!((gb[j] as f64 - col).abs() < 1e-5, "bias {j}");
+                for k in 0..K {
+                    let v = (0..rows).map(|r| x[r * K + k] as f64 * dh[r * n + j] as f64).sum::<f64>();
+                    assert!((gw[k * n + j] as f64 - v).abs() < 1e-5, "outer_sum {k},{j}");
+                }
+            }
+            let mut cs = vec![0f32; O];
+            column_sums::<O>(&g, &mut cs);
+            for o in 0..O {
+                let v = (0..rows).map(|r| g[r * O + o] as f64).sum::<f64>();
+                assert!((cs[o] as f64 - v).abs() < 1e-5, "column_sums {o}");
+            }
+        }
+    }
+
+    /// The build picked for this CPU gives the bits of the baseline build (the bodies called
+    /// directly from this test, which has no target features), kernel by kernel.
+    #[test]
+    fn every_build_gives_the_same_bits() {
+        const K: usize = 9;
+        const O: usize = 6;
+        let same = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits())
+        };
+        let (rows, n) = (7, 200);
+        let (x, wt, b) = (values(rows * K, 8), values(K * n, 9), values(n, 10));
+        let (mut h, mut h0) = (vec![0f32; rows * n], vec![0f32; rows * n]);
+        first_forward::<K>(&x, &wt, &b, &mut h);
+        first_forward_body::<K>(&x, &wt, &b, &mut h0);
+        assert!(same(&h, &h0), "first_forward");
+        let (w, bo, y, s) = (values(O * n, 11), values(O, 12), values(rows * O, 13), values(O, 14));
+        let loss = Loss { y: &y, scale: Some(&s), coef: 0.25 };
+        let (mut g, mut g0) = (vec![0f32; rows * O], vec![0f32; rows * O]);
+        let sq = last_forward_loss::<O>(&h, &w, &bo, &loss, &mut g);
+        let sq0 = last_forward_loss_body::<O>(&h, &w, &bo, &loss, &mut g0);
+        assert!(same(&g, &g0) && sq.to_bits() == sq0.to_bits(), "last_forward_loss");
+        let (mut dh, mut dh0) = (vec![0f32; rows * n], vec![0f32; rows * n]);
+        last_backward::<O>(&g, &w, &h, &mut dh);
+        last_backward_body::<O>(&g, &w, &h, &mut dh0);
+        assert!(same(&dh, &dh0), "last_backward");
+        let (mut gw, mut gw0, mut gb, mut gb0) =
+            (vec![0f32; K * n], vec![0f32; K * n], vec![0f32; n], vec![0f32; n]);
+        outer_sum::<K>(&x, &dh, &mut gw, Some(&mut gb));
+        outer_sum_body::<K>(&x, &dh, &mut gw0, Some(&mut gb0));
+        assert!(same(&gw, &gw0) && same(&gb, &gb0), "outer_sum");
+        let (mut cs, mut cs0) = (vec![0f32; O], vec![0f32; O]);
+        column_sums::<O>(&g, &mut cs);
+        column_sums_body::<O>(&g, &mut cs0);
+        assert!(same(&cs, &cs0), "column_sums");
+        let step = AdamStep { w1: 0.1, w2: 0.001, eps: 1e-8, k: -1000.0 };
+        let (mut p, mut m, mut v) =
+            (values(n, 15), values(n, 16), values(n, 17).iter().map(|a| a.abs()).collect::<Vec<_>>());
+        let (mut p0, mut m0, mut v0) = (p.clone(), m.clone(), v.clone());
+        adam_update(&mut p, &gb, &mut m, &mut v, step);
+        adam_update_body(&mut p0, &gb, &mut m0, &mut v0, step);
+        assert!(same(&p, &p0) && same(&m, &m0) && same(&v, &v0), "adam_update");
+    }
+}
