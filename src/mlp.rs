@@ -1,19 +1,21 @@
 //! The policy's MLP written out for training speed: parameters, gradients and Adam's moments
-//! each live in one flat buffer, no autograd graph is built, and a step is the hidden layers'
-//! GEMMs (`mm` into preallocated tensors, MKL) plus a few fused loops for the rest: the first
-//! layer, whose inner width is the 9 observations, the last with the loss, and Adam
-//! (`kernels`). The maths is what `Policy::forward` + `mse_loss` + `backward` + `nn::Adam`
-//! compute (PyTorch's formulas); only the bookkeeping and the order of some sums differ, and
-//! every op is deterministic and single-threaded, so a run stays a pure function of its seed.
+//! each live in one flat buffer, no autograd graph is built, and a step is the middle layers'
+//! GEMMs (`mm` into preallocated tensors, MKL) plus fused loops for everything else
+//! (`kernels`): the first layer, whose inner width is the 9 observations, the last with the
+//! loss, the middle layers' bias and ReLU, and Adam. The maths is what `Policy::forward` +
+//! `mse_loss` + `backward` + `nn::Adam` compute (PyTorch's formulas); only the bookkeeping and
+//! the order of some sums differ, and every op is deterministic and single-threaded, so a run
+//! stays a pure function of its seed.
 //!
 //! A step is cut into two parts that write disjoint memory. First each part takes half the
-//! minibatch's rows through the forward, the loss and the chain of input gradients; then each
-//! takes its share of the layers' output units through their weight and bias gradients (sums
-//! over all rows) and Adam: half of each middle layer's, with the small first layer whole to
-//! part 0 and the last whole to part 1. With two lanes, part 1 runs on a second thread, so a
-//! step waits on it twice. One lane runs the same cuts one after the other: each op is the
-//! same kernel on the same data whichever thread runs it, so the bits do not depend on the
-//! lane count.
+//! minibatch's rows through the forward, the loss and the chain of input gradients, adding up
+//! its rows of each layer's output gradient as it goes; then each takes its share of the
+//! layers' output units through their weight gradients (sums over all rows), their bias
+//! gradients (part 0's sums plus part 1's) and Adam: half of each middle layer's, with the
+//! small first layer whole to part 0 and the last whole to part 1. With two lanes, part 1 runs
+//! on a second thread, so a step waits on it twice. One lane runs the same cuts one after the
+//! other: each op is the same kernel on the same data whichever thread runs it, so the bits do
+//! not depend on the lane count.
 
 mod kernels;
 
@@ -123,6 +125,8 @@ struct Part {
     y: Tensor,
     h: Vec<Tensor>,
     dh: Vec<Tensor>,
+    /// Its rows of each hidden layer's dh added: its share of the layer's bias gradient.
+    dh_sum: Vec<Tensor>,
     g_out: Tensor,
     /// Its sum of squared errors (a 0-dim view into `Work::sq`).
     sq: Tensor,
@@ -131,12 +135,12 @@ struct Part {
 }
 
 /// A middle layer's weight gradient for some output units, `grad = a x b` over every row,
-/// and their bias gradient, `bias = sum of dh over rows`.
+/// and their bias gradient, `bias = sums[0] + sums[1]` (the two parts' rows of dh added).
 struct Units {
     a: Tensor,
     b: Tensor,
     grad: Tensor,
-    dh: Tensor,
+    sums: [Tensor; 2],
     bias: Tensor,
 }
 
@@ -163,6 +167,8 @@ impl Work {
         let outs = dims[last + 1];
         let h: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
         let dh: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([rows, d], f32)).collect();
+        // Per hidden layer, [2, width]: each part's rows of dh added.
+        let dh_sum: Vec<Tensor> = hidden.iter().map(|&d| Tensor::zeros([2, d], f32)).collect();
         let (x, y) = (Tensor::zeros([rows, dims[0]], f32), Tensor::zeros([rows, outs], f32));
         let g_out = Tensor::zeros([rows, outs], f32);
         let sq = Tensor::zeros([2], f32);
@@ -174,11 +180,12 @@ impl Work {
                     let (o0, n) = row_part(dims[i + 1], p);
                     let dh_units = dh[i].narrow(1, o0, n);
                     let (a, b, grad) = if stored_transposed(dims, i) {
-                        (h[i - 1].tr(), dh_units.shallow_clone(), g.wt[i].narrow(1, o0, n))
+                        (h[i - 1].tr(), dh_units, g.wt[i].narrow(1, o0, n))
                     } else {
                         (dh_units.tr(), h[i - 1].shallow_clone(), g.w[i].narrow(0, o0, n))
                     };
-                    Units { a, b, grad, dh: dh_units, bias: g.b[i].narrow(0, o0, n) }
+                    let sums = [0, 1].map(|q| dh_sum[i].get(q).narrow(0, o0, n));
+                    Units { a, b, grad, sums, bias: g.b[i].narrow(0, o0, n) }
                 })
                 .collect();
             Part {
@@ -186,6 +193,7 @@ impl Work {
                 y: r(&y),
                 h: h.iter().map(r).collect(),
                 dh: dh.iter().map(r).collect(),
+                dh_sum: dh_sum.iter().map(|t| t.get(p as i64)).collect(),
                 g_out: r(&g_out),
                 sq: sq.get(p as i64),
                 units,
@@ -201,7 +209,7 @@ impl Work {
             a: u.a.shallow_clone(),
             b: u.b.shallow_clone(),
             grad: u.grad.shallow_clone(),
-            dh: u.dh.shallow_clone(),
+            sums: [u.sums[0].shallow_clone(), u.sums[1].shallow_clone()],
             bias: u.bias.shallow_clone(),
         };
         let part = |p: &Part| Part {
@@ -209,6 +217,7 @@ impl Work {
             y: p.y.shallow_clone(),
             h: all(&p.h),
             dh: all(&p.dh),
+            dh_sum: all(&p.dh_sum),
             g_out: p.g_out.shallow_clone(),
             sq: p.sq.shallow_clone(),
             units: p.units.iter().map(units).collect(),
@@ -307,10 +316,11 @@ impl Buffers {
             );
         }
         // The middle layers: h_i = relu(h_{i-1} W_i^T + b_i), the bias and ReLU in one pass
-        // after a plain GEMM (addmm's bias path costs more than the add).
+        // after a plain GEMM.
         for i in 1..last {
             let _ = o.h[i - 1].mm_out(&o.h[i], &p.wt[i]);
-            let _ = o.h[i].shallow_clone().internal_add_relu_(&p.b[i]);
+            // SAFETY: as above; h_i's rows are this part's.
+            unsafe { kernels::bias_relu(floats_mut(&o.h[i]), floats(&p.b[i])) };
         }
         // The last layer and MSE = mean(d^2), d = out - y (times the raw scale for the
         // raw-space loss), in one pass that also writes d(MSE)/d(out) = 2 d (scale) / count,
@@ -331,14 +341,21 @@ impl Buffers {
                 floats(&p.w[last]),
                 h_last,
                 floats_mut(&o.dh[last - 1]),
+                floats_mut(&o.dh_sum[last - 1]),
             );
         }
-        // The middle layers' input gradients, through ReLU, down to the first layer's output.
+        // The middle layers' input gradients, through ReLU (kept where the activation was
+        // positive), down to the first layer's output; each with its rows added.
         for i in (1..last).rev() {
-            let dh = &o.dh[i - 1];
-            let _ = o.dh[i].mm_out(dh, &p.w[i]);
-            // ReLU's backward: keep the gradient where the activation was positive.
-            let _ = o.h[i - 1].threshold_backward_grad_input(dh, dh, 0.0);
+            let _ = o.dh[i].mm_out(&o.dh[i - 1], &p.w[i]);
+            // SAFETY: as above; dh_{i-1}'s rows and sums are this part's.
+            unsafe {
+                kernels::relu_backward_sums(
+                    floats_mut(&o.dh[i - 1]),
+                    floats(&o.h[i - 1]),
+                    floats_mut(&o.dh_sum[i - 1]),
+                )
+            };
         }
     }
 
@@ -351,22 +368,20 @@ impl Buffers {
         // nothing writes them until the next step; each layer's gradients are one part's.
         if part == 0 {
             unsafe {
-                kernels::outer_sum::<OBS_DIM>(
-                    floats(&wk.x),
-                    floats(&wk.dh[0]),
-                    floats_mut(&g.wt[0]),
-                    Some(floats_mut(&g.b[0])),
-                );
+                kernels::outer_sum::<OBS_DIM>(floats(&wk.x), floats(&wk.dh[0]), floats_mut(&g.wt[0]));
+                let [s0, s1] = &wk.parts;
+                kernels::add(floats(&s0.dh_sum[0]), floats(&s1.dh_sum[0]), floats_mut(&g.b[0]));
             }
         }
         for u in &wk.parts[part].units {
             let _ = u.a.mm_out(&u.grad, &u.b);
-            let _ = u.dh.sum_intlist_out(&u.bias, &[0i64][..], false, None::<Kind>);
+            // SAFETY: as above; these units' bias gradients are this part's.
+            unsafe { kernels::add(floats(&u.sums[0]), floats(&u.sums[1]), floats_mut(&u.bias)) };
         }
         if part == 1 {
             unsafe {
                 let g_out = floats(&wk.g_out);
-                kernels::outer_sum::<ACT_DIM>(g_out, floats(&wk.h[last - 1]), floats_mut(&g.w[last]), None);
+                kernels::outer_sum::<ACT_DIM>(g_out, floats(&wk.h[last - 1]), floats_mut(&g.w[last]));
                 kernels::column_sums::<ACT_DIM>(g_out, floats_mut(&g.b[last]));
             }
         }

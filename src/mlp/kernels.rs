@@ -1,7 +1,8 @@
 //! The step's small pieces as plain loops over f32 slices: the first layer (its inner width is
-//! the 9 observations), the last (6 actions) with the loss fused into its forward, and Adam.
-//! As libtorch ops they were a dozen dispatches of about 2 us each around GEMMs that touch a
-//! few thousand floats; here each is one pass with its accumulators in registers.
+//! the 9 observations), the last (6 actions) with the loss fused into its forward, the middle
+//! layers' bias, ReLU and ReLU's backward with each part's bias sums, and Adam. As libtorch
+//! ops they were about fifteen dispatches of 2 us or more each around three GEMMs; here each
+//! is one pass over data that is still in cache.
 //!
 //! Every output element is computed by the same sequence of IEEE operations whatever the
 //! vector width: reductions run along one element's own index in a fixed order (a dot product
@@ -198,6 +199,7 @@ fn last_backward_block<const O: usize, const W: usize>(
     w: &[f32],
     hr: &[f32],
     dr: &mut [f32],
+    sums: &mut [f32],
     j: usize,
 ) {
     let n = hr.len();
@@ -208,44 +210,86 @@ fn last_backward_block<const O: usize, const W: usize>(
             acc[c] = a.mul_add(wr[c], acc[c]);
         }
     }
-    let (hb, db) = (&hr[j..j + W], &mut dr[j..j + W]);
+    let (hb, db, sb) = (&hr[j..j + W], &mut dr[j..j + W], &mut sums[j..j + W]);
     for c in 0..W {
         // ReLU's backward as libtorch's threshold_backward has it: zero where h <= 0.
         db[c] = if hb[c] <= 0.0 { 0.0 } else { acc[c] };
+        sb[c] += db[c];
     }
 }
 
 multiversion! {
     /// The gradient into the last layer's input, through the ReLU before it: `dh = (g w) * [h >
-    /// 0]`, `g` [rows, O], `w` [O, n], `h` and `dh` [rows, n].
-    pub fn last_backward<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32]) = last_backward_body;
+    /// 0]`, `g` [rows, O], `w` [O, n], `h` and `dh` [rows, n]; `sums` [n] gets dh's rows added
+    /// (the layer's share of a bias gradient).
+    pub fn last_backward<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32], sums: &mut [f32]) = last_backward_body;
 }
 
 #[inline(always)]
-fn last_backward_body<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32]) {
+fn last_backward_body<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32], sums: &mut [f32]) {
     let n = w.len() / O;
-    assert!(w.len() == O * n && h.len() == dh.len() && g.len() * n == h.len() * O);
+    assert!(w.len() == O * n && h.len() == dh.len() && g.len() * n == h.len() * O && sums.len() == n);
+    sums.fill(0.0);
     for ((gr, hr), dr) in g.as_chunks::<O>().0.iter().zip(h.chunks_exact(n)).zip(dh.chunks_exact_mut(n)) {
-        in_blocks!(n, last_backward_block::<O>(gr, w, hr, dr));
+        in_blocks!(n, last_backward_block::<O>(gr, w, hr, dr, sums));
     }
 }
 
-/// Width of a weight-gradient block: (narrow width + 1) x this many sums stay in registers.
+multiversion! {
+    /// A middle layer's bias and ReLU after its GEMM: `h = relu(h + b)`, `h` [rows, n].
+    pub fn bias_relu(h: &mut [f32], b: &[f32]) = bias_relu_body;
+}
+
+#[inline(always)]
+fn bias_relu_body(h: &mut [f32], b: &[f32]) {
+    for hr in h.chunks_exact_mut(b.len()) {
+        for (v, b) in hr.iter_mut().zip(b) {
+            *v = relu(*v + b);
+        }
+    }
+}
+
+multiversion! {
+    /// ReLU's backward after a middle layer's input-gradient GEMM, `dh = dh * [h > 0]`, and
+    /// `sums` [n] = dh's rows added, `dh` and `h` [rows, n].
+    pub fn relu_backward_sums(dh: &mut [f32], h: &[f32], sums: &mut [f32]) = relu_backward_sums_body;
+}
+
+#[inline(always)]
+fn relu_backward_sums_body(dh: &mut [f32], h: &[f32], sums: &mut [f32]) {
+    assert!(dh.len() == h.len());
+    sums.fill(0.0);
+    for (dr, hr) in dh.chunks_exact_mut(sums.len()).zip(h.chunks_exact(sums.len())) {
+        for ((d, h), s) in dr.iter_mut().zip(hr).zip(sums.iter_mut()) {
+            if *h <= 0.0 {
+                *d = 0.0;
+            }
+            *s += *d;
+        }
+    }
+}
+
+multiversion! {
+    /// A bias gradient from the two parts' sums over their rows: `out = a + b`.
+    pub fn add(a: &[f32], b: &[f32], out: &mut [f32]) = add_body;
+}
+
+#[inline(always)]
+fn add_body(a: &[f32], b: &[f32], out: &mut [f32]) {
+    assert!(a.len() == out.len() && b.len() == out.len());
+    for ((o, a), b) in out.iter_mut().zip(a).zip(b) {
+        *o = a + b;
+    }
+}
+
+/// Width of a weight-gradient block: the narrow width x this many sums stay in registers.
 const G: usize = 32;
 
-/// Columns [j, j + W) of `out[k] += narrow[r, k] * wide[r]` over every row, and of `sum +=
-/// wide[r]` when asked: each element's sum runs over the rows in order.
+/// Columns [j, j + W) of `out[k] += narrow[r, k] * wide[r]` over every row, in row order.
 #[inline(always)]
-fn outer_block<const K: usize, const W: usize>(
-    narrow: &[f32],
-    wide: &[f32],
-    out: &mut [f32],
-    sum: Option<&mut [f32]>,
-    j: usize,
-) {
+fn outer_block<const K: usize, const W: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32], j: usize) {
     let n = out.len() / K;
     let mut acc = [[0f32; W]; K];
-    let mut total = [0f32; W];
     for (a, wr) in narrow.as_chunks::<K>().0.iter().zip(wide.chunks_exact(n)) {
         let wr = &wr[j..j + W];
         for k in 0..K {
@@ -253,37 +297,29 @@ fn outer_block<const K: usize, const W: usize>(
                 acc[k][c] = a[k].mul_add(wr[c], acc[k][c]);
             }
         }
-        for c in 0..W {
-            total[c] += wr[c];
-        }
     }
     for k in 0..K {
         out[k * n + j..k * n + j + W].copy_from_slice(&acc[k]);
-    }
-    if let Some(s) = sum {
-        s[j..j + W].copy_from_slice(&total);
     }
 }
 
 multiversion! {
     /// A weight gradient over every row of the minibatch, `out = narrow^T wide` ([K, n] from
-    /// `narrow` [rows, K] and `wide` [rows, n]); with `sum`, also `sum = the rows of wide added`
-    /// (a bias gradient). The first layer's is `x^T dh` with `dh`'s sum; the last's `g^T h`.
-    pub fn outer_sum<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32], sum: Option<&mut [f32]>) = outer_sum_body;
+    /// `narrow` [rows, K] and `wide` [rows, n]): the first layer's `x^T dh`, the last's `g^T h`.
+    pub fn outer_sum<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32]) = outer_sum_body;
 }
 
 #[inline(always)]
-fn outer_sum_body<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32], sum: Option<&mut [f32]>) {
-    let (n, mut sum) = (out.len() / K, sum);
+fn outer_sum_body<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32]) {
+    let n = out.len() / K;
     assert!(out.len() == K * n && narrow.len() * n == wide.len() * K);
-    assert!(sum.as_ref().is_none_or(|s| s.len() == n));
     let mut j = 0;
     while j + G <= n {
-        outer_block::<K, G>(narrow, wide, out, sum.as_deref_mut(), j);
+        outer_block::<K, G>(narrow, wide, out, j);
         j += G;
     }
     while j < n {
-        outer_block::<K, 1>(narrow, wide, out, sum.as_deref_mut(), j);
+        outer_block::<K, 1>(narrow, wide, out, j);
         j += 1;
     }
 }
@@ -385,8 +421,8 @@ mod tests {
                 (sq as f64 - want_sq).abs() < 1e-4 * want_sq.max(1.0),
                 "sum of squares {sq} vs {want_sq}"
             );
-            let mut dh = vec![0f32; rows * n];
-            last_backward::<O>(&g, &w, &h, &mut dh);
+            let (mut dh, mut sums) = (vec![0f32; rows * n], vec![7f32; n]);
+            last_backward::<O>(&g, &w, &h, &mut dh, &mut sums);
             for r in 0..rows {
                 for j in 0..n {
                     let v = (0..O).map(|o| g[r * O + o] as f64 * w[o * n + j] as f64).sum::<f64>();
@@ -394,11 +430,25 @@ mod tests {
                     assert!((dh[r * n + j] as f64 - want).abs() < 1e-5, "last_backward {r},{j}");
                 }
             }
-            let (mut gw, mut gb) = (vec![0f32; K * n], vec![0f32; n]);
-            outer_sum::<K>(&x, &dh, &mut gw, Some(&mut gb));
+            let col = |m: &[f32], j: usize| (0..rows).map(|r| m[r * n + j] as f64).sum::<f64>();
+            assert!((0..n).all(|j| (sums[j] as f64 - col(&dh, j)).abs() < 1e-5), "last_backward's sums");
+            // A middle layer's epilogues, on h as its GEMM left it.
+            let (raw, mut hb) = (values(rows * n, 20), values(rows * n, 20));
+            bias_relu(&mut hb, &b);
+            assert!((0..rows * n).all(|e| hb[e] == (raw[e] + b[e % n]).max(0.0)), "bias_relu");
+            let (mut masked, mut msums) = (dh.clone(), vec![7f32; n]);
+            relu_backward_sums(&mut masked, &raw, &mut msums);
+            assert!(
+                (0..rows * n).all(|e| masked[e] == if raw[e] <= 0.0 { 0.0 } else { dh[e] }),
+                "relu_backward"
+            );
+            assert!((0..n).all(|j| (msums[j] as f64 - col(&masked, j)).abs() < 1e-5), "relu_backward's sums");
+            let mut both = vec![0f32; n];
+            add(&sums, &msums, &mut both);
+            assert!((0..n).all(|j| both[j] == sums[j] + msums[j]), "add");
+            let mut gw = vec![0f32; K * n];
+            outer_sum::<K>(&x, &dh, &mut gw);
             for j in 0..n {
-                let col = (0..rows).map(|r| dh[r * n + j] as f64).sum::<f64>();
-                assert!((gb[j] as f64 - col).abs() < 1e-5, "bias {j}");
                 for k in 0..K {
                     let v = (0..rows).map(|r| x[r * K + k] as f64 * dh[r * n + j] as f64).sum::<f64>();
                     assert!((gw[k * n + j] as f64 - v).abs() < 1e-5, "outer_sum {k},{j}");
@@ -434,15 +484,23 @@ mod tests {
         let sq = last_forward_loss::<O>(&h, &w, &bo, &loss, &mut g);
         let sq0 = last_forward_loss_body::<O>(&h, &w, &bo, &loss, &mut g0);
         assert!(same(&g, &g0) && sq.to_bits() == sq0.to_bits(), "last_forward_loss");
-        let (mut dh, mut dh0) = (vec![0f32; rows * n], vec![0f32; rows * n]);
-        last_backward::<O>(&g, &w, &h, &mut dh);
-        last_backward_body::<O>(&g, &w, &h, &mut dh0);
-        assert!(same(&dh, &dh0), "last_backward");
-        let (mut gw, mut gw0, mut gb, mut gb0) =
-            (vec![0f32; K * n], vec![0f32; K * n], vec![0f32; n], vec![0f32; n]);
-        outer_sum::<K>(&x, &dh, &mut gw, Some(&mut gb));
-        outer_sum_body::<K>(&x, &dh, &mut gw0, Some(&mut gb0));
-        assert!(same(&gw, &gw0) && same(&gb, &gb0), "outer_sum");
+        let (mut dh, mut dh0, mut gb, mut gb0) =
+            (vec![0f32; rows * n], vec![0f32; rows * n], vec![0f32; n], vec![0f32; n]);
+        last_backward::<O>(&g, &w, &h, &mut dh, &mut gb);
+        last_backward_body::<O>(&g, &w, &h, &mut dh0, &mut gb0);
+        assert!(same(&dh, &dh0) && same(&gb, &gb0), "last_backward");
+        let (mut hb, mut hb0) = (dh.clone(), dh.clone());
+        bias_relu(&mut hb, &b);
+        bias_relu_body(&mut hb0, &b);
+        assert!(same(&hb, &hb0), "bias_relu");
+        let (mut s, mut s0) = (vec![0f32; n], vec![0f32; n]);
+        relu_backward_sums(&mut hb, &h, &mut s);
+        relu_backward_sums_body(&mut hb0, &h, &mut s0);
+        assert!(same(&hb, &hb0) && same(&s, &s0), "relu_backward_sums");
+        let (mut gw, mut gw0) = (vec![0f32; K * n], vec![0f32; K * n]);
+        outer_sum::<K>(&x, &dh, &mut gw);
+        outer_sum_body::<K>(&x, &dh, &mut gw0);
+        assert!(same(&gw, &gw0), "outer_sum");
         let (mut cs, mut cs0) = (vec![0f32; O], vec![0f32; O]);
         column_sums::<O>(&g, &mut cs);
         column_sums_body::<O>(&g, &mut cs0);
