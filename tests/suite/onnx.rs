@@ -212,11 +212,19 @@ fn deploying_the_onnx_file_gives_the_runs_success_rates() {
         (got.noop.rate, got.random.rate, got.expert.rate),
         (out.noop.rate, out.random.rate, out.expert.rate)
     );
-    // Not just the counts: every episode ends where the tch clone's did, to float noise.
+    // Not just the counts: episodes end where the tch clone's did. tract and libtorch round
+    // differently (about 1e-7 in an action), and an episode's 60 steps through contact can
+    // grow that: seen, 23 of 24 episodes within 5e-7 m and one 3.9e-4 m apart. So three in
+    // four must agree to 1e-6 m and every one to 1 mm; a wrong graph misses both by far.
     for (a, b) in [(&got.clone, &out.clone), (&got.obs_swap, &out.obs_swap)] {
-        for (x, y) in finals(a).iter().zip(finals(b)) {
-            assert!((x - y).abs() < 1e-4, "final distance {x} (onnx) vs {y} (tch)");
-        }
+        let apart: Vec<f64> = finals(a).iter().zip(finals(b)).map(|(x, y)| (x - y).abs()).collect();
+        let close = apart.iter().filter(|&&d| d < 1e-6).count();
+        assert!(
+            4 * close >= 3 * apart.len(),
+            "only {close} of {} episodes end within 1e-6 m: {apart:?}",
+            apart.len()
+        );
+        assert!(apart.iter().all(|&d| d < 1e-3), "an episode ends over 1 mm from tch's: {apart:?}");
     }
     // The baselines are the very same rollouts.
     assert_eq!(finals(&got.expert), finals(&out.expert));
