@@ -92,28 +92,47 @@ fn row_part(rows: i64, part: usize) -> (i64, i64) {
     if part == 0 { (0, half) } else { (half, rows - half) }
 }
 
+/// The start of elements [from, to) of a contiguous f32 CPU tensor or view (checked).
+fn elements(t: &Tensor, from: usize, to: usize) -> *mut f32 {
+    assert!(t.is_contiguous() && t.kind() == Kind::Float && t.device() == tch::Device::Cpu);
+    assert!(from <= to && to <= t.numel());
+    if from == to {
+        return std::ptr::NonNull::dangling().as_ptr();
+    }
+    // SAFETY: a contiguous f32 CPU tensor's numel elements start at data_ptr, and `from` lies
+    // within them (checked above).
+    unsafe { (t.data_ptr() as *mut f32).add(from) }
+}
+
 /// The f32 elements of a contiguous CPU tensor or view.
 ///
 /// # Safety
 /// Nothing may write these elements while the slice lives (the parts' disjoint cuts).
 unsafe fn floats(t: &Tensor) -> &[f32] {
-    // SAFETY: as for `floats_mut`, shared.
-    unsafe { floats_mut(t) }
+    let n = t.numel();
+    // SAFETY: n valid elements at `elements`; the caller's promise for the rest.
+    unsafe { std::slice::from_raw_parts(elements(t, 0, n), n) }
 }
 
 /// The f32 elements of a contiguous CPU tensor or view, to write.
 ///
 /// # Safety
 /// Nothing else may read or write these elements while the slice lives.
-#[allow(clippy::mut_from_ref)] // the tensor is a handle; the caller owns the elements' cut
+#[allow(clippy::mut_from_ref)] // as for `floats_in`
 unsafe fn floats_mut(t: &Tensor) -> &mut [f32] {
-    assert!(t.is_contiguous() && t.kind() == Kind::Float && t.device() == tch::Device::Cpu);
-    let n = t.numel();
-    if n == 0 {
-        return &mut [];
-    }
-    // SAFETY: a contiguous f32 CPU tensor's n elements start at data_ptr (checked above).
-    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+    // SAFETY: the caller's promise, for all of t.
+    unsafe { floats_in(t, 0, t.numel()) }
+}
+
+/// Elements [from, to) of a contiguous f32 CPU tensor, to write: a slice over just those, so
+/// two lanes updating their own ranges of one buffer never hold overlapping slices.
+///
+/// # Safety
+/// Nothing else may read or write these elements while the slice lives.
+#[allow(clippy::mut_from_ref)] // the tensor is a handle; the caller owns the elements' cut
+unsafe fn floats_in(t: &Tensor, from: usize, to: usize) -> &mut [f32] {
+    // SAFETY: to - from valid elements at `elements`; the caller's promise for the rest.
+    unsafe { std::slice::from_raw_parts_mut(elements(t, from, to), to - from) }
 }
 
 /// One part's share of a batch's buffers, as views made once (each view is a dispatch, and a
@@ -389,15 +408,16 @@ impl Buffers {
 
     /// Adam's update of elements [from, to): see [`AdamStep`].
     fn adam(&self, from: usize, to: usize, s: AdamStep) {
-        let n = self.params.numel();
-        assert!(from <= to && to <= n);
-        // SAFETY: four distinct flat f32 buffers of n elements that this trainer owns; each
-        // lane's range is its own, and no op reads them during Adam.
-        let (ps, gs, ms, vs) = unsafe {
-            (floats_mut(&self.params), floats(&self.grads), floats_mut(&self.m), floats_mut(&self.v))
-        };
-        assert!(gs.len() == n && ms.len() == n && vs.len() == n);
-        kernels::adam_update(&mut ps[from..to], &gs[from..to], &mut ms[from..to], &mut vs[from..to], s);
+        // SAFETY: four distinct flat f32 buffers that this trainer owns; [from, to) is this
+        // part's, whose gradients it has just written, and no other op touches it now.
+        unsafe {
+            let (p, m, v) = (
+                floats_in(&self.params, from, to),
+                floats_in(&self.m, from, to),
+                floats_in(&self.v, from, to),
+            );
+            kernels::adam_update(p, floats_in(&self.grads, from, to), m, v, s);
+        }
     }
 }
 
