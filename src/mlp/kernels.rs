@@ -70,6 +70,20 @@ macro_rules! in_blocks {
     }};
 }
 
+/// Columns [j, j + W) of `a m`, a row of K values times `m` [K, n]: the sums over k in
+/// order, in registers.
+#[inline(always)]
+fn row_times<const K: usize, const W: usize>(a: &[f32; K], m: &[f32], n: usize, j: usize) -> [f32; W] {
+    let mut acc = [0f32; W];
+    for (k, &a) in a.iter().enumerate() {
+        let mr = &m[k * n + j..k * n + j + W];
+        for c in 0..W {
+            acc[c] = a.mul_add(mr[c], acc[c]);
+        }
+    }
+    acc
+}
+
 /// `h = relu(x w^T + b)` for the first layer, with `wt` its weight as [K, n] (inputs by
 /// outputs) and `x` [rows, K], `h` [rows, n].
 #[inline(always)]
@@ -80,14 +94,7 @@ fn first_forward_block<const K: usize, const W: usize>(
     hr: &mut [f32],
     j: usize,
 ) {
-    let n = b.len();
-    let mut acc = [0f32; W];
-    for (k, &a) in xr.iter().enumerate() {
-        let w = &wt[k * n + j..k * n + j + W];
-        for c in 0..W {
-            acc[c] = a.mul_add(w[c], acc[c]);
-        }
-    }
+    let acc = row_times::<K, W>(xr, wt, b.len(), j);
     // Sub-slices first: indexing rows at j + c would keep a bounds check per element, and
     // the loop scalar.
     let (hb, bb) = (&mut hr[j..j + W], &b[j..j + W]);
@@ -202,14 +209,7 @@ fn last_backward_block<const O: usize, const W: usize>(
     sums: &mut [f32],
     j: usize,
 ) {
-    let n = hr.len();
-    let mut acc = [0f32; W];
-    for (o, &a) in gr.iter().enumerate() {
-        let wr = &w[o * n + j..o * n + j + W];
-        for c in 0..W {
-            acc[c] = a.mul_add(wr[c], acc[c]);
-        }
-    }
+    let acc = row_times::<O, W>(gr, w, hr.len(), j);
     let (hb, db, sb) = (&hr[j..j + W], &mut dr[j..j + W], &mut sums[j..j + W]);
     for c in 0..W {
         // ReLU's backward as libtorch's threshold_backward has it: zero where h <= 0.
