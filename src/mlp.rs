@@ -645,9 +645,10 @@ impl Mlp {
         }
     }
 
-    /// One optimiser step on the batch (x, y): forward, MSE, backward, Adam. Writes the sum of
-    /// squared errors into the 0-dim `sq_err` (the caller divides by the element count), so the
-    /// loss is never read back to the host here.
+    /// One optimiser step on the batch (x, y), contiguous f32 [rows, observations] and [rows,
+    /// actions]: forward, MSE, backward, Adam. Writes the sum of squared errors into the 0-dim
+    /// `sq_err` (the caller divides by the element count), so the loss is never read back to
+    /// the host here.
     pub fn step(&mut self, x: &Tensor, y: &Tensor, sq_err: &Tensor) {
         if self.lanes.is_none() && self.adam.t % BUDGET_EVERY == 0 && self.adam.t > 0 {
             self.set_lanes(crate::budget::cores());
@@ -655,8 +656,13 @@ impl Mlp {
         let _ftz = FlushSubnormals::on();
         let work = self.work(x.size()[0]);
         let wk = &self.buf.works[work];
-        wk.x.shallow_clone().copy_(x);
-        wk.y.shallow_clone().copy_(y);
+        // SAFETY: neither lane is running (the last step waited for both), and the caller's
+        // minibatch is not this trainer's memory. A copy here, not a libtorch copy_: two
+        // dispatches fewer per step.
+        unsafe {
+            floats_mut(&wk.x).copy_from_slice(floats(x));
+            floats_mut(&wk.y).copy_from_slice(floats(y));
+        }
         // Each half of the rows through forward, loss and the chain of input gradients; then
         // each half of every layer's output units through its weight gradients (a sum over
         // all rows) and Adam. Two waits per step, and the same cuts with one lane.
