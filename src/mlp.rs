@@ -40,16 +40,11 @@ struct Layers {
     b: Vec<Tensor>,
 }
 
-/// Whether layer `i` keeps its weight as [in, out]. The first layer's loops walk its rows per
-/// input, [in, out]; the last's per output, [out, in]. A middle layer is [in, out] when it
-/// widens: its weight gradient is then the GEMM input^T x grad with the long side contiguous,
-/// which MKL runs faster.
-fn stored_transposed(dims: &[i64], i: usize) -> bool {
-    match i {
-        0 => true,
-        i if i == dims.len() - 2 => false,
-        i => dims[i] < dims[i + 1],
-    }
+/// Whether layer `i` keeps its weight as [in, out]: only the first, whose loops walk its rows
+/// per input. The last layer's loops walk nn.Linear's own [out, in] per output, and the
+/// middle layers are square (hidden x hidden), so their GEMMs have no better layout.
+fn stored_transposed(i: usize) -> bool {
+    i == 0
 }
 
 impl Layers {
@@ -58,7 +53,7 @@ impl Layers {
         for (i, d) in dims.windows(2).enumerate() {
             let (fan_in, fan_out) = (d[0], d[1]);
             let slab = flat.narrow(0, at, fan_in * fan_out);
-            if stored_transposed(dims, i) {
+            if stored_transposed(i) {
                 let t = slab.view([fan_in, fan_out]);
                 w.push(t.tr());
                 wt.push(t);
@@ -197,12 +192,8 @@ impl Work {
             let units = (1..last)
                 .map(|i| {
                     let (o0, n) = row_part(dims[i + 1], p);
-                    let dh_units = dh[i].narrow(1, o0, n);
-                    let (a, b, grad) = if stored_transposed(dims, i) {
-                        (h[i - 1].tr(), dh_units, g.wt[i].narrow(1, o0, n))
-                    } else {
-                        (dh_units.tr(), h[i - 1].shallow_clone(), g.w[i].narrow(0, o0, n))
-                    };
+                    let (a, b, grad) =
+                        (dh[i].narrow(1, o0, n).tr(), h[i - 1].shallow_clone(), g.w[i].narrow(0, o0, n));
                     let sums = [0, 1].map(|q| dh_sum[i].get(q).narrow(0, o0, n));
                     Units { a, b, grad, sums, bias: g.b[i].narrow(0, o0, n) }
                 })
@@ -523,14 +514,9 @@ fn adam_ranges(dims: &[i64]) -> [Vec<(usize, usize)>; 2] {
             parts[usize::from(i == last)].push(r(at, bias + fan_out));
         } else {
             for (p, ranges) in parts.iter_mut().enumerate() {
+                // A middle layer is [out, in]: its units' weights are whole rows.
                 let (o0, n) = row_part(fan_out, p);
-                if stored_transposed(dims, i) {
-                    ranges.extend(
-                        (0..fan_in).map(|row| r(at + row * fan_out + o0, at + row * fan_out + o0 + n)),
-                    );
-                } else {
-                    ranges.push(r(at + o0 * fan_in, at + (o0 + n) * fan_in));
-                }
+                ranges.push(r(at + o0 * fan_in, at + (o0 + n) * fan_in));
                 ranges.push(r(bias + o0, bias + o0 + n));
             }
         }
@@ -749,8 +735,9 @@ mod tests {
     use crate::sim::{ACT_DIM, OBS_DIM};
     use tch::nn::OptimizerConfig;
 
-    /// Hidden width 16 keeps the first layer's weight as [in, out] and the last's as
-    /// [out, in]; width 4 flips both (see `stored_transposed`).
+    /// Hidden widths 16 and 4 are shorter than the fused loops' register block, so they run
+    /// the element-by-element tails; the default 256 runs whole blocks (the kernels' own
+    /// tests cover both).
     fn policy(hidden: usize, seed: u64) -> Policy {
         let obs_norm = MinMax { min: vec![-1.0; OBS_DIM], max: vec![1.0; OBS_DIM] };
         let act_norm = MinMax { min: vec![-2.0; ACT_DIM], max: vec![2.0; ACT_DIM] };
@@ -759,7 +746,7 @@ mod tests {
 
     /// The hand-written forward, backward and Adam against libtorch's autograd and nn::Adam
     /// (the pre-flat-buffer trainer), over steps of three batch sizes, in both loss spaces and
-    /// both weight layouts.
+    /// two hidden widths.
     #[test]
     fn a_step_matches_autograd_and_torch_adam() {
         for (loss, hidden) in [(LossSpace::Normalised, 16), (LossSpace::Raw, 16), (LossSpace::Normalised, 4)]

@@ -52,16 +52,23 @@ fn relu(v: f32) -> f32 {
     if v < 0.0 { 0.0 } else { v }
 }
 
+/// ReLU's backward as libtorch's threshold_backward has it: the gradient `d`, or zero where
+/// the activation `h` is not positive.
+#[inline(always)]
+fn relu_backward(d: f32, h: f32) -> f32 {
+    if h <= 0.0 { 0.0 } else { d }
+}
+
 /// Runs `$block::<.., W>(.., j)` over columns [j, j + W) of a row of width `$n`, with `W` the
-/// register block `C` or 1 for the tail: each element gets the same operations either way. A
+/// register block `$w` or 1 for the tail: each element gets the same operations either way. A
 /// macro, not a closure: closures do not inherit the target features of the function they
 /// are written in, and would run the baseline build.
 macro_rules! in_blocks {
-    ($n:expr, $block:ident::<$k:ident>($($arg:expr),*)) => {{
+    ($n:expr, $w:ident, $block:ident::<$k:ident>($($arg:expr),*)) => {{
         let (n, mut j) = ($n, 0);
-        while j + C <= n {
-            $block::<$k, C>($($arg,)* j);
-            j += C;
+        while j + $w <= n {
+            $block::<$k, $w>($($arg,)* j);
+            j += $w;
         }
         while j < n {
             $block::<$k, 1>($($arg,)* j);
@@ -113,7 +120,7 @@ fn first_forward_body<const K: usize>(x: &[f32], wt: &[f32], b: &[f32], h: &mut 
     let n = b.len();
     assert!(wt.len() == K * n && x.len() * n == h.len() * K);
     for (xr, hr) in x.as_chunks::<K>().0.iter().zip(h.chunks_exact_mut(n)) {
-        in_blocks!(n, first_forward_block::<K>(xr, wt, b, hr));
+        in_blocks!(n, C, first_forward_block::<K>(xr, wt, b, hr));
     }
 }
 
@@ -212,8 +219,7 @@ fn last_backward_block<const O: usize, const W: usize>(
     let acc = row_times::<O, W>(gr, w, hr.len(), j);
     let (hb, db, sb) = (&hr[j..j + W], &mut dr[j..j + W], &mut sums[j..j + W]);
     for c in 0..W {
-        // ReLU's backward as libtorch's threshold_backward has it: zero where h <= 0.
-        db[c] = if hb[c] <= 0.0 { 0.0 } else { acc[c] };
+        db[c] = relu_backward(acc[c], hb[c]);
         sb[c] += db[c];
     }
 }
@@ -231,7 +237,7 @@ fn last_backward_body<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut 
     assert!(w.len() == O * n && h.len() == dh.len() && g.len() * n == h.len() * O && sums.len() == n);
     sums.fill(0.0);
     for ((gr, hr), dr) in g.as_chunks::<O>().0.iter().zip(h.chunks_exact(n)).zip(dh.chunks_exact_mut(n)) {
-        in_blocks!(n, last_backward_block::<O>(gr, w, hr, dr, sums));
+        in_blocks!(n, C, last_backward_block::<O>(gr, w, hr, dr, sums));
     }
 }
 
@@ -261,9 +267,7 @@ fn relu_backward_sums_body(dh: &mut [f32], h: &[f32], sums: &mut [f32]) {
     sums.fill(0.0);
     for (dr, hr) in dh.chunks_exact_mut(sums.len()).zip(h.chunks_exact(sums.len())) {
         for ((d, h), s) in dr.iter_mut().zip(hr).zip(sums.iter_mut()) {
-            if *h <= 0.0 {
-                *d = 0.0;
-            }
+            *d = relu_backward(*d, *h);
             *s += *d;
         }
     }
@@ -313,15 +317,7 @@ multiversion! {
 fn outer_sum_body<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32]) {
     let n = out.len() / K;
     assert!(out.len() == K * n && narrow.len() * n == wide.len() * K);
-    let mut j = 0;
-    while j + G <= n {
-        outer_block::<K, G>(narrow, wide, out, j);
-        j += G;
-    }
-    while j < n {
-        outer_block::<K, 1>(narrow, wide, out, j);
-        j += 1;
-    }
+    in_blocks!(n, G, outer_block::<K>(narrow, wide, out));
 }
 
 multiversion! {
