@@ -271,6 +271,32 @@ fn median_and_best(mut v: Vec<f64>) -> (f64, f64) {
     (v[v.len() / 2], v[0])
 }
 
+/// The two figures a stage's floor is made of, as `bench` measured them: seconds per physics
+/// step on one thread, and the fastest f32 GEMM rate on all cores together.
+#[derive(Clone, Copy, Debug)]
+pub struct Machine {
+    pub mj_step: f64,
+    pub gemm_all_cores: f64,
+    pub cores: usize,
+}
+
+impl Machine {
+    /// The least time `steps` physics steps and `flops` of training can take here, each
+    /// spread over every core.
+    pub fn floor(&self, steps: usize, flops: f64) -> f64 {
+        steps as f64 * self.mj_step / self.cores as f64 + flops / self.gemm_all_cores
+    }
+}
+
+/// The work of some runs, from what each recorded: physics steps (recording and the five
+/// evaluations) and training FLOPs.
+pub fn work_of(runs: &[crate::report::Metrics]) -> (usize, f64) {
+    runs.iter().fold((0, 0.0), |(steps, flops), m| {
+        let (rec, eval) = physics_steps(&m.config);
+        (steps + rec + eval, flops + training_flops(&m.config, m.frames))
+    })
+}
+
 /// What the machine can do at best: seconds per physics step, and GEMM rates in FLOP/s.
 struct Floors {
     mj: f64,
@@ -342,7 +368,7 @@ pub fn bench(
     out: &std::path::Path,
     whole: std::process::Command,
     runs: usize,
-) -> Result<String> {
+) -> Result<(String, Machine)> {
     let cfg = RunConfig::default();
     let load = load_average();
     // Measured before the runs and again after them, keeping the best of each figure, so a
@@ -435,9 +461,12 @@ pub fn bench(
         "  {:<8} {:>8} {:>8} {:>8} {:>7} {:>7}  floor is",
         "stage", "median", "best", "floor", "ratio", "best"
     );
-    let rec_floor = rec_steps as f64 * mj / cores as f64;
-    let eval_floor = eval_steps as f64 * mj / cores as f64;
-    let train_peak = if lanes > 1 { peak_all.max(peak) } else { peak };
+    // A process held to one core (COURSE_CHECK_CORES) has one core's GEMM rate.
+    let gemm_all_cores = if cores > 1 { peak_all.max(peak) } else { peak };
+    let machine = Machine { mj_step: mj, gemm_all_cores, cores };
+    let rec_floor = machine.floor(rec_steps, 0.0);
+    let eval_floor = machine.floor(eval_steps, 0.0);
+    let train_peak = if lanes > 1 { machine.gemm_all_cores } else { peak };
     let train_floor = flops / train_peak;
     let row = |o: &mut String, name: &str, floor: f64, why: String| {
         let (median, best) = s[name];
@@ -514,13 +543,15 @@ pub fn bench(
             let _ = writeln!(o, "python loop side by side: skipped ({why})");
         }
     }
-    Ok(o)
+    Ok((o, machine))
 }
 
-/// The chapter check over `seeds`, timed, next to the naive way a reader would do it: two
-/// full runs per seed (clean, then `--break obs_swap`), one after the other, estimated from
-/// the measured time of one default run.
+/// The chapter check over `seeds`, timed, next to its floor on `machine` (every run's physics
+/// steps and training FLOPs spread over every core) and to the naive way a reader would do
+/// it: two full runs per seed (clean, then `--break obs_swap`), one after the other, estimated
+/// from the measured time of one default run.
 pub fn bench_check(
+    machine: &Machine,
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &std::path::Path,
@@ -540,7 +571,8 @@ pub fn bench_check(
     };
     let report = crate::verify::verify(model, &opts)?;
     let wall = report.seconds["wall"];
-    let one = report.seconds["one_run_alone"];
+    let (steps, flops) = work_of(&crate::verify::runs_of(&report, &opts.out)?);
+    let floor = machine.floor(steps, flops);
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
     let names: std::collections::BTreeSet<&String> =
         report.per_seed.iter().flat_map(|s| s.runs.keys()).collect();
@@ -553,9 +585,10 @@ pub fn bench_check(
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{} over {} seeds ({} runs: one per seed + {extra} of the registry's runs {names:?}) with {} jobs:",
+        "{} over {} seed{} ({} runs: one per seed + {extra} of the registry's runs {names:?}) with {} jobs:",
         chapter.id,
         seeds.len(),
+        if seeds.len() == 1 { "" } else { "s" },
         seeds.len() + extra,
         opts.jobs
     );
@@ -569,12 +602,27 @@ pub fn bench_check(
         "  summed over the per-seed runs: record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
         stage["record"], stage["train"], stage["eval"], stage["report"]
     );
-    let _ = writeln!(o, "  one default run alone (the timed_alone run, after the pool): {one:.1} s");
     let _ = writeln!(
         o,
-        "  naive (2 full runs per seed, serial): about {:.1} s = 2 x {} x {one:.1} s, and it still would not test determinism or the raw loss",
-        2.0 * seeds.len() as f64 * one,
-        seeds.len()
+        "  floor {floor:.2} s = {steps} physics steps x {:.2} us / {} cores + {flops:.2e} FLOPs / {:.0} GFLOP/s: wall is {:.2}x it",
+        machine.mj_step * 1e6,
+        machine.cores,
+        machine.gemm_all_cores / 1e9,
+        wall / floor
     );
+    match report.seconds.get("one_run_alone") {
+        Some(&one) => {
+            let _ = writeln!(o, "  one default run alone (the timed_alone run, after the pool): {one:.1} s");
+            let _ = writeln!(
+                o,
+                "  naive (2 full runs per seed, serial): about {:.1} s = 2 x {} x {one:.1} s, and it still would not test determinism or the raw loss",
+                2.0 * seeds.len() as f64 * one,
+                seeds.len()
+            );
+        }
+        None => {
+            let _ = writeln!(o, "  one run alone: not timed (the registry has no timed_alone run)");
+        }
+    }
     Ok(o)
 }

@@ -130,6 +130,15 @@ impl Registry {
         if reg.runs.values().filter(|r| r.timed_alone).count() > 1 {
             bail!("{origin}: only one run may be timed_alone");
         }
+        // Its seconds go into wallclock.csv as one run of the chapter's settings: a run with
+        // settings of its own, or one per seed (run side by side), would put another time there.
+        for (name, run) in reg.runs.iter().filter(|(_, r)| r.timed_alone) {
+            if !run.settings.is_empty() || run.on != OnSeeds::FirstSeed {
+                bail!(
+                    "{origin}: run '{name}' is timed_alone, so it must be one run of the chapter's own settings: \"on\": \"first_seed\" and no \"settings\""
+                );
+            }
+        }
         let mut seen = std::collections::BTreeSet::new();
         for c in &reg.claims {
             if !seen.insert(c.id.as_str()) {
@@ -645,6 +654,21 @@ mod tests {
         assert!(err(&claim("guess", ""), runs).contains("is not a claims registry"));
         let bad_run = r#""swap": {"on": "first_seed", "settings": {"brake": "obs_swap"}}"#;
         assert!(err(&claim("min_rate", ""), bad_run).contains("run 'swap': unknown setting 'brake'"));
+        // wallclock.csv records the timed run as one run of the chapter's own settings.
+        let min = claim("min_rate", "").replace("{}", r#"{"rate": "clone", "min": 0.9}"#);
+        let timed = |on: &str, settings: &str| {
+            format!(r#""again": {{"on": "{on}", "settings": {{{settings}}}, "timed_alone": true}}"#)
+        };
+        assert!(registry(&min, &timed("first_seed", "")).is_ok());
+        for runs in [timed("first_seed", r#""epochs": 40"#), timed("every_seed", "")] {
+            assert!(
+                err(&min, &runs).ends_with(
+                    "run 'again' is timed_alone, so it must be one run of the chapter's own settings: \"on\": \"first_seed\" and no \"settings\""
+                ),
+                "{}",
+                err(&min, &runs)
+            );
+        }
     }
 
     #[test]

@@ -502,18 +502,16 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
                 .args(model.as_flags(course)?)
                 .arg("--out")
                 .arg(out.join("whole"));
-            print!(
-                "{}",
-                course_check::bench::bench(
-                    root,
-                    &scene,
-                    &fetched.model_dir,
-                    &reference,
-                    &out.join("run"),
-                    whole,
-                    runs as usize
-                )?
-            );
+            let (text, machine) = course_check::bench::bench(
+                root,
+                &scene,
+                &fetched.model_dir,
+                &reference,
+                &out.join("run"),
+                whole,
+                runs as usize,
+            )?;
+            print!("{text}");
             if !check_seeds.is_empty() {
                 let chapter = match chapter {
                     Some(id) => course.chapter(&id)?,
@@ -521,7 +519,14 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
                 };
                 print!(
                     "{}",
-                    course_check::bench::bench_check(&scene, &reference, &out, &chapter, &check_seeds)?
+                    course_check::bench::bench_check(
+                        &machine,
+                        &scene,
+                        &reference,
+                        &out,
+                        &chapter,
+                        &check_seeds
+                    )?
                 );
             }
             Ok(ExitCode::SUCCESS)
@@ -747,7 +752,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     };
     let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
     // A broken registry is reported before anything is printed or run.
-    course_check::claims::Registry::load(&registry)?;
+    let claims = course_check::claims::Registry::load(&registry)?;
     let tiers = chapter.tier_ids();
     if !tiers.contains(&tier.as_str()) {
         bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
@@ -761,7 +766,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         );
     }
     if args.record_wallclock {
-        wallclock::can_record(chapter, &base)?;
+        wallclock::can_record(chapter, &base, &claims, &registry)?;
     }
     // The code the page shows is one of the chapter's claims, and the cheapest: judged first.
     if let Some(code) = regions_drifted(chapter, "check")? {

@@ -222,8 +222,8 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let (per_seed, one_run) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
-    // Only a run timed alone stands for "one run on this machine".
-    if opts.time_one_run_alone {
+    // Only a run timed alone stands for "one run on this machine", and only one that ran.
+    if let Some(one_run) = one_run.filter(|_| opts.time_one_run_alone) {
         seconds.insert("one_run_alone".to_string(), one_run);
     }
     let report = assemble(&registry, &opts.seeds, &opts.tier, &opts.base, per_seed, seconds, opts.jobs)?;
@@ -422,6 +422,22 @@ fn tasks_of(registry: &Registry, seed: u64, first: u64) -> Vec<Task> {
     tasks
 }
 
+/// A run's metrics.json.
+fn read_metrics(path: &Path) -> Result<Metrics> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a run's metrics", path.display()))
+}
+
+/// Every run of a report's check, each seed's clean run and then its named runs, as their
+/// metrics.json under `out` hold them.
+pub fn runs_of(report: &Report, out: &Path) -> Result<Vec<Metrics>> {
+    let tasks = report.per_seed.iter().flat_map(|s| {
+        let named = s.runs.keys().map(|name| Task { seed: s.seed, run: Some(name.clone()) });
+        std::iter::once(Task::clean(s.seed)).chain(named)
+    });
+    tasks.map(|t| read_metrics(&t.dir(out).join("metrics.json"))).collect()
+}
+
 /// A seed's figures recomputed from a shard's run folders (of a check whose first seed is
 /// `first`), each run's metrics.json checked to be that run's (its seed and settings), so a
 /// folder swapped or copied in is named.
@@ -435,11 +451,7 @@ fn figures_on_disk(
     let mut metrics = BTreeMap::new();
     for task in tasks_of(registry, seed, first) {
         let path = task.dir(dir).join("metrics.json");
-        let text = std::fs::read_to_string(&path).with_context(|| {
-            format!("cannot read {} (a shard holds every run of its seeds)", path.display())
-        })?;
-        let m: Metrics = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not a run's metrics", path.display()))?;
+        let m = read_metrics(&path).context("a shard's folder must hold every run of its seeds")?;
         let want = task.config(base, registry)?;
         let differ = crate::config::differences(&m.config, &want);
         anyhow::ensure!(
@@ -637,14 +649,14 @@ fn assemble(
 /// The runs `seeds` need under `out`: each seed's clean run, trained once and deployed as
 /// every policy, and the registry's named runs (`first_seed` ones only when the check's first
 /// seed is among `seeds`). The `timed_alone` run goes last, alone when asked. Returns the
-/// figures per seed and that run's total seconds.
+/// figures per seed and that run's total seconds, if the registry has such a run.
 fn measure(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
     registry: &Registry,
     seeds: &[u64],
     out: &Path,
-) -> Result<(Vec<SeedFigures>, f64)> {
+) -> Result<(Vec<SeedFigures>, Option<f64>)> {
     let first = opts.seeds[0];
     let named = |seed: u64, alone: bool| -> Vec<Task> {
         named_runs(registry, seed, first).into_iter().filter(|(_, a)| *a == alone).map(|(t, _)| t).collect()
@@ -668,11 +680,8 @@ fn measure(
     let metrics: BTreeMap<Task, Metrics> =
         results.iter().map(|(t, r)| (t.clone(), r.metrics.clone())).collect();
     let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
-    let one_run = last
-        .first()
-        .and_then(|t| results.get(t))
-        .and_then(|r| r.metrics.seconds.get("total").copied())
-        .unwrap_or(0.0);
+    let one_run =
+        last.first().and_then(|t| results.get(t)).and_then(|r| r.metrics.seconds.get("total").copied());
     Ok((per_seed, one_run))
 }
 

@@ -219,11 +219,23 @@ pub fn read(path: &Path, origin: &str, tiers: &[&str]) -> Result<Vec<Row>> {
 }
 
 /// What would stop `--record-wallclock` at its end, asked before the check runs: settings that
-/// are not the chapter's, or a wallclock.csv [`record`] would refuse to rewrite. Otherwise the
-/// whole check ran, wrote report.json, and only then said nothing could be recorded.
-pub fn can_record(chapter: &Chapter, base: &crate::config::RunConfig) -> Result<()> {
+/// are not the chapter's, a registry (read from `registry_path`) with no run timed alone, or a
+/// wallclock.csv [`record`] would refuse to rewrite. Otherwise the whole check ran, wrote
+/// report.json, and only then said nothing could be recorded.
+pub fn can_record(
+    chapter: &Chapter,
+    base: &crate::config::RunConfig,
+    registry: &crate::claims::Registry,
+    registry_path: &Path,
+) -> Result<()> {
     if *base != chapter.run {
         bail!("{RECORDS_DEFAULTS}");
+    }
+    if !registry.runs.values().any(|r| r.timed_alone) {
+        bail!(
+            "--record-wallclock records the run the registry times alone, and {} has none: add a run with \"timed_alone\": true and no settings (a repeat of the first seed); nothing run",
+            chapter.show(registry_path)
+        );
     }
     let path = chapter.wallclock_path();
     read(&path, &chapter.show(&path), &chapter.tier_ids()).map(drop).map_err(|e| anyhow!("{e}; nothing run"))

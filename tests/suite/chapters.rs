@@ -114,6 +114,22 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     assert!(root.join("out/ch0.1/seed-0-swapped/metrics.json").is_file());
     assert!(!root.join("out/ch0.1/seed-1-swapped").exists(), "a first_seed run ran on seed 1");
 
+    // Its registry times no run alone, so there is no one-run time to record: refused before
+    // anything runs (the report said one_run_alone 0 and wallclock.csv's check caught it only
+    // at the end, naming the file as if its row were the mistake).
+    let wall_csv = std::fs::read(root.join("chapters/ch0.1_tiny_loop/wallclock.csv")).unwrap();
+    let r = course_check(
+        &root,
+        &["check", "ch0.1", "--record-wallclock", "--cache", cache, "--out", "out/timed"],
+    );
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert_eq!(
+        r.stderr.trim_end(),
+        "error: --record-wallclock records the run the registry times alone, and checks/ch0.1.json has none: add a run with \"timed_alone\": true and no settings (a repeat of the first seed); nothing run"
+    );
+    assert!(!root.join("out/timed").exists());
+    assert_eq!(std::fs::read(root.join("chapters/ch0.1_tiny_loop/wallclock.csv")).unwrap(), wall_csv);
+
     // The chapter's id is a command too, and its thresholds are its own: a threshold of the
     // tiny chapter that its tiny clone cannot meet fails it, and only it.
     edit(&root.join("checks/ch0.1.json"), "\"clone_min\": 0.8", "\"clone_min\": 1.5");

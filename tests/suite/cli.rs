@@ -243,16 +243,23 @@ fn a_bad_core_count_is_one_line_and_a_good_one_changes_no_bits() {
     assert_eq!(run("1", "one"), run("2", "two"));
 }
 
-/// `bench` end to end (two runs, no Python venv): each stage's median, best, floor and ratios
-/// are numbers that agree with each other, and the runs' metrics come out identical.
+/// `bench` end to end (two runs, no Python venv, and the fixture chapter's check on one seed):
+/// each stage's median, best, floor and ratios are numbers that agree with each other, the
+/// runs' metrics come out identical, and the check's floor counts every run it made.
 #[test]
 fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("course.toml"), "").unwrap();
+    // The tiny chapter (16 demos of 60 steps, 10 held-out episodes) and its registry: one
+    // named run on the first seed, none timed alone. Its regions' `src` need only exist.
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    common::copy_dir(&fixtures.join("chapters"), &dir.path().join("chapters"));
+    common::copy_dir(&fixtures.join("checks"), &dir.path().join("checks"));
+    std::fs::create_dir(dir.path().join("src")).unwrap();
     let out = std::process::Command::new(common::bin())
         .env("COURSE_CHECK_ROOT", dir.path())
         .env_remove("COURSE_CHECK_LEROBOT_PYTHON")
-        .args(["bench", "--runs", "2", "--mirror"])
+        .args(["bench", "--runs", "2", "--check-seeds", "0", "--chapter", "ch0.1", "--mirror"])
         .arg(common::mirror())
         .output()
         .unwrap();
@@ -283,6 +290,34 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
         assert!((median / floor - ratio).abs() <= 0.02 * ratio + 0.02, "{line}");
         assert!((best / floor - best_ratio).abs() <= 0.02 * best_ratio + 0.02, "{line}");
     }
+    // "  wall W s; ...", then "  floor F s = STEPS physics steps x MJ us / C cores + FLOPS
+    // FLOPs / G GFLOP/s: wall is Rx it".
+    let after = |key: &str| {
+        let line =
+            stdout.lines().find(|l| l.trim_start().starts_with(key)).unwrap_or_else(|| panic!("{stdout}"));
+        let w: Vec<&str> = line.split_whitespace().collect();
+        (line.to_string(), w)
+    };
+    assert!(
+        stdout.contains("ch0.1 over 1 seed (2 runs: one per seed + 1 of the registry's runs"),
+        "{stdout}"
+    );
+    let (_, w) = after("wall ");
+    let wall: f64 = w[1].parse().unwrap();
+    let (line, w) = after("floor ");
+    let num = |i: usize| -> f64 { w[i].trim_end_matches('x').parse().unwrap_or_else(|_| panic!("{line}")) };
+    let (floor, steps, mj, cores, flops, gflops, ratio) =
+        (num(1), num(4), num(8), num(11), num(14), num(17), num(21));
+    // Two runs, each 16 x 60 x 10 physics steps recording and 5 x 10 x 60 x 10 evaluating.
+    assert_eq!(steps, 2.0 * (9_600.0 + 30_000.0), "{line}");
+    assert!(cores >= 1.0 && mj > 0.0 && flops > 0.0 && gflops > 0.0, "{line}");
+    let sum = steps * mj * 1e-6 / cores + flops / (gflops * 1e9);
+    assert!((sum - floor).abs() <= 0.01 * floor + 0.05, "{line}");
+    // The ratio is of unrounded seconds; wall is printed to 0.1 s and the floor to 0.01 s.
+    let (low, high) = ((wall - 0.05) / (floor + 0.005), (wall + 0.05) / (floor - 0.005));
+    assert!(low - 0.01 <= ratio && ratio <= high + 0.01, "{line} (wall {wall})");
+    // This registry times no run alone: no "one run alone: 0.0 s" made of nothing.
+    assert!(stdout.contains("one run alone: not timed (the registry has no timed_alone run)"), "{stdout}");
 }
 
 /// Inputs a run would destroy or fail on are refused before anything is fetched: a dataset,
