@@ -94,6 +94,80 @@ pub fn concurrent_gemm_flops(copies: usize, shape: (i64, i64, i64), reps: usize)
     rates.iter().sum()
 }
 
+/// The CPU's f32 fused multiply-add rate on one thread at best, in FLOP/s, and the vector
+/// width that reached it: twelve independent chains of FMAs, no memory traffic, best of ten
+/// batches, in each width the CPU has (AVX-512 is no faster than AVX2 where it runs on 256-bit
+/// units). No GEMM reaches it; it shows how close the fastest one comes, so a floor set by a
+/// library's GEMM can be told from the silicon's.
+pub fn fma_peak() -> (f64, &'static str) {
+    let mut best = (f64::NAN, "no FMA unit measured");
+    #[cfg(target_arch = "x86_64")]
+    {
+        const BATCH: usize = 4_000_000;
+        let rate = |chains: fn(usize) -> f64, lanes: usize| {
+            let mut least = f64::INFINITY;
+            for _ in 0..10 {
+                let t = Instant::now();
+                // The count passes through black_box after the clock is read, so the pure
+                // loop cannot be moved ahead of it.
+                std::hint::black_box(chains(std::hint::black_box(BATCH)));
+                least = least.min(t.elapsed().as_secs_f64());
+            }
+            (12 * BATCH * lanes * 2) as f64 / least
+        };
+        let mut keep = |flops: f64, width| {
+            if best.0.is_nan() || flops > best.0 {
+                best = (flops, width);
+            }
+        };
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx2") && has!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            keep(rate(|n| unsafe { fma_chains_avx2(n) }, 8), "AVX2");
+        }
+        if has!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked above).
+            keep(rate(|n| unsafe { fma_chains_avx512(n) }, 16), "AVX-512");
+        }
+    }
+    best
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn fma_chains_avx512(n: usize) -> f64 {
+    use std::arch::x86_64::*;
+    let (b, c) = (_mm512_set1_ps(1.000_000_1), _mm512_set1_ps(1e-7));
+    let mut acc = [_mm512_set1_ps(1.0); 12];
+    for _ in 0..n {
+        for a in &mut acc {
+            *a = _mm512_fmadd_ps(*a, b, c);
+        }
+    }
+    acc.iter().map(|a| _mm512_reduce_add_ps(*a) as f64).sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_chains_avx2(n: usize) -> f64 {
+    use std::arch::x86_64::*;
+    let (b, c) = (_mm256_set1_ps(1.000_000_1), _mm256_set1_ps(1e-7));
+    let mut acc = [_mm256_set1_ps(1.0); 12];
+    for _ in 0..n {
+        for a in &mut acc {
+            *a = _mm256_fmadd_ps(*a, b, c);
+        }
+    }
+    let mut lanes = [0f32; 8];
+    let mut sum = 0.0;
+    for a in &acc {
+        // SAFETY: eight f32 lanes into an eight-float array.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+        sum += lanes.iter().map(|&x| x as f64).sum::<f64>();
+    }
+    sum
+}
+
 /// Which GEMM library libtorch was built with (its CPU matmul goes to MKL when present).
 pub fn gemm_library() -> &'static str {
     if tch::utils::has_mkl() { "MKL sgemm" } else { "libtorch's BLAS" }
@@ -312,6 +386,8 @@ struct Floors {
     /// One single-threaded matmul per core at once, on the hidden layer's shape with half the
     /// rows: what training's lanes multiply side by side.
     lanes_at_once: f64,
+    /// [`fma_peak`]: the silicon's rate on one core, for comparison.
+    fma: (f64, &'static str),
 }
 
 impl Floors {
@@ -339,7 +415,8 @@ impl Floors {
             ]
         });
         let lanes_at_once = concurrent_gemm_flops(crate::wallclock::cores(), (b / 2, h, h), 200);
-        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops, onednn, lanes_at_once })
+        let fma = fma_peak();
+        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops, onednn, lanes_at_once, fma })
     }
 
     fn best(self, other: Floors) -> Floors {
@@ -354,6 +431,7 @@ impl Floors {
                 (a, b) => a.or(b),
             },
             lanes_at_once: self.lanes_at_once.max(other.lanes_at_once),
+            fma: if other.fma.0 > self.fma.0 { other.fma } else { self.fma },
         }
     }
 }
@@ -381,7 +459,7 @@ pub fn bench(
         timed.push(pipeline::run(&cfg, model, menagerie_ref, out, &mut |_| {})?);
         walls.push(t.elapsed().as_secs_f64());
     }
-    let Floors { mj, peak_one, peak_all: mkl_all, shapes, shape_flops, onednn, lanes_at_once } =
+    let Floors { mj, peak_one, peak_all: mkl_all, shapes, shape_flops, onednn, lanes_at_once, fma } =
         before.best(Floors::measure(model, &cfg)?);
     // The fastest kernel on this CPU sets the floors, whichever library it is in.
     let [dnn_one, dnn_all, dnn_half] = onednn.unwrap_or([0.0; 3]);
@@ -442,6 +520,13 @@ pub fn bench(
         "    peak: {:.0} GFLOP/s on one core (the best above), {:.0} on all cores",
         peak / 1e9,
         peak_all.max(peak) / 1e9
+    );
+    let _ = writeln!(
+        o,
+        "    the FMA units at best ({}, twelve independent chains, one thread): {:.0} GFLOP/s; that peak is {:.0}% of it",
+        fma.1,
+        fma.0 / 1e9,
+        100.0 * peak / fma.0
     );
     // Each stage's floor is the machine's: its work spread over every core the run has.
     // Recording and evaluation split their episodes over the cores; training runs on

@@ -273,6 +273,17 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     // Which CPU the figures came from: its model name does not tell generations apart.
     let header = stdout.lines().next().unwrap_or("");
     assert!(header.starts_with("measured on ") && header.contains(", model "), "{header}");
+    // The GEMM peak next to the FMA units' own rate: "peak: P GFLOP/s on one core ..." then
+    // "the FMA units at best (...): F GFLOP/s; that peak is R% of it".
+    let words_after = |key: &str| -> Vec<f64> {
+        let line =
+            stdout.lines().find(|l| l.contains(key)).unwrap_or_else(|| panic!("no {key} in\n{stdout}"));
+        let tail = &line[line.find(key).unwrap() + key.len()..];
+        tail.split_whitespace().filter_map(|w| w.trim_end_matches(['%', ';']).parse().ok()).collect()
+    };
+    let (peak, fma) = (words_after("peak: ")[0], words_after("one thread): "));
+    let [fma, percent] = fma[..2] else { panic!("{stdout}") };
+    assert!(fma > 0.0 && (100.0 * peak / fma - percent).abs() <= 100.0 * 0.5 / fma + 1.0, "{stdout}");
     for stage in ["record", "train", "eval", "total"] {
         let line = stdout
             .lines()
