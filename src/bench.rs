@@ -67,15 +67,20 @@ pub fn gemm_flops(kernel: Gemm, threads: usize, (m, k, n): (i64, i64, i64), reps
         }
     };
     run(); // warm up
-    let mut best = f64::INFINITY;
-    for _ in 0..5 {
-        let t = Instant::now();
-        for _ in 0..reps {
-            run();
-        }
-        best = best.min(t.elapsed().as_secs_f64() / reps as f64);
-    }
+    let best = least_seconds(5, || (0..reps).for_each(|_| run())) / reps as f64;
     (2 * m * k * n) as f64 / best
+}
+
+/// The shortest of `batches` timed calls of `batch`: on a shared host a neighbour's burst
+/// lands on some batches, and the least is the machine's own figure.
+fn least_seconds(batches: usize, mut batch: impl FnMut()) -> f64 {
+    (0..batches)
+        .map(|_| {
+            let t = Instant::now();
+            batch();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// f32 GEMM throughput of `copies` threads at once, each running libtorch's matmul on its own
@@ -100,37 +105,29 @@ pub fn concurrent_gemm_flops(copies: usize, shape: (i64, i64, i64), reps: usize)
 /// units). No GEMM reaches it; it shows how close the fastest one comes, so a floor set by a
 /// library's GEMM can be told from the silicon's.
 pub fn fma_peak() -> (f64, &'static str) {
-    let mut best = (f64::NAN, "no FMA unit measured");
+    let mut widths: Vec<(f64, &'static str)> = Vec::new();
     #[cfg(target_arch = "x86_64")]
     {
         const BATCH: usize = 4_000_000;
         let rate = |chains: fn(usize) -> f64, lanes: usize| {
-            let mut least = f64::INFINITY;
-            for _ in 0..10 {
-                let t = Instant::now();
-                // The count passes through black_box after the clock is read, so the pure
-                // loop cannot be moved ahead of it.
+            // The count passes through black_box after the clock is read, so the pure loop
+            // cannot be moved ahead of it.
+            let least = least_seconds(10, || {
                 std::hint::black_box(chains(std::hint::black_box(BATCH)));
-                least = least.min(t.elapsed().as_secs_f64());
-            }
+            });
             (12 * BATCH * lanes * 2) as f64 / least
-        };
-        let mut keep = |flops: f64, width| {
-            if best.0.is_nan() || flops > best.0 {
-                best = (flops, width);
-            }
         };
         use std::arch::is_x86_feature_detected as has;
         if has!("avx2") && has!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked above).
-            keep(rate(|n| unsafe { fma_chains_avx2(n) }, 8), "AVX2");
+            widths.push((rate(|n| unsafe { fma_chains_avx2(n) }, 8), "AVX2"));
         }
         if has!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked above).
-            keep(rate(|n| unsafe { fma_chains_avx512(n) }, 16), "AVX-512");
+            widths.push((rate(|n| unsafe { fma_chains_avx512(n) }, 16), "AVX-512"));
         }
     }
-    best
+    widths.into_iter().max_by(|a, b| a.0.total_cmp(&b.0)).unwrap_or((f64::NAN, "no FMA unit measured"))
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -273,16 +273,19 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     // Which CPU the figures came from: its model name does not tell generations apart.
     let header = stdout.lines().next().unwrap_or("");
     assert!(header.starts_with("measured on ") && header.contains(", model "), "{header}");
+    // The numbers on the line that starts with `key` (units and signs trimmed), and the line.
+    let numbers = |key: &str| -> (Vec<f64>, String) {
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(key))
+            .unwrap_or_else(|| panic!("no {key} line in\n{stdout}"));
+        let nums = line.split_whitespace().filter_map(|w| w.trim_end_matches(['%', ';', 'x']).parse().ok());
+        (nums.collect(), line.to_string())
+    };
     // The GEMM peak next to the FMA units' own rate: "peak: P GFLOP/s on one core ..." then
     // "the FMA units at best (...): F GFLOP/s; that peak is R% of it".
-    let words_after = |key: &str| -> Vec<f64> {
-        let line =
-            stdout.lines().find(|l| l.contains(key)).unwrap_or_else(|| panic!("no {key} in\n{stdout}"));
-        let tail = &line[line.find(key).unwrap() + key.len()..];
-        tail.split_whitespace().filter_map(|w| w.trim_end_matches(['%', ';']).parse().ok()).collect()
-    };
-    let (peak, fma) = (words_after("peak: ")[0], words_after("one thread): "));
-    let [fma, percent] = fma[..2] else { panic!("{stdout}") };
+    let peak = numbers("peak: ").0[0];
+    let [fma, percent] = numbers("the FMA units at best").0[..] else { panic!("{stdout}") };
     assert!(fma > 0.0 && (100.0 * peak / fma - percent).abs() <= 100.0 * 0.5 / fma + 1.0, "{stdout}");
     for stage in ["record", "train", "eval", "total"] {
         let line = stdout
@@ -303,22 +306,13 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     }
     // "  wall W s; ...", then "  floor F s = STEPS physics steps x MJ us / C cores + FLOPS
     // FLOPs / G GFLOP/s: wall is Rx it".
-    let after = |key: &str| {
-        let line =
-            stdout.lines().find(|l| l.trim_start().starts_with(key)).unwrap_or_else(|| panic!("{stdout}"));
-        let w: Vec<&str> = line.split_whitespace().collect();
-        (line.to_string(), w)
-    };
     assert!(
         stdout.contains("ch0.1 over 1 seed (2 runs: one per seed + 1 of the registry's runs"),
         "{stdout}"
     );
-    let (_, w) = after("wall ");
-    let wall: f64 = w[1].parse().unwrap();
-    let (line, w) = after("floor ");
-    let num = |i: usize| -> f64 { w[i].trim_end_matches('x').parse().unwrap_or_else(|_| panic!("{line}")) };
-    let (floor, steps, mj, cores, flops, gflops, ratio) =
-        (num(1), num(4), num(8), num(11), num(14), num(17), num(21));
+    let wall = numbers("wall ").0[0];
+    let (floor_line, line) = numbers("floor ");
+    let [floor, steps, mj, cores, flops, gflops, ratio] = floor_line[..] else { panic!("{line}") };
     // Two runs, each 16 x 60 x 10 physics steps recording and 5 x 10 x 60 x 10 evaluating.
     assert_eq!(steps, 2.0 * (9_600.0 + 30_000.0), "{line}");
     assert!(cores >= 1.0 && mj > 0.0 && flops > 0.0 && gflops > 0.0, "{line}");
