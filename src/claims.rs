@@ -193,13 +193,31 @@ pub struct SeedFigures {
     /// Held-out episodes each rate was measured on, and the rates' 95% intervals.
     pub episodes: usize,
     pub ci95: Intervals,
+    /// Each rate's evaluation by the sha256 of its inputs (metrics.json's
+    /// `evaluation_inputs_sha256`), so that pooling counts one computation once.
+    #[serde(default)]
+    pub evaluation_keys: BTreeMap<String, String>,
     pub seconds: std::collections::BTreeMap<String, f64>,
 }
 
+/// Held-out episodes behind each pooled rate.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Episodes {
+    pub clone_episodes: usize,
+    pub noop_episodes: usize,
+    pub random_episodes: usize,
+    pub expert_episodes: usize,
+    pub obs_swap_clone_episodes: usize,
+}
+
 /// The rates of all seeds pooled: successes and episodes summed, one interval over them all.
+/// An evaluation that several seeds made on the same inputs counts once: the no-op and the
+/// expert do the same thing on the same placements whatever the seed, so five seeds of them
+/// are 30 episodes, not 150 that would narrow their intervals as if they were independent.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Pooled {
-    pub episodes: usize,
+    #[serde(flatten)]
+    pub episodes: Episodes,
     #[serde(flatten)]
     pub rates: Rates,
     #[serde(flatten)]
@@ -207,26 +225,40 @@ pub struct Pooled {
 }
 
 pub fn pooled(seeds: &[SeedFigures]) -> Pooled {
-    let episodes: usize = seeds.iter().map(|s| s.episodes).sum();
-    let pool = |rate: fn(&SeedFigures) -> f64| -> f64 {
-        let hits: usize = seeds.iter().map(|s| successes(rate(s), s.episodes)).sum();
-        if episodes == 0 { 0.0 } else { hits as f64 / episodes as f64 }
+    // One rate's (rate, episodes) over the seeds, each evaluation key once; a seed without a
+    // key for it counts as an evaluation of its own.
+    let pool = |name: &str, rate: fn(&SeedFigures) -> f64| -> (f64, usize) {
+        let mut seen = std::collections::BTreeSet::new();
+        let (mut hits, mut episodes) = (0, 0);
+        for s in seeds {
+            if let Some(key) = s.evaluation_keys.get(name)
+                && !seen.insert(key)
+            {
+                continue;
+            }
+            hits += successes(rate(s), s.episodes);
+            episodes += s.episodes;
+        }
+        (if episodes == 0 { 0.0 } else { hits as f64 / episodes as f64 }, episodes)
     };
-    let rates = Rates {
-        clone: pool(|s| s.clean.clone),
-        noop: pool(|s| s.clean.noop),
-        random: pool(|s| s.clean.random),
-        expert: pool(|s| s.clean.expert),
-        obs_swap_clone: pool(|s| s.obs_swap.clone),
-    };
-    Pooled { episodes, ci95: Intervals::of(&rates, episodes), rates }
+    let (clone, clone_episodes) = pool("clone", |s| s.clean.clone);
+    let (noop, noop_episodes) = pool("noop", |s| s.clean.noop);
+    let (random, random_episodes) = pool("random", |s| s.clean.random);
+    let (expert, expert_episodes) = pool("expert", |s| s.clean.expert);
+    let (obs_swap_clone, obs_swap_clone_episodes) = pool("obs_swap_clone", |s| s.obs_swap.clone);
+    let rates = Rates { clone, noop, random, expert, obs_swap_clone };
+    let episodes =
+        Episodes { clone_episodes, noop_episodes, random_episodes, expert_episodes, obs_swap_clone_episodes };
+    Pooled { ci95: Intervals::of_each(&rates, &episodes), episodes, rates }
 }
 
 /// Whether, pooled over seeds, the clone's interval lies wholly above both baselines'.
 /// Reported next to the direction claim; the gate stays the chapter's threshold.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Separation {
-    pub episodes: usize,
+    pub clone_episodes: usize,
+    pub noop_episodes: usize,
+    pub random_episodes: usize,
     pub clone_ci95: [f64; 2],
     pub noop_ci95: [f64; 2],
     pub random_ci95: [f64; 2],
@@ -239,19 +271,31 @@ fn separation(seeds: &[SeedFigures]) -> Separation {
     let p = pooled(seeds);
     let (c, n, r) = (p.ci95.clone_success_ci95, p.ci95.noop_success_ci95, p.ci95.random_success_ci95);
     let separated = c[0] > n[1] && c[0] > r[1];
+    let e = &p.episodes;
     let text = format!(
-        "pooled over {} episodes: clone [{:.3}, {:.3}], no-op [{:.3}, {:.3}], random [{:.3}, {:.3}] (95% Wilson); \
+        "pooled over the seeds, each distinct evaluation once: clone [{:.3}, {:.3}] over {} episodes, no-op [{:.3}, {:.3}] over {}, random [{:.3}, {:.3}] over {} (95% Wilson); \
          the clone's lower bound is {} both baselines' upper bounds",
-        p.episodes,
         c[0],
         c[1],
+        e.clone_episodes,
         n[0],
         n[1],
+        e.noop_episodes,
         r[0],
         r[1],
+        e.random_episodes,
         if separated { "above" } else { "NOT above" }
     );
-    Separation { episodes: p.episodes, clone_ci95: c, noop_ci95: n, random_ci95: r, separated, text }
+    Separation {
+        clone_episodes: e.clone_episodes,
+        noop_episodes: e.noop_episodes,
+        random_episodes: e.random_episodes,
+        clone_ci95: c,
+        noop_ci95: n,
+        random_ci95: r,
+        separated,
+        text,
+    }
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -557,7 +601,8 @@ mod tests {
         let mut seeds: Vec<_> = (0..5).map(|_| with_n(seed(1.0, 0.0, 0.0, 0.3), 30)).collect();
         seeds[0].clean.noop = 1.0 / 30.0;
         let p = judge(&s, &seeds).unwrap().pooled.unwrap();
-        assert_eq!(p.episodes, 150);
+        // Seeds without evaluation keys: each seed's evaluations count as their own.
+        assert_eq!((p.clone_episodes, p.noop_episodes, p.random_episodes), (150, 150, 150));
         assert!(p.separated, "{}", p.text);
         assert!(p.noop_ci95[1] > 0.0 && p.clone_ci95[0] > 0.97, "{:?} {:?}", p.noop_ci95, p.clone_ci95);
         // Two episodes a seed cannot separate anything, though the gate passes.
@@ -566,6 +611,50 @@ mod tests {
         assert_eq!(r.verdict, Verdict::Held);
         let p = r.pooled.unwrap();
         assert!(!p.separated && p.text.contains("NOT above"), "{}", p.text);
+    }
+
+    /// The same evaluation on several seeds (one key) is one sample, not one per seed: five
+    /// seeds of a no-op that does the same on the same 30 placements are 30 episodes.
+    #[test]
+    fn pooling_counts_an_evaluation_made_on_several_seeds_once() {
+        let keyed = |s: u64| {
+            let mut f = seed(1.0, 0.0, 0.0, 0.3);
+            f.seed = s;
+            f.episodes = 30;
+            for (name, key) in [
+                ("clone", format!("clone of seed {s}")),
+                ("noop", "no-op".to_string()),
+                ("random", format!("random {s}")),
+                ("expert", "expert".to_string()),
+                ("obs_swap_clone", format!("swapped clone of seed {s}")),
+            ] {
+                f.evaluation_keys.insert(name.to_string(), key);
+            }
+            f
+        };
+        let seeds: Vec<_> = (0..5).map(keyed).collect();
+        let p = pooled(&seeds);
+        let e = &p.episodes;
+        assert_eq!(
+            (
+                e.clone_episodes,
+                e.noop_episodes,
+                e.random_episodes,
+                e.expert_episodes,
+                e.obs_swap_clone_episodes
+            ),
+            (150, 30, 150, 30, 150)
+        );
+        assert_eq!(p.ci95.noop_success_ci95, crate::interval::wilson95(0, 30));
+        assert_eq!(p.ci95.clone_success_ci95, crate::interval::wilson95(150, 150));
+        // A seed whose no-op was another computation (another key) adds its episodes.
+        let mut other = seeds.clone();
+        other[4].evaluation_keys.insert("noop".to_string(), "another no-op".to_string());
+        other[4].clean.noop = 1.0;
+        let p = pooled(&other);
+        assert_eq!((p.episodes.noop_episodes, p.rates.noop), (60, 0.5));
+        let sep = separation(&seeds);
+        assert!(sep.text.contains("no-op [0.000, 0.114] over 30"), "{}", sep.text);
     }
 
     #[test]

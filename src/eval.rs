@@ -1,5 +1,6 @@
 //! Deploying a controller on the held-out placements and measuring how often it reaches.
 
+use std::collections::BTreeMap;
 use std::ops::Range;
 use std::sync::Arc;
 
@@ -8,6 +9,7 @@ use mujoco_rs::prelude::MjModel;
 use serde::Serialize;
 
 use crate::config::{Break, EVAL_SEED_BASE, RunConfig};
+use crate::eval_memo::{Lookup, Memo};
 use crate::expert;
 use crate::policy::Policy;
 use crate::rng::Rng;
@@ -169,51 +171,172 @@ pub struct Evaluations {
     pub noop: Evaluation,
     pub random: Evaluation,
     pub expert: Evaluation,
+    /// Each rate's [`key`], under the rate's name (`clone`, `obs_swap_clone`, `noop`,
+    /// `random`, `expert`): pooling over seeds counts one computation once.
+    pub keys: BTreeMap<String, String>,
+    /// How many of the five were taken from the memo rather than made here.
+    pub taken: usize,
+}
+
+/// A policy as deployed, with what it computes: its engine and the sha256 of its weights.
+/// Two evaluations of one `id` on the same placements are one computation.
+pub struct Deployed<'a> {
+    pub policy: &'a dyn BatchPolicy,
+    pub id: String,
+}
+
+impl Deployed<'_> {
+    /// The id of an ONNX file (by the sha256 of its bytes) deployed through tract.
+    pub fn onnx_id(file_sha256: &str) -> String {
+        format!("onnx file {file_sha256} through tract")
+    }
+}
+
+/// The sha256 of everything an evaluation reads: who drives (for the clone, its [`Deployed`]
+/// id), the placements, the steps and the tolerance. The model is the run's, the same for
+/// every run of a check (merge refuses shards of other settings).
+pub fn key(driver: &str, episodes: usize, steps: usize, tol: f64) -> String {
+    let text = format!(
+        "evaluation 1; driver: {driver}; placements: env seeds {EVAL_SEED_BASE} to {}; steps: {steps}; tolerance bits: {:016x}",
+        EVAL_SEED_BASE + episodes as u64,
+        tol.to_bits()
+    );
+    crate::files::sha256_hex(text.as_bytes())
 }
 
 /// Episodes per piece of a baseline's evaluation that a worker thread takes at a time.
 const EPISODES_PER_PIECE: usize = 5;
 
-/// The clone (clean and swapped) next to no-op, random and the expert, each once: the
-/// evaluations every run makes, for any policy. The policy's two run on the calling thread
-/// (a tch policy is not `Sync`); the three scripted ones are cut into pieces of episodes that
-/// `threads - 1` workers, then the caller, take in turn. The outcomes do not depend on
-/// `threads`: each episode is a function of its index alone. `on_done(done, 5)` is told as
-/// each evaluation completes.
+/// The five evaluations of every run, in order: the clone clean, the clone with box_x and
+/// box_y swapped, then no-op, random and the expert.
+const CLEAN: usize = 0;
+const SWAPPED: usize = 1;
+
+fn scripted(i: usize, seed: u64) -> Scripted {
+    [Scripted::NoOp, Scripted::Random { seed }, Scripted::Expert][i - 2]
+}
+
+fn driver(i: usize, policy_id: &str, seed: u64) -> String {
+    match i {
+        CLEAN => format!("clone {policy_id}"),
+        SWAPPED => format!("clone {policy_id}, box_x and box_y swapped"),
+        _ => match scripted(i, seed) {
+            Scripted::NoOp => "no-op".to_string(),
+            Scripted::Random { seed } => format!("random, seed {seed}"),
+            Scripted::Expert => "the scripted expert".to_string(),
+        },
+    }
+}
+
+/// The clone (clean and swapped) next to no-op, random and the expert: the evaluations every
+/// run makes, for any policy. With a `memo`, each is taken from it when another run of the
+/// check made the same one (same [`key`]), and what this run makes goes into it. The outcomes
+/// do not depend on `threads` or on the memo: each episode is a function of its inputs alone.
+/// `on_done(done, 5)` is told as each evaluation completes.
 pub fn evaluate_all(
+    model: &Arc<MjModel>,
+    deployed: &Deployed,
+    cfg: &RunConfig,
+    threads: usize,
+    memo: Option<&Memo>,
+    on_done: &mut dyn FnMut(usize, usize),
+) -> Result<Evaluations> {
+    let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
+    const TOTAL: usize = 5;
+    let keys: Vec<String> =
+        (0..TOTAL).map(|i| key(&driver(i, &deployed.id, cfg.seed), n, steps, tol)).collect();
+    let mut got: [Option<Evaluation>; TOTAL] = Default::default();
+    let (mut mine, mut elsewhere) = (Vec::new(), Vec::new());
+    for (i, k) in keys.iter().enumerate() {
+        match memo.map(|m| m.lookup(k)) {
+            None => mine.push((i, None)),
+            Some(Lookup::Mine(claim)) => mine.push((i, Some(claim))),
+            Some(Lookup::Made(e)) => got[i] = Some(e),
+            Some(Lookup::Making) => elsewhere.push(i),
+        }
+    }
+    let mut taken = got.iter().flatten().count();
+    let mut done = taken;
+    let mut tick = || {
+        done += 1;
+        on_done(done, TOTAL)
+    };
+    let which: Vec<usize> = mine.iter().map(|(i, _)| *i).collect();
+    let made = make(model, deployed.policy, cfg, threads, &which, &mut tick)?;
+    for ((i, claim), e) in mine.into_iter().zip(made) {
+        if let Some(claim) = claim {
+            claim.fill(&e);
+        }
+        got[i] = Some(e);
+    }
+    // Only now, with this run's own claims filled, may it wait on another's.
+    for i in elsewhere {
+        got[i] = Some(match memo.and_then(|m| m.wait(&keys[i])) {
+            Some(e) => {
+                taken += 1;
+                e
+            }
+            None => make(model, deployed.policy, cfg, threads, &[i], &mut || {})?.remove(0),
+        });
+        tick();
+    }
+    let [clean, obs_swap, noop, random, expert] = got.map(|e| e.expect("every evaluation made or taken"));
+    let swapped = cfg.break_ == Some(Break::ObsSwap);
+    let clone = if swapped { obs_swap.clone() } else { clean.clone() };
+    let names = [
+        ("clone", if swapped { SWAPPED } else { CLEAN }),
+        ("obs_swap_clone", SWAPPED),
+        ("noop", 2),
+        ("random", 3),
+        ("expert", 4),
+    ];
+    let keys = names.iter().map(|(name, i)| (name.to_string(), keys[*i].clone())).collect();
+    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert, keys, taken })
+}
+
+/// Makes the evaluations `which` (indices in the order above), in that order. The clone's run
+/// on the calling thread (a tch policy is not `Sync`); the scripted ones are cut into pieces
+/// of episodes that `threads - 1` workers, then the caller, take in turn.
+fn make(
     model: &Arc<MjModel>,
     policy: &dyn BatchPolicy,
     cfg: &RunConfig,
     threads: usize,
-    on_done: &mut dyn FnMut(usize, usize),
-) -> Result<Evaluations> {
+    which: &[usize],
+    tick: &mut dyn FnMut(),
+) -> Result<Vec<Evaluation>> {
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
-    let scripted = [Scripted::NoOp, Scripted::Random { seed: cfg.seed }, Scripted::Expert];
-    let total = 2 + scripted.len();
-    let pieces: Vec<(usize, Range<usize>)> = (0..scripted.len())
-        .flat_map(|k| {
-            (0..n).step_by(EPISODES_PER_PIECE).map(move |e| (k, e..(e + EPISODES_PER_PIECE).min(n)))
+    let scripted_ones: Vec<usize> = which.iter().copied().filter(|i| *i > SWAPPED).collect();
+    let pieces: Vec<(usize, Range<usize>)> = scripted_ones
+        .iter()
+        .flat_map(|&i| {
+            (0..n).step_by(EPISODES_PER_PIECE).map(move |e| (i, e..(e + EPISODES_PER_PIECE).min(n)))
         })
         .collect();
     let (clones, finished) = crate::budget::share_out(
         &pieces,
         threads,
-        || -> Result<_> {
-            let clean = evaluate(model, &Controller::Clone { policy, obs_swap: false }, n, steps, tol)?;
-            on_done(1, total);
-            let obs_swap = evaluate(model, &Controller::Clone { policy, obs_swap: true }, n, steps, tol)?;
-            on_done(2, total);
-            Ok((clean, obs_swap))
+        || -> Result<BTreeMap<usize, Evaluation>> {
+            let mut out = BTreeMap::new();
+            for &i in which.iter().filter(|i| **i <= SWAPPED) {
+                let controller = Controller::Clone { policy, obs_swap: i == SWAPPED };
+                out.insert(i, evaluate(model, &controller, n, steps, tol)?);
+                tick();
+            }
+            Ok(out)
         },
-        |(k, range)| run_episodes(model, &Controller::Scripted(scripted[*k]), range.clone(), steps, tol),
+        |(i, range)| {
+            run_episodes(model, &Controller::Scripted(scripted(*i, cfg.seed)), range.clone(), steps, tol)
+        },
     );
-    let (clean, obs_swap) = clones?;
-    let mut outcomes: [Vec<EpisodeOutcome>; 3] = Default::default();
-    for ((k, _), part) in pieces.iter().zip(finished) {
-        outcomes[*k].extend(part?);
+    let mut made = clones?;
+    let mut outcomes: BTreeMap<usize, Vec<EpisodeOutcome>> = BTreeMap::new();
+    for ((i, _), part) in pieces.iter().zip(finished) {
+        outcomes.entry(*i).or_default().extend(part?);
     }
-    let [noop, random, expert] = outcomes.map(Evaluation::of);
-    on_done(total, total);
-    let clone = if cfg.break_ == Some(Break::ObsSwap) { obs_swap.clone() } else { clean.clone() };
-    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert })
+    for i in scripted_ones {
+        made.insert(i, Evaluation::of(outcomes.remove(&i).unwrap_or_default()));
+        tick();
+    }
+    Ok(which.iter().map(|i| made.remove(i).expect("each one asked for is made")).collect())
 }

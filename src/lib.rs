@@ -12,6 +12,7 @@ pub mod config;
 pub mod dataset;
 pub mod drift;
 pub mod eval;
+pub mod eval_memo;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;

@@ -668,7 +668,7 @@ fn run(
                 Some(dir) => pipeline::Data::Dataset(dir),
                 None => pipeline::Data::Record(&mut expert),
             };
-            let extras = pipeline::Extras { rerun: sources.rerun.as_deref() };
+            let extras = pipeline::Extras { rerun: sources.rerun.as_deref(), ..Default::default() };
             pipeline::run_from(&cfg, menagerie, r, &out, data, extras, on_event).map(|o| o.metrics)
         }
     };

@@ -23,7 +23,7 @@ use tract_onnx::prelude::{
 };
 
 use crate::config::RunConfig;
-use crate::eval::{BatchPolicy, Evaluations, evaluate_all};
+use crate::eval::{BatchPolicy, Deployed, Evaluations, evaluate_all};
 use crate::policy::{MIN_RANGE, MinMax, Policy};
 use crate::sim::{ACT_DIM, Action, JOINTS, OBS_DIM, OBS_NAMES, Obs};
 
@@ -326,5 +326,7 @@ impl BatchPolicy for OnnxPolicy {
 pub fn deploy_file(model: &Arc<MjModel>, cfg: &RunConfig, path: &Path) -> Result<Evaluations> {
     cfg.validate()?;
     let policy = load(path)?;
-    evaluate_all(model, &policy, cfg, crate::budget::cores(), &mut |_, _| {})
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let id = Deployed::onnx_id(&crate::files::sha256_hex(&bytes));
+    evaluate_all(model, &Deployed { policy: &policy, id }, cfg, crate::budget::cores(), None, &mut |_, _| {})
 }

@@ -10,7 +10,8 @@ use mujoco_rs::prelude::MjModel;
 
 use crate::config::{FPS, REPO_ID, ROBOT_TYPE, RunConfig};
 use crate::dataset::{self, DatasetMeta, LoadedDataset};
-use crate::eval::{BatchPolicy, Evaluation, Evaluations, evaluate_all};
+use crate::eval::{BatchPolicy, Deployed, Evaluation, Evaluations, evaluate_all};
+use crate::eval_memo::Memo;
 use crate::expert;
 use crate::files::StagedDir;
 use crate::policy::Policy;
@@ -92,6 +93,8 @@ pub struct RunOutput {
     pub random: Evaluation,
     pub expert: Evaluation,
     pub obs_swap: Evaluation,
+    /// Evaluations taken from a check's memo instead of made (`Extras::memo`).
+    pub taken: usize,
 }
 
 pub fn dataset_meta() -> DatasetMeta {
@@ -171,11 +174,13 @@ pub enum Data<'a> {
     Dataset(&'a Path),
 }
 
-/// Optional outputs a run writes besides its folder.
+/// What a run may use or write besides its folder.
 #[derive(Default, Clone, Copy)]
 pub struct Extras<'a> {
     /// A Rerun recording of the training loss per step and the clone's rollouts.
     pub rerun: Option<&'a Path>,
+    /// Evaluations shared with the other runs of a check ([`crate::eval_memo`]).
+    pub memo: Option<&'a Memo>,
 }
 
 /// The files a run reads or writes beside its output, as `run`'s flags name them.
@@ -291,11 +296,12 @@ pub fn run_from(
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
     let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
+    let deployed = Deployed { policy: &policy, id: format!("tch weights {}", policy.sha256()) };
     let (metrics, ev) = deploy_and_report(
         cfg,
         model,
         menagerie_ref,
-        &policy,
+        &deployed,
         &paths,
         trained,
         extras,
@@ -305,8 +311,8 @@ pub fn run_from(
     )?;
     staged.commit()?;
     progress(Event::Stage(Stage::Done));
-    let Evaluations { clone, noop, random, expert, obs_swap, .. } = ev;
-    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap })
+    let Evaluations { clone, noop, random, expert, obs_swap, taken, .. } = ev;
+    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken })
 }
 
 #[cfg(feature = "onnx")]
@@ -382,6 +388,7 @@ pub fn run_policy_file(
     let policy = load_onnx(policy_file)?;
     let staged = StagedDir::owning(out, "run folder", is_run_dir, run_entry)?;
     let paths = RunPaths::new(staged.path());
+    let deployed = Deployed { policy: policy.as_ref(), id: Deployed::onnx_id(&sha) };
     let none = Training {
         final_loss: f64::NAN,
         frames: 0,
@@ -394,7 +401,7 @@ pub fn run_policy_file(
         cfg,
         model,
         menagerie_ref,
-        policy.as_ref(),
+        &deployed,
         &paths,
         none,
         Extras::default(),
@@ -413,7 +420,7 @@ fn deploy_and_report(
     cfg: &RunConfig,
     model: &Arc<MjModel>,
     menagerie_ref: &str,
-    policy: &dyn BatchPolicy,
+    deployed: &Deployed,
     paths: &RunPaths,
     training: Training,
     extras: Extras,
@@ -424,10 +431,10 @@ fn deploy_and_report(
     progress(Event::Stage(Stage::Eval));
     let t = Instant::now();
     let (n, tol) = (cfg.eval_episodes, cfg.success_tol);
-    let ev = evaluate_all(model, policy, cfg, crate::budget::cores(), &mut |done, total| {
+    let ev = evaluate_all(model, deployed, cfg, crate::budget::cores(), extras.memo, &mut |done, total| {
         progress(Event::Evaluated { done, total })
     })?;
-    let Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval } = &ev;
+    let Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval, keys, .. } = &ev;
     seconds.insert("eval".to_string(), t.elapsed().as_secs_f64());
 
     progress(Event::Stage(Stage::Report));
@@ -468,6 +475,7 @@ fn deploy_and_report(
         frames: training.frames,
         config: cfg.clone(),
         final_distances,
+        evaluation_keys: keys.clone(),
         epoch_loss: training.epoch_loss,
         trained_on_sha256: training.trained_on.as_ref().map(|(_, sha)| sha.clone()),
         trained_on: training.trained_on.map(|(path, _)| path),

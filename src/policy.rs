@@ -124,6 +124,23 @@ impl Policy {
         &self.layers
     }
 
+    /// The sha256 of everything the policy computes with: each layer's weights and biases,
+    /// then the four normalisation vectors, as little-endian f32 in `save`'s order.
+    pub fn sha256(&self) -> String {
+        let mut bytes = Vec::new();
+        let mut put = |v: &[f32]| v.iter().for_each(|x| bytes.extend_from_slice(&x.to_le_bytes()));
+        for (w, b) in &self.layers {
+            for t in [w, b] {
+                let v: Vec<f32> = t.detach().flatten(0, -1).try_into().unwrap_or_default();
+                put(&v);
+            }
+        }
+        for v in [&self.obs_norm.min, &self.obs_norm.max, &self.act_norm.min, &self.act_norm.max] {
+            put(v);
+        }
+        crate::files::sha256_hex(&bytes)
+    }
+
     /// One file: the weights under their layer names, the statistics under `norm.*`.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();

@@ -60,13 +60,25 @@ pub struct Intervals {
 
 impl Intervals {
     pub fn of(rates: &Rates, episodes: usize) -> Intervals {
-        let ci = |r: f64| wilson95(successes(r, episodes), episodes);
+        let all = crate::claims::Episodes {
+            clone_episodes: episodes,
+            noop_episodes: episodes,
+            random_episodes: episodes,
+            expert_episodes: episodes,
+            obs_swap_clone_episodes: episodes,
+        };
+        Intervals::of_each(rates, &all)
+    }
+
+    /// Each rate's interval over its own count of episodes.
+    pub fn of_each(rates: &Rates, e: &crate::claims::Episodes) -> Intervals {
+        let ci = |r: f64, n: usize| wilson95(successes(r, n), n);
         Intervals {
-            clone_success_ci95: ci(rates.clone),
-            noop_success_ci95: ci(rates.noop),
-            random_success_ci95: ci(rates.random),
-            expert_success_ci95: ci(rates.expert),
-            obs_swap_clone_success_ci95: ci(rates.obs_swap_clone),
+            clone_success_ci95: ci(rates.clone, e.clone_episodes),
+            noop_success_ci95: ci(rates.noop, e.noop_episodes),
+            random_success_ci95: ci(rates.random, e.random_episodes),
+            expert_success_ci95: ci(rates.expert, e.expert_episodes),
+            obs_swap_clone_success_ci95: ci(rates.obs_swap_clone, e.obs_swap_clone_episodes),
         }
     }
 }
@@ -104,6 +116,10 @@ pub struct Metrics {
     pub frames: usize,
     pub config: RunConfig,
     pub final_distances: BTreeMap<String, Vec<f64>>,
+    /// Each rate's evaluation named by the sha256 of its inputs (`eval::key`): equal keys are
+    /// one computation, which pooling over seeds counts once.
+    #[serde(default, rename = "evaluation_inputs_sha256")]
+    pub evaluation_keys: BTreeMap<String, String>,
     /// Mean minibatch loss of every epoch, in the loss's own space (the page's loss curves).
     pub epoch_loss: Vec<f64>,
     /// The dataset trained on, when it was not recorded by this run (`--dataset DIR`), and

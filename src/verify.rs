@@ -2,7 +2,9 @@
 //!
 //! Each seed is trained once; clean, obs_swap, no-op, random and expert are all evaluated
 //! from those weights. Only the registry's named runs add more (for chapter 5.8, on the first
-//! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run).
+//! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run). An evaluation whose
+//! inputs another run of the check has evaluated already is taken from it (`eval_memo`), but
+//! by the repeat, which makes everything again.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fmt::Write as _;
@@ -16,10 +18,11 @@ use mujoco_rs::prelude::MjModel;
 use serde::{Deserialize, Serialize};
 
 use crate::claims::{
-    ClaimResult, CleanRates, OnSeeds, Pooled, Registry, RunFigures, SeedFigures, SwapRates, Verdict, judge,
-    pooled,
+    ClaimResult, CleanRates, OnSeeds, Pooled, Registry, RunFigures, SeedFigures, SwapRates, Test, Verdict,
+    judge, pooled,
 };
 use crate::config::RunConfig;
+use crate::eval_memo::Memo;
 use crate::files::StagedDir;
 use crate::pipeline::{self, Event, RunOutput, Stage};
 use crate::report::{Metrics, write_json};
@@ -68,6 +71,18 @@ impl Task {
         }
     }
 
+    /// Whether the run makes every evaluation itself rather than share them: a run a claim
+    /// compares whole with the clean run (the determinism claim's repeat must be a second
+    /// computation, not a copy), and the run timed alone (its time is one whole run's).
+    fn makes_everything(&self, registry: &Registry) -> bool {
+        let Some(name) = &self.run else { return false };
+        registry.runs[name].timed_alone
+            || registry
+                .claims
+                .iter()
+                .any(|c| c.test == Test::IdenticalRuns && c.against.as_ref() == Some(name))
+    }
+
     fn label(&self) -> String {
         match &self.run {
             None => format!("seed {}", self.seed),
@@ -94,6 +109,10 @@ pub struct Report {
     /// The sources of the course-check that measured it (`crate::source::sha256`).
     #[serde(default)]
     pub source_sha256: String,
+    /// What this process's runs shared (`eval_memo`); not kept in report.json (a merge has
+    /// no such count).
+    #[serde(skip)]
+    pub evaluations: Option<Shared>,
 }
 
 impl Report {
@@ -133,6 +152,13 @@ impl Report {
                 self.jobs
             ),
         };
+        if let Some(s) = &self.evaluations {
+            let _ = writeln!(
+                out,
+                "{} evaluations made, {} taken from a run that had made the same one (same inputs)",
+                s.made, s.taken
+            );
+        }
         out
     }
 
@@ -219,7 +245,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let staged =
         StagedDir::owning(&opts.out, "report folder", |d| d.join("report.json").is_file(), report_entry)?;
     let started = Instant::now();
-    let (per_seed, one_run) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
+    let (per_seed, one_run, evaluations) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     // Only a run timed alone stands for "one run on this machine", and only one that ran.
@@ -229,7 +255,16 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let report = assemble(&registry, &opts.seeds, &opts.tier, &opts.base, per_seed, seconds, opts.jobs)?;
     write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
-    Ok(report)
+    Ok(Report { evaluations: Some(evaluations), ..report })
+}
+
+/// Evaluations a check's runs shared: how many the memo made, how many runs took from it
+/// instead of making them again, and the physics steps those would have cost.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Shared {
+    pub made: usize,
+    pub taken: usize,
+    pub taken_physics_steps: usize,
 }
 
 /// Runs one shard's seeds and writes `out/shard.json`; no verdicts (they need every seed).
@@ -247,7 +282,7 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     let staged =
         StagedDir::owning(&opts.out, "shard folder", |d| d.join("shard.json").is_file(), report_entry)?;
     let started = Instant::now();
-    let (per_seed, _) = measure(model, opts, &registry, &mine, staged.path())?;
+    let (per_seed, _, _) = measure(model, opts, &registry, &mine, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     let report = ShardReport {
@@ -643,20 +678,22 @@ fn assemble(
         seconds,
         jobs,
         source_sha256: crate::source::sha256(),
+        evaluations: None,
     })
 }
 
 /// The runs `seeds` need under `out`: each seed's clean run, trained once and deployed as
 /// every policy, and the registry's named runs (`first_seed` ones only when the check's first
 /// seed is among `seeds`). The `timed_alone` run goes last, alone when asked. Returns the
-/// figures per seed and that run's total seconds, if the registry has such a run.
+/// figures per seed, that run's total seconds if the registry has such a run, and the
+/// evaluations made and reused.
 fn measure(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
     registry: &Registry,
     seeds: &[u64],
     out: &Path,
-) -> Result<(Vec<SeedFigures>, Option<f64>)> {
+) -> Result<(Vec<SeedFigures>, Option<f64>, Shared)> {
     let first = opts.seeds[0];
     let named = |seed: u64, alone: bool| -> Vec<Task> {
         named_runs(registry, seed, first).into_iter().filter(|(_, a)| *a == alone).map(|(t, _)| t).collect()
@@ -668,12 +705,13 @@ fn measure(
     let last: Vec<Task> = seeds.iter().flat_map(|s| named(*s, true)).collect();
     let board = Board::new(tasks.iter().chain(&last), opts.progress);
     let mut results = BTreeMap::new();
+    let memo = Memo::default();
     if opts.time_one_run_alone {
-        results.extend(run_pool(model, opts, registry, out, &tasks, &board)?);
-        results.extend(run_pool(model, opts, registry, out, &last, &board)?);
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board, &memo)?);
+        results.extend(run_pool(model, opts, registry, out, &last, &board, &memo)?);
     } else {
         tasks.extend(last.iter().cloned());
-        results.extend(run_pool(model, opts, registry, out, &tasks, &board)?);
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board, &memo)?);
     }
     board.finish();
 
@@ -682,7 +720,15 @@ fn measure(
     let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
     let one_run =
         last.first().and_then(|t| results.get(t)).and_then(|r| r.metrics.seconds.get("total").copied());
-    Ok((per_seed, one_run))
+    let taken_physics_steps = results
+        .values()
+        .map(|r| {
+            let c = &r.metrics.config;
+            r.taken * c.eval_episodes * c.steps * crate::sim::PHYSICS_STEPS_PER_ACTION
+        })
+        .sum();
+    let (made, taken) = memo.counts();
+    Ok((per_seed, one_run, Shared { made, taken, taken_physics_steps }))
 }
 
 /// The registry's named runs on `seed` (of a check whose first seed is `first`), each with
@@ -732,6 +778,7 @@ fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {
         final_loss_bits: m.final_loss_bits.clone(),
         episodes: m.eval_episodes,
         ci95: m.ci95.clone(),
+        evaluation_keys: m.evaluation_keys.clone(),
         seconds: m.seconds.clone(),
         ..Default::default()
     }
@@ -744,6 +791,7 @@ fn run_pool(
     out: &Path,
     tasks: &[Task],
     board: &Board,
+    memo: &Memo,
 ) -> Result<BTreeMap<Task, RunOutput>> {
     let queue = Mutex::new(tasks.iter().cloned().collect::<VecDeque<_>>());
     let done: Mutex<BTreeMap<Task, RunOutput>> = Mutex::new(BTreeMap::new());
@@ -771,7 +819,19 @@ fn run_pool(
                     board.set(&task, stage)
                 }
             };
-            match pipeline::run(&cfg, model, &opts.menagerie_ref, &task.dir(out), &mut progress) {
+            let memo = (!task.makes_everything(registry)).then_some(memo);
+            let extras = pipeline::Extras { memo, ..Default::default() };
+            let mut expert = |x: f64, y: f64| Ok(crate::expert::target(x, y));
+            let data = pipeline::Data::Record(&mut expert);
+            match pipeline::run_from(
+                &cfg,
+                model,
+                &opts.menagerie_ref,
+                &task.dir(out),
+                data,
+                extras,
+                &mut progress,
+            ) {
                 Ok(out) => {
                     done.lock().unwrap().insert(task, out);
                 }

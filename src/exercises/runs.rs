@@ -169,6 +169,7 @@ mod tests {
             frames: 10,
             config: cfg.clone(),
             final_distances: Default::default(),
+            evaluation_keys: Default::default(),
             epoch_loss: vec![1e-3, 1e-5],
             trained_on: None,
             policy_file: None,

@@ -315,35 +315,51 @@ struct Bar {
     label: &'static str,
     class: &'static str,
     values: Vec<(u64, f64)>,
-    /// The rate's pooled 95% interval over every seed's episodes.
+    /// The rate's pooled 95% interval, and the distinct episodes behind it.
     ci: [f64; 2],
+    episodes: usize,
 }
 
 fn bars(rep: &Report) -> Vec<Bar> {
     let pick = |f: fn(&SeedFigures) -> f64| -> Vec<(u64, f64)> {
         rep.per_seed.iter().map(|r| (r.seed, f(r))).collect()
     };
-    let ci = &rep.pooled.ci95;
+    let (ci, n) = (&rep.pooled.ci95, &rep.pooled.episodes);
     vec![
-        Bar { label: "clone", class: "clone", values: pick(|r| r.clean.clone), ci: ci.clone_success_ci95 },
-        Bar { label: "no-op", class: "noop", values: pick(|r| r.clean.noop), ci: ci.noop_success_ci95 },
+        Bar {
+            label: "clone",
+            class: "clone",
+            values: pick(|r| r.clean.clone),
+            ci: ci.clone_success_ci95,
+            episodes: n.clone_episodes,
+        },
+        Bar {
+            label: "no-op",
+            class: "noop",
+            values: pick(|r| r.clean.noop),
+            ci: ci.noop_success_ci95,
+            episodes: n.noop_episodes,
+        },
         Bar {
             label: "random",
             class: "random",
             values: pick(|r| r.clean.random),
             ci: ci.random_success_ci95,
+            episodes: n.random_episodes,
         },
         Bar {
             label: "clone, obs_swap",
             class: "broken",
             values: pick(|r| r.obs_swap.clone),
             ci: ci.obs_swap_clone_success_ci95,
+            episodes: n.obs_swap_clone_episodes,
         },
         Bar {
             label: "scripted expert",
             class: "expert",
             values: pick(|r| r.clean.expert),
             ci: ci.expert_success_ci95,
+            episodes: n.expert_episodes,
         },
     ]
 }
@@ -410,7 +426,7 @@ pub(super) fn rates_figure(rep: &Report) -> String {
         let [lo, hi] = b.ci;
         {
             let (x0, x1, yc) = (label_w + lo * track_w, label_w + hi * track_w, y + 9.0);
-            let episodes = rep.pooled.episodes;
+            let episodes = b.episodes;
             let _ = write!(
                 s,
                 "<g class=\"rate-ci\"><title>95% interval over {episodes} episodes: {} to {}</title>\
@@ -455,14 +471,15 @@ pub(super) fn rates_figure(rep: &Report) -> String {
         let _ = writeln!(s, "<td>{:.2e}</td></tr>", r.final_loss);
     }
     // The pooled interval per column, as the table's last row.
-    let episodes = rep.pooled.episodes;
-    let _ = write!(s, "</tbody>\n<tfoot><tr><th scope=\"row\">95% interval, all {episodes} episodes</th>");
+    let _ = write!(s, "</tbody>\n<tfoot><tr><th scope=\"row\">95% interval, pooled</th>");
     for b in &bars {
-        let _ = write!(s, "<td>{} to {}</td>", rate(b.ci[0]), rate(b.ci[1]));
+        let _ = write!(s, "<td>{} to {} over {}</td>", rate(b.ci[0]), rate(b.ci[1]), b.episodes);
     }
     s.push_str("<td></td></tr></tfoot>\n");
+    let counts: Vec<String> = bars.iter().map(|b| format!("{} {}", b.label, b.episodes)).collect();
     let interval_note = format!(
-        " The whiskers are 95% Wilson score intervals over all {episodes} held-out episodes of the seeds, pooled."
+        " The whiskers are 95% Wilson score intervals over the seeds' held-out episodes pooled, an evaluation that several seeds made on the same inputs counted once (episodes: {}).",
+        counts.join(", ")
     );
     s.push_str("</table>\n");
     let _ = writeln!(

@@ -336,7 +336,7 @@ or set COURSE_CHECK_SKIP_BROWSER=1 to skip this test",
             distances.contains("clone: 30 of 30 inside") && distances.contains("tolerance 0.08 m"),
             "{distances}"
         );
-        assert!(rates.contains("95% interval, all 150 episodes"), "{rates}");
+        assert!(rates.contains("95% interval, pooled"), "{rates}");
         s.screenshot(Some("#poster"), &out.join("poster-nojs.png"));
     }
 }

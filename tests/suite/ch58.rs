@@ -59,6 +59,49 @@ fn a_weak_clone_fails_direction_naming_claim_seed_figure_and_threshold() {
     assert!(report["per_seed"][0]["runs"]["obs_swap"]["final_loss"].is_number());
     assert!(runs(1).is_empty());
     assert!(dir.path().join("report/seed-0-raw/metrics.json").is_file());
+
+    // Nothing computed twice. Four runs share (the repeat makes its own), five evaluations
+    // each: the no-op and the expert are made once for both seeds, the random baseline once a
+    // seed, the clone clean and swapped by each seed and by the raw run; the obs_swap run
+    // deploys seed 0's very weights, so all it evaluates is taken, like the raw run's baselines.
+    assert!(
+        stdout.contains("10 evaluations made, 10 taken from a run that had made the same one"),
+        "{stdout}"
+    );
+    // Pooled, an evaluation made on both seeds counts once.
+    let pooled = &report["pooled"];
+    let episodes = |k: &str| pooled[format!("{k}_episodes")].as_u64().unwrap();
+    assert_eq!(
+        ["clone", "noop", "random", "expert", "obs_swap_clone"].map(episodes),
+        [20, 10, 20, 10, 20],
+        "{pooled}"
+    );
+    // What a run took from another is what it makes alone: the same metrics.json, to the bit.
+    let without_seconds = |p: std::path::PathBuf| {
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("seconds");
+        v
+    };
+    for (name, flags) in [("obs_swap", ["--break", "obs_swap"]), ("raw", ["--loss", "raw"])] {
+        let alone = dir.path().join(format!("alone-{name}"));
+        let out = Command::new(common::bin())
+            .args(["run", "--seed", "0", "--demos", "2", "--epochs", "1", "--eval-episodes", "10"])
+            .args(flags)
+            .arg("--mirror")
+            .arg(common::mirror())
+            .arg("--cache")
+            .arg(dir.path().join("cache"))
+            .arg("--out")
+            .arg(&alone)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(
+            without_seconds(dir.path().join(format!("report/seed-0-{name}/metrics.json"))),
+            without_seconds(alone.join("metrics.json")),
+            "the check's {name} run"
+        );
+    }
 }
 
 #[test]

@@ -313,8 +313,15 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     let wall = numbers("wall ").0[0];
     let (floor_line, line) = numbers("floor ");
     let [floor, steps, mj, cores, flops, gflops, ratio] = floor_line[..] else { panic!("{line}") };
-    // Two runs, each 16 x 60 x 10 physics steps recording and 5 x 10 x 60 x 10 evaluating.
-    assert_eq!(steps, 2.0 * (9_600.0 + 30_000.0), "{line}");
+    // Two runs, each recording 16 x 60 x 10 physics steps. The swapped run deploys the clean
+    // run's very weights, so the five evaluations (5 x 10 x 60 x 10 steps) are made once.
+    assert_eq!(steps, 2.0 * 9_600.0 + 30_000.0, "{line}");
+    assert!(
+        stdout.contains(
+            "evaluations: 5 made, 5 taken from a run that had made the same one (30000 physics steps not stepped again)"
+        ),
+        "{stdout}"
+    );
     assert!(cores >= 1.0 && mj > 0.0 && flops > 0.0 && gflops > 0.0, "{line}");
     let sum = steps * mj * 1e-6 / cores + flops / (gflops * 1e9);
     assert!((sum - floor).abs() <= 0.01 * floor + 0.05, "{line}");

@@ -225,12 +225,17 @@ fn rate_bars_carry_the_pooled_intervals_and_the_direction_card_says_if_they_sepa
     assert!(rates.contains("95% interval over 150 episodes: 0.94 to 0.99"), "{rates}");
     assert!(
         rates.contains(
-            "95% interval, all 150 episodes</th><td>0.94 to 0.99</td><td>0.01 to 0.08</td><td>0.00 to 0.04</td>"
+            "95% interval, pooled</th><td>0.94 to 0.99 over 150</td><td>0.01 to 0.08 over 150</td><td>0.00 to 0.04 over 150</td>"
         ),
         "{rates}"
     );
     let card = squash(&text_of(inner_html(&html, by_id(&els, "claim-direction").unwrap())));
-    assert!(card.contains("Pooled over 150 episodes: clone [0.943, 0.993]"), "{card}");
+    assert!(
+        card.contains(
+            "Pooled over the seeds, each distinct evaluation once: clone [0.943, 0.993] over 150 episodes"
+        ),
+        "{card}"
+    );
     assert!(card.contains("lower bound is above both baselines"), "{card}");
 
     // The intervals are part of the report's type: a report without them is refused by name.

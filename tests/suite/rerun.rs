@@ -205,7 +205,7 @@ fn a_recording_inside_the_run_folder_or_at_a_folder_is_refused_up_front() {
     let out = dir.path().join("run");
     let run = |rrd: &Path| {
         let expert = &mut |x: f64, y: f64| Ok(expert::target(x, y));
-        let extras = pipeline::Extras { rerun: Some(rrd) };
+        let extras = pipeline::Extras { rerun: Some(rrd), ..Default::default() };
         pipeline::run_from(&cfg, &model, "ref", &out, pipeline::Data::Record(expert), extras, &mut |_| {})
     };
     run(&dir.path().join("first.rrd")).unwrap();

@@ -79,16 +79,16 @@ fn a_run_writes_the_same_bits_on_one_core_and_on_two() {
 #[test]
 fn evaluation_outcomes_do_not_depend_on_the_thread_count() {
     use course_check::eval::{Controller, Scripted, evaluate, evaluate_all};
-    use course_check::policy::{MinMax, Policy};
     let dir = tempfile::tempdir().unwrap();
     let model = common::model(dir.path());
-    let norm = |d: usize| MinMax { min: vec![-1.0; d], max: vec![1.0; d] };
-    let policy = Policy::new(16, norm(9), norm(6), 3);
+    let policy = small_policy(3);
+    let deployed = deployed(&policy);
     let cfg = RunConfig { eval_episodes: 7, steps: 20, seed: 4, ..RunConfig::default() };
     let all = |threads| {
         let mut told = Vec::new();
-        let e = evaluate_all(&model, &policy, &cfg, threads, &mut |done, total| told.push((done, total)))
-            .unwrap();
+        let e =
+            evaluate_all(&model, &deployed, &cfg, threads, None, &mut |done, total| told.push((done, total)))
+                .unwrap();
         (e, told)
     };
     let ((one, told_one), (three, told_three)) = (all(1), all(3));
@@ -108,6 +108,54 @@ fn evaluation_outcomes_do_not_depend_on_the_thread_count() {
     let random = Controller::Scripted(Scripted::Random { seed: cfg.seed });
     let alone = evaluate(&model, &random, 7, 20, cfg.success_tol).unwrap();
     assert_eq!(json(&alone), json(&three.random), "pieces of episodes differ from one whole evaluation");
+}
+
+fn small_policy(seed: u64) -> course_check::policy::Policy {
+    use course_check::policy::{MinMax, Policy};
+    let norm = |d: usize| MinMax { min: vec![-1.0; d], max: vec![1.0; d] };
+    Policy::new(16, norm(9), norm(6), seed)
+}
+
+fn deployed(policy: &course_check::policy::Policy) -> course_check::eval::Deployed<'_> {
+    course_check::eval::Deployed { policy, id: format!("tch weights {}", policy.sha256()) }
+}
+
+/// What a run takes from the check's memo is what it would have made itself; a policy with
+/// other weights, or other placements, takes nothing but what does not depend on them.
+#[test]
+fn evaluations_taken_from_the_memo_are_the_ones_made_without_it() {
+    use course_check::config::Break;
+    use course_check::eval::{Evaluations, evaluate_all};
+    use course_check::eval_memo::Memo;
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let (a, b) = (small_policy(3), small_policy(5));
+    let cfg = RunConfig { eval_episodes: 6, steps: 15, seed: 4, ..RunConfig::default() };
+    let memo = Memo::default();
+    let eval =
+        |p, cfg: &RunConfig, memo| evaluate_all(&model, &deployed(p), cfg, 1, memo, &mut |_, _| {}).unwrap();
+    let json = |e: &Evaluations| {
+        [&e.clone, &e.clean, &e.obs_swap, &e.noop, &e.random, &e.expert]
+            .map(|x| serde_json::to_string(&x.episodes).unwrap())
+    };
+    let first = eval(&a, &cfg, Some(&memo));
+    assert_eq!(memo.counts(), (5, 0));
+    // The same weights with the break set: every evaluation is one made already.
+    let broken = RunConfig { break_: Some(Break::ObsSwap), ..cfg.clone() };
+    let taken = eval(&a, &broken, Some(&memo));
+    assert_eq!(memo.counts(), (5, 5));
+    assert_eq!(json(&taken), json(&eval(&a, &broken, None)), "taken from the memo != made afresh");
+    assert_eq!(taken.keys["clone"], first.keys["obs_swap_clone"]);
+    // Other weights: the clone's two are made; no-op, random and the expert are taken.
+    let other = eval(&b, &cfg, Some(&memo));
+    assert_eq!(memo.counts(), (7, 8));
+    assert_ne!(other.keys["clone"], first.keys["clone"]);
+    assert_eq!(json(&other), json(&eval(&b, &cfg, None)));
+    // Another seed's random baseline, or other placements, are other evaluations.
+    eval(&a, &RunConfig { seed: 5, ..cfg.clone() }, Some(&memo));
+    assert_eq!(memo.counts(), (8, 12), "only the random baseline depends on the seed");
+    eval(&a, &RunConfig { eval_episodes: 5, ..cfg.clone() }, Some(&memo));
+    assert_eq!(memo.counts(), (13, 12));
 }
 
 /// Demos shared out over threads a piece at a time come back in demo order, each the

@@ -1,0 +1,150 @@
+//! Evaluations a check's runs share, so nothing is computed twice. An evaluation is a pure
+//! function of its inputs (who drives, which placements, how many steps, the tolerance), and
+//! [`crate::eval::key`] names those inputs as one sha256: the no-op and the expert do the same
+//! thing on every seed, and a `--break obs_swap` run deploys the clean run's very weights. The
+//! first run to need a key makes the evaluation; the others take a copy. The check's repeat
+//! run keeps out of the memo, so the determinism claim still compares two computations.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex};
+
+use crate::eval::Evaluation;
+
+#[derive(Default)]
+pub struct Memo {
+    slots: Mutex<HashMap<String, Slot>>,
+    changed: Condvar,
+    made: AtomicUsize,
+    reused: AtomicUsize,
+}
+
+enum Slot {
+    /// A run has claimed the key and is making it.
+    Making,
+    Made(Evaluation),
+}
+
+/// What [`Memo::lookup`] found for a key.
+pub enum Lookup<'a> {
+    /// Made already: a copy.
+    Made(Evaluation),
+    /// Nobody has it: the caller makes it and fills the claim.
+    Mine(Claim<'a>),
+    /// Another run is making it: [`Memo::wait`] for it once the caller's own claims are filled.
+    Making,
+}
+
+/// The right and duty to make one evaluation. Dropped unfilled (an error, a panic), it frees
+/// the key, and whoever waits on it makes it instead.
+pub struct Claim<'a> {
+    memo: &'a Memo,
+    key: String,
+    filled: bool,
+}
+
+impl Memo {
+    pub fn lookup(&self, key: &str) -> Lookup<'_> {
+        let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+        match slots.get(key) {
+            Some(Slot::Made(e)) => {
+                self.reused.fetch_add(1, Ordering::Relaxed);
+                Lookup::Made(e.clone())
+            }
+            Some(Slot::Making) => Lookup::Making,
+            None => {
+                slots.insert(key.to_string(), Slot::Making);
+                Lookup::Mine(Claim { memo: self, key: key.to_string(), filled: false })
+            }
+        }
+    }
+
+    /// Blocks until the run making `key` has filled it (a copy) or given it up (`None`: make
+    /// it yourself). A run waits only after filling all its own claims, so two runs never
+    /// wait on each other.
+    pub fn wait(&self, key: &str) -> Option<Evaluation> {
+        let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            match slots.get(key) {
+                Some(Slot::Made(e)) => {
+                    self.reused.fetch_add(1, Ordering::Relaxed);
+                    return Some(e.clone());
+                }
+                Some(Slot::Making) => slots = self.changed.wait(slots).unwrap_or_else(|e| e.into_inner()),
+                None => return None,
+            }
+        }
+    }
+
+    /// Evaluations made, and evaluations taken from the memo instead of made again.
+    pub fn counts(&self) -> (usize, usize) {
+        (self.made.load(Ordering::Relaxed), self.reused.load(Ordering::Relaxed))
+    }
+}
+
+impl Claim<'_> {
+    pub fn fill(mut self, evaluation: &Evaluation) {
+        let mut slots = self.memo.slots.lock().unwrap_or_else(|e| e.into_inner());
+        slots.insert(self.key.clone(), Slot::Made(evaluation.clone()));
+        self.memo.made.fetch_add(1, Ordering::Relaxed);
+        self.filled = true;
+        self.memo.changed.notify_all();
+    }
+}
+
+impl Drop for Claim<'_> {
+    fn drop(&mut self) {
+        if !self.filled {
+            let mut slots = self.memo.slots.lock().unwrap_or_else(|e| e.into_inner());
+            slots.remove(&self.key);
+            self.memo.changed.notify_all();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn evaluation(rate: f64) -> Evaluation {
+        Evaluation { rate, episodes: Vec::new() }
+    }
+
+    #[test]
+    fn the_first_to_ask_makes_it_and_the_rest_take_a_copy() {
+        let memo = Memo::default();
+        let Lookup::Mine(claim) = memo.lookup("k") else { panic!("a new key is the asker's to make") };
+        assert!(matches!(memo.lookup("k"), Lookup::Making));
+        claim.fill(&evaluation(0.25));
+        let Lookup::Made(e) = memo.lookup("k") else { panic!("a filled key is made") };
+        assert_eq!(e.rate, 0.25);
+        assert!(matches!(memo.lookup("other"), Lookup::Mine(_)), "keys are told apart");
+        assert_eq!(memo.counts(), (1, 1));
+    }
+
+    #[test]
+    fn a_waiter_gets_what_another_thread_fills() {
+        let memo = Memo::default();
+        let Lookup::Mine(claim) = memo.lookup("k") else { panic!() };
+        std::thread::scope(|s| {
+            let waiter = s.spawn(|| memo.wait("k").map(|e| e.rate));
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            claim.fill(&evaluation(0.5));
+            assert_eq!(waiter.join().unwrap(), Some(0.5));
+        });
+    }
+
+    #[test]
+    fn a_claim_given_up_frees_the_key_for_the_waiter() {
+        let memo = Memo::default();
+        let Lookup::Mine(claim) = memo.lookup("k") else { panic!() };
+        std::thread::scope(|s| {
+            let waiter = s.spawn(|| memo.wait("k").is_none());
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            drop(claim);
+            assert!(waiter.join().unwrap(), "the waiter is told to make it itself");
+        });
+        assert!(matches!(memo.lookup("k"), Lookup::Mine(_)), "nothing half-made stays behind");
+        assert_eq!(memo.counts(), (0, 0));
+    }
+}
