@@ -194,7 +194,9 @@ impl Deployed<'_> {
 
 /// The sha256 of everything an evaluation reads: who drives (for the clone, its [`Deployed`]
 /// id), the placements, the steps and the tolerance. The model is the run's, the same for
-/// every run of a check (merge refuses shards of other settings).
+/// every run of a check (merge refuses shards of other settings). `--break obs_swap` is not
+/// in it: both clone evaluations are made whatever the break, which only picks the one
+/// reported as `clone`. A setting that changed how a controller runs would have to be.
 pub fn key(driver: &str, episodes: usize, steps: usize, tol: f64) -> String {
     let text = format!(
         "evaluation 1; driver: {driver}; placements: env seeds {EVAL_SEED_BASE} to {}; steps: {steps}; tolerance bits: {:016x}",
