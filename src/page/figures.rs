@@ -476,10 +476,10 @@ pub(super) fn rates_figure(rep: &Report) -> String {
         let _ = write!(s, "<td>{} to {} over {}</td>", rate(b.ci[0]), rate(b.ci[1]), b.episodes);
     }
     s.push_str("<td></td></tr></tfoot>\n");
-    let counts: Vec<String> = bars.iter().map(|b| format!("{} {}", b.label, b.episodes)).collect();
+    let counts: Vec<String> = bars.iter().map(|b| format!("{}: {}", b.label, b.episodes)).collect();
     let interval_note = format!(
-        " The whiskers are 95% Wilson score intervals over the seeds' held-out episodes pooled, an evaluation that several seeds made on the same inputs counted once (episodes: {}).",
-        counts.join(", ")
+        " The whiskers are 95% Wilson score intervals over the seeds' held-out episodes pooled, an evaluation that several seeds made on the same inputs counted once (episodes {}).",
+        counts.join("; ")
     );
     s.push_str("</table>\n");
     let _ = writeln!(

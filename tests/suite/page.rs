@@ -238,6 +238,22 @@ fn rate_bars_carry_the_pooled_intervals_and_the_direction_card_says_if_they_sepa
     );
     assert!(card.contains("lower bound is above both baselines"), "{card}");
 
+    // Each bar says how many distinct episodes its interval stands on: a no-op made the same
+    // on every seed is pooled over one seed's episodes.
+    let mut keyed = report();
+    keyed["pooled"]["noop_episodes"] = json!(30);
+    keyed["pooled"]["noop_success_ci95"] = json!([0.0, 0.1135]);
+    let html = render_with(&chapter(), &fixture_regions(), &keyed, &rollouts(), &wallclock()).unwrap();
+    let rates = inner_html(&html, by_id(&elements(&html), "rates").unwrap());
+    assert!(rates.contains("95% interval over 30 episodes: 0.00 to 0.11"), "{rates}");
+    assert!(rates.contains("<td>0.00 to 0.11 over 30</td>"), "{rates}");
+    assert!(
+        rates.contains(
+            "(episodes clone: 150; no-op: 30; random: 150; clone, obs_swap: 150; scripted expert: 150)"
+        ),
+        "{rates}"
+    );
+
     // The intervals are part of the report's type: a report without them is refused by name.
     let mut old = report();
     old.as_object_mut().unwrap().remove("pooled");
