@@ -12,15 +12,18 @@
 //! its rows of each layer's output gradient as it goes; then each takes its share of the
 //! layers' output units through their weight gradients (sums over all rows), their bias
 //! gradients (part 0's sums plus part 1's) and Adam: half of each middle layer's, with the
-//! small first layer whole to part 0 and the last whole to part 1. With two lanes, part 1 runs
-//! on a second thread, so a step waits on it twice. One lane runs the same cuts one after the
-//! other: each op is the same kernel on the same data whichever thread runs it, so the bits do
-//! not depend on the lane count.
+//! small first layer whole to part 0 and the last whole to part 1. With two lanes, both parts
+//! are offered to both threads (the first takes part 0 first, the second part 1), and each
+//! runs whatever part it claims before the other: a lane whose core is busy with someone
+//! else's work holds no step up, where waiting on it would hold every step to its slice of
+//! that core.
+//! One lane runs the same cuts one after the other: each op is the same kernel on the same data
+//! whichever thread runs it, so the bits do not depend on the lane count or on who ran what.
 
 mod kernels;
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -274,7 +277,8 @@ enum Job {
 }
 
 enum Msg {
-    Job(Job),
+    /// A job's two parts, offered to both lanes; whichever lane claims one first runs it.
+    Parts(Arc<Parts>),
     /// Buffers for a new batch size (boxed: a Work is a few hundred bytes of handles).
     Work(Box<Work>),
 }
@@ -412,10 +416,53 @@ impl Buffers {
     }
 }
 
-/// The second lane: a thread that runs jobs in the order sent. Both sides spin before they
-/// yield (a step waits on the other lane twice within about half a millisecond, and a
-/// channel round trip costs 35 to 65 us on these machines), so a second lane is only started
-/// when the run's core budget has room for it (`crate::budget`).
+/// A job's two parts and who has them.
+struct Parts {
+    jobs: [Job; 2],
+    offers: [Offer; 2],
+}
+
+impl Parts {
+    /// Runs each part, in `order`, that the other lane has not claimed.
+    fn run_unclaimed(&self, buffers: &Buffers, order: [usize; 2], before_each: impl Fn(&Offer)) {
+        for i in order {
+            before_each(&self.offers[i]);
+            if self.offers[i].claim() {
+                buffers.run(&self.jobs[i]);
+                self.offers[i].0.store(DONE, Ordering::Release);
+            }
+        }
+    }
+
+    fn done(&self) -> bool {
+        self.offers.iter().all(Offer::done)
+    }
+}
+
+/// One offered part's state: offered, claimed by one lane, done.
+#[derive(Default)]
+struct Offer(AtomicU8);
+
+const OFFERED: u8 = 0;
+const CLAIMED: u8 = 1;
+const DONE: u8 = 2;
+
+impl Offer {
+    /// Whether this caller got the part (nobody had claimed it).
+    fn claim(&self) -> bool {
+        self.0.compare_exchange(OFFERED, CLAIMED, Ordering::AcqRel, Ordering::Acquire).is_ok()
+    }
+
+    fn done(&self) -> bool {
+        self.0.load(Ordering::Acquire) == DONE
+    }
+}
+
+/// The second lane: a thread that takes the parts offered to it, in the order sent, unless
+/// the first lane got to them first. Both sides spin before they yield (a step waits on the
+/// other lane twice within about half a millisecond, and a channel round trip costs 35 to 65
+/// us on these machines), so a second lane is only started when the run's core budget has
+/// room for it (`crate::budget`).
 struct Helper {
     shared: Arc<Lane>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -424,10 +471,12 @@ struct Helper {
 #[derive(Default)]
 struct Lane {
     queue: Mutex<VecDeque<Msg>>,
-    /// Messages sent, and messages finished, so far.
+    /// Messages sent so far.
     sent: AtomicU64,
-    finished: AtomicU64,
     stop: AtomicBool,
+    /// Tests hold the lane off every part, as a core busy with other work would.
+    #[cfg(test)]
+    hold: AtomicBool,
 }
 
 /// Waits until `ready()`: spinning for up to 200 us (the usual wait is a few tens), then
@@ -465,12 +514,16 @@ impl Helper {
                 }
                 let msg = lane.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
                 match msg {
-                    Some(Msg::Job(job)) => buffers.run(&job),
+                    Some(Msg::Parts(parts)) => parts.run_unclaimed(&buffers, [1, 0], |_offer| {
+                        #[cfg(test)]
+                        wait_until(|| {
+                            !lane.hold.load(Ordering::Acquire) || _offer.0.load(Ordering::Acquire) != OFFERED
+                        });
+                    }),
                     Some(Msg::Work(w)) => buffers.works.push(*w),
                     None => return,
                 }
                 done += 1;
-                lane.finished.store(done, Ordering::Release);
             }
         });
         Helper { shared, thread: Some(thread) }
@@ -481,13 +534,12 @@ impl Helper {
         self.shared.sent.fetch_add(1, Ordering::Release);
     }
 
-    /// Returns once every message sent so far is finished.
-    fn sync(&self) {
-        let sent = self.shared.sent.load(Ordering::Acquire);
+    /// Returns once both parts are done (the lane finishing what it claimed).
+    fn wait_for(&self, parts: &Parts) {
         let alive = || self.thread.as_ref().is_some_and(|t| !t.is_finished());
-        wait_until(|| self.shared.finished.load(Ordering::Acquire) >= sent || !alive());
+        wait_until(|| parts.done() || !alive());
         // A kernel that panicked on the lane is a bug here, not a user's mistake.
-        assert!(self.shared.finished.load(Ordering::Acquire) >= sent, "the training helper thread stopped");
+        assert!(parts.done(), "the training helper thread stopped");
     }
 }
 
@@ -618,16 +670,16 @@ impl Mlp {
         self.buf.works.len() - 1
     }
 
-    /// Runs part 1 of a job on the second lane if there is one (else here and now), then
-    /// part 0 here, and returns when both are done.
+    /// Offers both parts of a job to the second lane if there is one, runs here each part
+    /// it has not claimed (part 0 first), and returns when both are done.
     fn both_parts(&self, job: impl Fn(usize) -> Job) {
-        match &self.helper {
-            Some(h) => h.send(Msg::Job(job(1))),
-            None => self.buf.run(&job(1)),
-        }
-        self.buf.run(&job(0));
+        let parts = Arc::new(Parts { jobs: [job(0), job(1)], offers: Default::default() });
         if let Some(h) = &self.helper {
-            h.sync();
+            h.send(Msg::Parts(parts.clone()));
+        }
+        parts.run_unclaimed(&self.buf, [0, 1], |_| {});
+        if let Some(h) = &self.helper {
+            h.wait_for(&parts);
         }
     }
 
@@ -780,6 +832,51 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A second lane that takes no part (its core busy with someone else's work) holds no
+    /// step up: the first lane runs every part itself, with the bits of one lane; released,
+    /// the second lane takes parts again.
+    #[test]
+    fn a_second_lane_held_off_holds_no_step_up() {
+        let scale = [1.0f32; ACT_DIM];
+        let mut one = Mlp::from_policy(&policy(16, 7), LossSpace::Normalised, &scale, 1e-2, Some(1));
+        let mut two = Mlp::from_policy(&policy(16, 7), LossSpace::Normalised, &scale, 1e-2, Some(2));
+        let lane = two.helper.as_ref().unwrap().shared.clone();
+        let f32 = (Kind::Float, tch::Device::Cpu);
+        let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
+        tch::manual_seed(3);
+        // Held for the first 30 steps. A step that waited on the lane would wait until the
+        // watchdog lets it go, 20 s on, and the watchdog says so.
+        lane.hold.store(true, Ordering::Release);
+        let (held_done, fired) = (AtomicBool::new(false), AtomicBool::new(false));
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let start = Instant::now();
+                while !held_done.load(Ordering::Acquire) {
+                    if start.elapsed() > Duration::from_secs(20) {
+                        fired.store(true, Ordering::Release);
+                        lane.hold.store(false, Ordering::Release);
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            });
+            for i in 0..40 {
+                if i == 30 {
+                    held_done.store(true, Ordering::Release);
+                    lane.hold.store(false, Ordering::Release);
+                }
+                let x = Tensor::rand([32, OBS_DIM as i64], f32) * 2.0 - 1.0;
+                let y = Tensor::rand([32, ACT_DIM as i64], f32) * 2.0 - 1.0;
+                one.step(&x, &y, &sa);
+                two.step(&x, &y, &sb);
+                assert_eq!(sa.double_value(&[]).to_bits(), sb.double_value(&[]).to_bits(), "step {i}");
+            }
+            held_done.store(true, Ordering::Release);
+        });
+        assert!(!fired.load(Ordering::Acquire), "a step waited on a lane that took no part");
+        assert!(one.buf.params.equal(&two.buf.params) && one.buf.v.equal(&two.buf.v));
     }
 
     /// Two lanes run the same kernels on the same data as one, in another order and on
