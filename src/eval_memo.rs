@@ -82,6 +82,13 @@ impl Memo {
     }
 }
 
+impl std::fmt::Debug for Memo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (made, reused) = self.counts();
+        f.debug_struct("Memo").field("made", &made).field("reused", &reused).finish()
+    }
+}
+
 impl Claim<'_> {
     pub fn fill(mut self, evaluation: &Evaluation) {
         let mut slots = self.memo.slots.lock().unwrap_or_else(|e| e.into_inner());

@@ -22,11 +22,18 @@ use crate::report::{Metrics, Versions};
 pub struct RunCache {
     root: PathBuf,
     pub dir: PathBuf,
+    /// Evaluations this process's runs share: a `--break obs_swap` run after its clean run
+    /// evaluates nothing again (`crate::eval_memo`).
+    memo: std::sync::Arc<crate::eval_memo::Memo>,
 }
 
 impl RunCache {
     pub fn new(root: &Path) -> RunCache {
-        RunCache { root: root.to_path_buf(), dir: root.join("out").join("exercises").join("runs") }
+        RunCache {
+            root: root.to_path_buf(),
+            dir: root.join("out").join("exercises").join("runs"),
+            memo: Default::default(),
+        }
     }
 
     /// A path relative to the course root when inside it.
@@ -104,7 +111,10 @@ pub fn cached_or_run(
     }
     let t = Instant::now();
     let mut stage_err = Ok(());
-    let output = pipeline::run(cfg, &model, &versions.menagerie_ref, &dir, &mut |e| {
+    let mut expert = |x: f64, y: f64| Ok(crate::expert::target(x, y));
+    let data = pipeline::Data::Record(&mut expert);
+    let extras = pipeline::Extras { memo: Some(&cache.memo), ..Default::default() };
+    let output = pipeline::run_from(cfg, &model, &versions.menagerie_ref, &dir, data, extras, &mut |e| {
         let pipeline::Event::Stage(stage) = e else { return };
         let name = stage.verb();
         if !name.is_empty() && stage_err.is_ok() {
