@@ -14,9 +14,10 @@
 //! gradients (part 0's sums plus part 1's) and Adam: half of each middle layer's, with the
 //! small first layer whole to part 0 and the last whole to part 1. With two lanes, both parts
 //! are offered to both threads (the first takes part 0 first, the second part 1), and each
-//! runs whatever part it claims before the other: a lane whose core is busy with someone
-//! else's work holds no step up, where waiting on it would hold every step to its slice of
-//! that core.
+//! runs whatever part it claims before the other. A second lane whose core is busy with
+//! someone else's work holds no step up, where waiting on it would hold every step to its
+//! slice of that core; the first lane still starts each step, so its own core's business
+//! still costs time.
 //! One lane runs the same cuts one after the other: each op is the same kernel on the same data
 //! whichever thread runs it, so the bits do not depend on the lane count or on who ran what.
 
