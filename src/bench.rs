@@ -183,8 +183,8 @@ pub fn training_flops(cfg: &RunConfig, frames: usize) -> f64 {
 /// Physics steps one run does: (recording, the five evaluations: clone, obs_swap, no-op,
 /// random, expert).
 pub fn physics_steps(cfg: &RunConfig) -> (usize, usize) {
-    let per_episode = cfg.steps * PHYSICS_STEPS_PER_ACTION;
-    (cfg.demos * per_episode, 5 * cfg.eval_episodes * per_episode)
+    let recording = cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION;
+    (recording, crate::eval::EVALUATIONS * crate::eval::physics_steps(cfg))
 }
 
 /// The CPU's family and model numbers and its widest vector unit, from /proc/cpuinfo: its

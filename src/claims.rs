@@ -13,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
 use crate::interval::successes;
-use crate::report::{Intervals, Rates};
+use crate::report::{Episodes, Intervals, Rates};
 
 /// One claim as the registry states it.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -198,16 +198,6 @@ pub struct SeedFigures {
     #[serde(default)]
     pub evaluation_keys: BTreeMap<String, String>,
     pub seconds: std::collections::BTreeMap<String, f64>,
-}
-
-/// Held-out episodes behind each pooled rate.
-#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
-pub struct Episodes {
-    pub clone_episodes: usize,
-    pub noop_episodes: usize,
-    pub random_episodes: usize,
-    pub expert_episodes: usize,
-    pub obs_swap_clone_episodes: usize,
 }
 
 /// The rates of all seeds pooled: successes and episodes summed, one interval over them all.

@@ -186,6 +186,11 @@ pub struct Deployed<'a> {
 }
 
 impl Deployed<'_> {
+    /// A tch policy, by the sha256 of its weights and statistics.
+    pub fn of_policy(policy: &Policy) -> Deployed<'_> {
+        Deployed { policy, id: format!("tch weights {}", policy.sha256()) }
+    }
+
     /// The id of an ONNX file (by the sha256 of its bytes) deployed through tract.
     pub fn onnx_id(file_sha256: &str) -> String {
         format!("onnx file {file_sha256} through tract")
@@ -204,6 +209,14 @@ pub fn key(driver: &str, episodes: usize, steps: usize, tol: f64) -> String {
         tol.to_bits()
     );
     crate::files::sha256_hex(text.as_bytes())
+}
+
+/// The evaluations every run makes: the clone clean and swapped, no-op, random, the expert.
+pub const EVALUATIONS: usize = 5;
+
+/// The physics steps of one evaluation at `cfg`: every held-out episode, every control step.
+pub fn physics_steps(cfg: &RunConfig) -> usize {
+    cfg.eval_episodes * cfg.steps * crate::sim::PHYSICS_STEPS_PER_ACTION
 }
 
 /// Episodes per piece of a baseline's evaluation that a worker thread takes at a time.
@@ -244,10 +257,9 @@ pub fn evaluate_all(
     on_done: &mut dyn FnMut(usize, usize),
 ) -> Result<Evaluations> {
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);
-    const TOTAL: usize = 5;
     let keys: Vec<String> =
-        (0..TOTAL).map(|i| key(&driver(i, &deployed.id, cfg.seed), n, steps, tol)).collect();
-    let mut got: [Option<Evaluation>; TOTAL] = Default::default();
+        (0..EVALUATIONS).map(|i| key(&driver(i, &deployed.id, cfg.seed), n, steps, tol)).collect();
+    let mut got: [Option<Evaluation>; EVALUATIONS] = Default::default();
     let (mut mine, mut elsewhere) = (Vec::new(), Vec::new());
     for (i, k) in keys.iter().enumerate() {
         match memo.map(|m| m.lookup(k)) {
@@ -261,7 +273,7 @@ pub fn evaluate_all(
     let mut done = taken;
     let mut tick = || {
         done += 1;
-        on_done(done, TOTAL)
+        on_done(done, EVALUATIONS)
     };
     let which: Vec<usize> = mine.iter().map(|(i, _)| *i).collect();
     let made = make(model, deployed.policy, cfg, threads, &which, &mut tick)?;

@@ -151,7 +151,21 @@ pub fn run(
     out: &Path,
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
-    run_with_expert(cfg, model, menagerie_ref, out, &mut |x, y| Ok(expert::target(x, y)), progress)
+    run_sharing(cfg, model, menagerie_ref, out, None, progress)
+}
+
+/// [`run`], taking from `memo` (and adding to it) the evaluations other runs share.
+pub fn run_sharing(
+    cfg: &RunConfig,
+    model: &Arc<MjModel>,
+    menagerie_ref: &str,
+    out: &Path,
+    memo: Option<&Memo>,
+    progress: &mut dyn FnMut(Event),
+) -> Result<RunOutput> {
+    let expert = &mut |x, y| Ok(expert::target(x, y));
+    let extras = Extras { memo, ..Extras::default() };
+    run_from(cfg, model, menagerie_ref, out, Data::Record(expert), extras, progress)
 }
 
 /// A folder a run wrote: it has the metrics.json a run writes last.
@@ -296,7 +310,7 @@ pub fn run_from(
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
 
     let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
-    let deployed = Deployed { policy: &policy, id: format!("tch weights {}", policy.sha256()) };
+    let deployed = Deployed::of_policy(&policy);
     let (metrics, ev) = deploy_and_report(
         cfg,
         model,

@@ -48,6 +48,16 @@ impl Rates {
     }
 }
 
+/// Held-out episodes behind each pooled rate.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Episodes {
+    pub clone_episodes: usize,
+    pub noop_episodes: usize,
+    pub random_episodes: usize,
+    pub expert_episodes: usize,
+    pub obs_swap_clone_episodes: usize,
+}
+
 /// The 95% Wilson score interval of each rate in [`Rates`], over the run's held-out episodes.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Intervals {
@@ -60,7 +70,7 @@ pub struct Intervals {
 
 impl Intervals {
     pub fn of(rates: &Rates, episodes: usize) -> Intervals {
-        let all = crate::claims::Episodes {
+        let all = Episodes {
             clone_episodes: episodes,
             noop_episodes: episodes,
             random_episodes: episodes,
@@ -71,7 +81,7 @@ impl Intervals {
     }
 
     /// Each rate's interval over its own count of episodes.
-    pub fn of_each(rates: &Rates, e: &crate::claims::Episodes) -> Intervals {
+    pub fn of_each(rates: &Rates, e: &Episodes) -> Intervals {
         let ci = |r: f64, n: usize| wilson95(successes(r, n), n);
         Intervals {
             clone_success_ci95: ci(rates.clone, e.clone_episodes),

@@ -720,13 +720,8 @@ fn measure(
     let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
     let one_run =
         last.first().and_then(|t| results.get(t)).and_then(|r| r.metrics.seconds.get("total").copied());
-    let taken_physics_steps = results
-        .values()
-        .map(|r| {
-            let c = &r.metrics.config;
-            r.taken * c.eval_episodes * c.steps * crate::sim::PHYSICS_STEPS_PER_ACTION
-        })
-        .sum();
+    let taken_physics_steps =
+        results.values().map(|r| r.taken * crate::eval::physics_steps(&r.metrics.config)).sum();
     let (made, taken) = memo.counts();
     Ok((per_seed, one_run, Shared { made, taken, taken_physics_steps }))
 }
@@ -820,18 +815,8 @@ fn run_pool(
                 }
             };
             let memo = (!task.makes_everything(registry)).then_some(memo);
-            let extras = pipeline::Extras { memo, ..Default::default() };
-            let mut expert = |x: f64, y: f64| Ok(crate::expert::target(x, y));
-            let data = pipeline::Data::Record(&mut expert);
-            match pipeline::run_from(
-                &cfg,
-                model,
-                &opts.menagerie_ref,
-                &task.dir(out),
-                data,
-                extras,
-                &mut progress,
-            ) {
+            match pipeline::run_sharing(&cfg, model, &opts.menagerie_ref, &task.dir(out), memo, &mut progress)
+            {
                 Ok(out) => {
                     done.lock().unwrap().insert(task, out);
                 }

@@ -111,16 +111,14 @@ pub fn cached_or_run(
     }
     let t = Instant::now();
     let mut stage_err = Ok(());
-    let mut expert = |x: f64, y: f64| Ok(crate::expert::target(x, y));
-    let data = pipeline::Data::Record(&mut expert);
-    let extras = pipeline::Extras { memo: Some(&cache.memo), ..Default::default() };
-    let output = pipeline::run_from(cfg, &model, &versions.menagerie_ref, &dir, data, extras, &mut |e| {
-        let pipeline::Event::Stage(stage) = e else { return };
-        let name = stage.verb();
-        if !name.is_empty() && stage_err.is_ok() {
-            stage_err = write!(out, " {name}").and_then(|_| out.flush());
-        }
-    });
+    let output =
+        pipeline::run_sharing(cfg, &model, &versions.menagerie_ref, &dir, Some(&cache.memo), &mut |e| {
+            let pipeline::Event::Stage(stage) = e else { return };
+            let name = stage.verb();
+            if !name.is_empty() && stage_err.is_ok() {
+                stage_err = write!(out, " {name}").and_then(|_| out.flush());
+            }
+        });
     stage_err?;
     let output = output?;
     writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;

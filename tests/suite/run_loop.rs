@@ -117,7 +117,7 @@ fn small_policy(seed: u64) -> course_check::policy::Policy {
 }
 
 fn deployed(policy: &course_check::policy::Policy) -> course_check::eval::Deployed<'_> {
-    course_check::eval::Deployed { policy, id: format!("tch weights {}", policy.sha256()) }
+    course_check::eval::Deployed::of_policy(policy)
 }
 
 /// What a run takes from the check's memo is what it would have made itself; a policy with
