@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
-use crate::config::RunConfig;
+use crate::config::{Device, RunConfig};
 
 /// One hardware tier of the wall-clock table.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -16,6 +16,9 @@ use crate::config::RunConfig;
 pub struct Tier {
     pub id: String,
     pub label: String,
+    /// Where this tier's runs train (a GPU tier's row must be its GPU's time).
+    #[serde(default)]
+    pub device: Device,
 }
 
 /// One stage of the page's loop figure, linked to the region that implements it.
@@ -190,6 +193,12 @@ impl Chapter {
                 s.get_ref().display()
             );
         }
+        // Where a run trains is the hardware's, so each tier names its device.
+        if spec.run.contains_key("device") {
+            bail!(
+                "{origin}: [run]: device is a hardware tier's; give it as `device` in that [[tiers]] entry"
+            );
+        }
         let run = RunConfig::DEFAULT.with_overrides(&spec.run).with_context(|| format!("{origin}: [run]"))?;
         // The chapter's runs are its clean loop; a break is a named run of the registry's.
         if run.break_.is_some() {
@@ -248,10 +257,15 @@ impl Chapter {
         self.tiers.iter().map(|t| t.id.as_str()).collect()
     }
 
-    /// The settings of the chapter's own check: its `[run]`, from seed 0 (the check's seeds
-    /// are its `seeds`).
-    pub fn check_settings(&self) -> RunConfig {
-        RunConfig { seed: 0, ..self.run.clone() }
+    /// The settings of the chapter's own check on `tier`: its `[run]`, from seed 0 (the
+    /// check's seeds are its `seeds`), training on the tier's device.
+    pub fn check_settings(&self, tier: &str) -> RunConfig {
+        RunConfig { seed: 0, device: self.tier_device(tier), ..self.run.clone() }
+    }
+
+    /// The device a tier trains on (the CPU for a tier the chapter does not list).
+    pub fn tier_device(&self, tier: &str) -> Device {
+        self.tiers.iter().find(|t| t.id == tier).map_or(Device::Cpu, |t| t.device)
     }
 }
 
@@ -347,6 +361,19 @@ demos = 16
         assert_eq!(c.registry_path(), Path::new("/c/checks/ch7.2.json"));
         assert_eq!(c.lock_path(), Path::new("/c/chapters/ch7.2_mini/regions.lock"));
         assert_eq!(c.tier_ids(), ["cpu-laptop"]);
+        // A tier trains on the CPU unless it names its device, and the check's settings on a
+        // tier carry that device.
+        assert_eq!(c.tier_device("cpu-laptop"), Device::Cpu);
+        let gpu = parse(&GOOD.replace(
+            "label = \"CPU laptop\"",
+            "label = \"CPU laptop\"\n[[tiers]]\nid = \"t4\"\nlabel = \"T4\"\ndevice = \"cuda\"",
+        ))
+        .unwrap();
+        assert_eq!(gpu.tier_device("t4"), Device::Cuda);
+        assert_eq!(
+            gpu.check_settings("t4"),
+            RunConfig { device: Device::Cuda, ..gpu.check_settings("cpu-laptop") }
+        );
     }
 
     #[test]
@@ -356,6 +383,10 @@ demos = 16
         assert!(e(&GOOD.replace("epochs = 40", "epochs = \"many\"")).contains("[run]"));
         let broken = e(&GOOD.replace("epochs = 40", "epochs = 40\nbreak = \"obs_swap\""));
         assert!(broken.contains("[run]: break would break every clean run"), "{broken}");
+        let device = e(&GOOD.replace("epochs = 40", "epochs = 40\ndevice = \"cuda\""));
+        assert!(device.contains("[run]: device is a hardware tier's"), "{device}");
+        let tpu = e(&GOOD.replace("label = \"CPU laptop\"", "label = \"CPU laptop\"\ndevice = \"tpu\""));
+        assert_eq!(tpu, "chapter.toml:16: unknown variant `tpu`, expected one of `cpu`, `cuda`, `mps`");
         assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
         assert!(e(&GOOD.replace("id = \"ch7.2\"", "id = \"ch9\"")).contains("does not match its folder"));
         assert!(e(&GOOD.replace("title = \"Mini\"", "titel = \"Mini\"")).starts_with("chapter.toml:3: "));

@@ -18,6 +18,46 @@ pub enum LossSpace {
     Raw,
 }
 
+/// Where training runs (`--device`). Recording and deploying stay on the CPU: MuJoCo steps
+/// there, and a 30-row batch through this MLP costs less on a core than one kernel launch.
+/// On the CPU training takes the fused path (`mlp`); elsewhere it is libtorch's own autograd
+/// and Adam on that device (`train`), as the chapter's PyTorch runs there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Device {
+    #[default]
+    Cpu,
+    Cuda,
+    Mps,
+}
+
+impl Device {
+    pub fn name(self) -> &'static str {
+        match self {
+            Device::Cpu => "cpu",
+            Device::Cuda => "cuda",
+            Device::Mps => "mps",
+        }
+    }
+
+    pub fn tch(self) -> tch::Device {
+        match self {
+            Device::Cpu => tch::Device::Cpu,
+            Device::Cuda => tch::Device::Cuda(0),
+            Device::Mps => tch::Device::Mps,
+        }
+    }
+
+    /// Whether libtorch can run on it here.
+    pub fn available(self) -> bool {
+        match self {
+            Device::Cpu => true,
+            Device::Cuda => tch::Cuda::is_available(),
+            Device::Mps => tch::utils::has_mps(),
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
     pub seed: u64,
@@ -35,6 +75,10 @@ pub struct RunConfig {
     /// libtorch intra-op threads. Training's float sums depend on the count, so it is part of
     /// the config; 1 by default, because OpenMP's spinning threads crawl on a busy machine.
     pub torch_threads: usize,
+    /// Where training runs. Bits differ between devices, so it is part of the config; a
+    /// metrics.json written before it existed trained on the CPU.
+    #[serde(default)]
+    pub device: Device,
 }
 
 /// Held-out placements use env seeds from here on; demos use seed + i, far below.
@@ -59,6 +103,7 @@ impl RunConfig {
         loss: LossSpace::Normalised,
         break_: None,
         torch_threads: 1,
+        device: Device::Cpu,
     };
 }
 
@@ -103,6 +148,18 @@ impl RunConfig {
 }
 
 impl RunConfig {
+    /// Whether this machine can train where the config says, before a run starts (not in
+    /// `validate`: a merge or a page reads GPU runs on any machine).
+    pub fn check_device(&self) -> anyhow::Result<()> {
+        if !self.device.available() {
+            anyhow::bail!(
+                "--device {0}: libtorch finds no {0} device on this machine; train on the CPU (--device cpu)",
+                self.device.name()
+            );
+        }
+        Ok(())
+    }
+
     /// This config with some settings replaced by name, as chapter.toml's `[run]` and the
     /// registry's named runs write them (`{"break": "obs_swap"}`, `{"epochs": 40}`). Unknown
     /// names and ill-typed values are errors that name the setting; the result is validated.

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use course_check::config::{Break, LossSpace, RunConfig};
+use course_check::config::{Break, Device, LossSpace, RunConfig};
 use std::sync::Arc;
 
 use course_check::chapter::{self, Chapter};
@@ -321,6 +321,13 @@ enum BreakArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum DeviceArg {
+    Cpu,
+    Cuda,
+    Mps,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum LossArg {
     Normalised,
     Raw,
@@ -366,6 +373,10 @@ struct ConfigArgs {
     /// libtorch threads for training; results repeat bit for bit at a fixed count [default: 1].
     #[arg(long)]
     torch_threads: Option<usize>,
+    /// Where training runs; recording and deploying stay on the CPU [default: cpu; for
+    /// `check`, the tier's device].
+    #[arg(long, value_enum)]
+    device: Option<DeviceArg>,
 }
 
 impl ConfigArgs {
@@ -389,6 +400,12 @@ impl ConfigArgs {
             },
             break_: self.break_.map(|BreakArg::ObsSwap| Break::ObsSwap).or(b.break_),
             torch_threads: self.torch_threads.unwrap_or(b.torch_threads),
+            device: match self.device {
+                None => b.device,
+                Some(DeviceArg::Cpu) => Device::Cpu,
+                Some(DeviceArg::Cuda) => Device::Cuda,
+                Some(DeviceArg::Mps) => Device::Mps,
+            },
         }
     }
 }
@@ -458,6 +475,12 @@ fn main() -> ExitCode {
     // SAFETY: restoring a signal's default disposition, before any thread is started.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    // A GPU run repeats bit for bit only if cuBLAS keeps a fixed workspace (PyTorch's
+    // reproducibility notes); it reads this when libtorch first uses CUDA.
+    if std::env::var_os("CUBLAS_WORKSPACE_CONFIG").is_none() {
+        // SAFETY: no other thread is running yet to read the environment.
+        unsafe { std::env::set_var("CUBLAS_WORKSPACE_CONFIG", ":4096:8") };
     }
     let cli = Cli::parse();
     let course = Course { flag: cli.root, found: std::cell::OnceCell::new() };
@@ -539,12 +562,13 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             regions(&chapters, write)
         }
         Command::Merge { shards, out, config, seeds, registry } => {
-            let id = verify::shard_chapter(shards.first().context("merge needs at least one shard folder")?)?;
+            let (id, tier) =
+                verify::shard_origin(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
             course_check::source::check_checkout(course.root()?)?;
             let out = course.out_or(out, || chapter.report_dir())?;
             let registry = registry.unwrap_or_else(|| chapter.registry_path());
-            let base = check_base(&config, &chapter)?;
+            let base = check_base(&config, &chapter, &tier)?;
             let seeds = if seeds.is_empty() { chapter.seeds.clone() } else { seeds };
             let report = verify::merge(&shards, &registry, &base, &seeds, &out)?;
             print!("{}", report.table());
@@ -643,6 +667,7 @@ fn run(
 ) -> Result<ExitCode> {
     let cfg = config.over(&RunConfig::DEFAULT);
     cfg.validate()?;
+    cfg.check_device()?;
     let out = course.out(out, "run")?;
     // Inputs the run would destroy or fail on are refused before anything is fetched.
     pipeline::Inputs {
@@ -743,20 +768,21 @@ fn compare_with_clean(
 fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode> {
     // The process's core budget (COURSE_CHECK_CORES caps it), one job per core.
     let jobs = args.jobs.unwrap_or_else(course_check::budget::cores);
-    let base = check_base(&args.config, chapter)?;
-    let seeds = if args.seeds.is_empty() { chapter.seeds.clone() } else { args.seeds.clone() };
-    verify::check_seeds(&base, &seeds)?;
     let (detected, tier) = match &args.tier {
         Some(t) => (false, t.clone()),
         None => (true, wallclock::detect_tier()),
     };
-    let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
-    // A broken registry is reported before anything is printed or run.
-    let claims = course_check::claims::Registry::load(&registry)?;
     let tiers = chapter.tier_ids();
     if !tiers.contains(&tier.as_str()) {
         bail!("tier '{tier}' is not one of {}'s tiers ({})", chapter.id, tiers.join(", "));
     }
+    // Training runs on the tier's device unless --device says otherwise.
+    let base = check_base(&args.config, chapter, &tier)?;
+    let seeds = if args.seeds.is_empty() { chapter.seeds.clone() } else { args.seeds.clone() };
+    verify::check_seeds(&base, &seeds)?;
+    let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
+    // A broken registry is reported before anything is printed or run.
+    let claims = course_check::claims::Registry::load(&registry)?;
     // A tier's row is that hardware's time: a row measured here under another tier's name
     // would put this machine's seconds in that row of the page.
     if args.record_wallclock && !detected && tier != wallclock::detect_tier() {
@@ -766,8 +792,16 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         );
     }
     if args.record_wallclock {
-        wallclock::can_record(chapter, &base, &claims, &registry)?;
+        wallclock::can_record(chapter, &tier, &base, &claims, &registry)?;
     }
+    if args.config.device.is_none() && !base.device.available() {
+        bail!(
+            "tier '{tier}'{} trains on {dev}, and libtorch finds no {dev} device on this machine; check another tier (--tier) or give --device cpu",
+            if detected { " (detected)" } else { "" },
+            dev = base.device.name()
+        );
+    }
+    base.check_device()?;
     // The code the page shows is one of the chapter's claims, and the cheapest: judged first.
     if let Some(code) = regions_drifted(chapter, "check")? {
         return Ok(code);
@@ -857,11 +891,11 @@ fn verdict(report: &verify::Report) -> ExitCode {
 
 /// The settings of a check (or of the shards a merge joins): the chapter's, with any flags
 /// given. Seeds come from `--seeds`, so `--seed` is refused rather than ignored.
-fn check_base(config: &ConfigArgs, chapter: &Chapter) -> Result<RunConfig> {
+fn check_base(config: &ConfigArgs, chapter: &Chapter, tier: &str) -> Result<RunConfig> {
     if let Some(seed) = config.seed {
         bail!("--seed {seed} is `run`'s; a check takes its seeds as --seeds (e.g. --seeds {seed})");
     }
-    let base = config.over(&chapter.check_settings());
+    let base = config.over(&chapter.check_settings(tier));
     base.validate()?;
     Ok(base)
 }

@@ -140,6 +140,10 @@ pub fn train_config(cfg: &RunConfig) -> TrainConfig {
         loss: cfg.loss,
         // Lanes beside libtorch's own threads would only fight them for the cores.
         lanes: if cfg.torch_threads > 1 { Some(1) } else { None },
+        engine: match cfg.device {
+            crate::config::Device::Cpu => crate::train::Engine::Fused,
+            device => crate::train::Engine::Autograd(device.tch()),
+        },
     }
 }
 
@@ -274,6 +278,7 @@ pub fn run_from(
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
     cfg.validate()?;
+    cfg.check_device()?;
     let dataset = match data {
         Data::Dataset(dir) => Some(dir),
         Data::Record(_) => None,

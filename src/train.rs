@@ -1,7 +1,8 @@
 //! Behaviour cloning: fit the policy to the recorded (observation, action) pairs.
 
 use anyhow::{Result, bail};
-use tch::{Kind, Tensor};
+use tch::nn::OptimizerConfig;
+use tch::{Device, Kind, Tensor};
 
 use crate::config::LossSpace;
 use crate::dataset::LoadedDataset;
@@ -22,6 +23,25 @@ pub struct TrainConfig {
     /// thread's core budget, read again as training goes, so a check job whose neighbours
     /// have finished takes their cores in the middle of its training.
     pub lanes: Option<usize>,
+    pub engine: Engine,
+}
+
+/// What runs the steps: the fused CPU path (`mlp`), or libtorch's autograd and Adam on a
+/// device, as the chapter's PyTorch trains (a GPU's; the CPU too, where the tests hold the
+/// two to the same losses).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Engine {
+    Fused,
+    Autograd(Device),
+}
+
+impl Engine {
+    fn device(self) -> Device {
+        match self {
+            Engine::Fused => Device::Cpu,
+            Engine::Autograd(d) => d,
+        }
+    }
 }
 
 impl TrainConfig {
@@ -75,19 +95,20 @@ pub fn train_watched(
     let x = to_tensor(&ds.state, &obs_norm, OBS_DIM, true);
     let y = to_tensor(&ds.action, &act_norm, ACT_DIM, false);
 
-    let policy = Policy::new(cfg.hidden_dim, obs_norm, act_norm, cfg.seed);
-    // The same MLP, Adam (PyTorch's defaults) and MSE, with a flat parameter buffer and the
-    // backward pass written out (src/mlp.rs) so a step is a few GEMMs and nothing else.
-    let mut mlp = Mlp::from_policy(&policy, cfg.loss, &raw_scale(&policy.act_norm), cfg.lr, cfg.lanes);
+    let mut policy = Policy::new(cfg.hidden_dim, obs_norm, act_norm, cfg.seed);
+    // MLP, Adam (PyTorch's defaults) and MSE: on the CPU with a flat parameter buffer and the
+    // backward pass written out (src/mlp.rs), so a step is a few GEMMs and nothing else; on a
+    // GPU, libtorch's autograd and Adam there.
+    let mut steps = Steps::new(&mut policy, cfg)?;
     let mut rng = Rng::new(cfg.seed ^ 0x5EED_5411_FF1E);
     let mut order: Vec<i64> = (0..n as i64).collect();
-    let mut batches = Batches::new(&x, &y, cfg.batch_size);
+    let mut batches = Batches::new(&x, &y, cfg.batch_size, cfg.engine.device());
     let (mut epoch_loss, mut step_loss) = (Vec::new(), Vec::new());
     for epoch in 1..=cfg.epochs {
         rng.shuffle(&mut order);
         batches.gather(&order); // this epoch's shuffled copy of the data
         for (xb, yb, loss) in batches.iter() {
-            mlp.step(xb, yb, loss); // forward, MSE, backward, Adam
+            steps.step(&policy, xb, yb, loss); // forward, MSE, backward, Adam
         }
         let losses = batches.losses(); // read back once per epoch
         if losses.iter().any(|l| !l.is_finite()) {
@@ -97,7 +118,7 @@ pub fn train_watched(
         step_loss.extend(losses);
         on_epoch(epoch, epoch_loss[epoch - 1]);
     }
-    mlp.write_into(&policy);
+    steps.finish(&mut policy);
     let final_loss = dataset_loss(&policy, &x, &y, cfg.loss);
     if !final_loss.is_finite() {
         bail!("training diverged at epoch {} (loss is NaN/inf); lower --lr", cfg.epochs);
@@ -133,6 +154,59 @@ fn dataset_loss(policy: &Policy, x: &Tensor, y: &Tensor, space: LossSpace) -> f6
     })
 }
 
+/// The optimiser steps, on either engine.
+enum Steps {
+    Fused(Box<Mlp>),
+    /// Adam over the policy's own variables, moved to the device for the training, and the
+    /// raw-space loss's scale there.
+    Autograd {
+        opt: tch::nn::Optimizer,
+        scale: Option<Tensor>,
+    },
+}
+
+impl Steps {
+    fn new(policy: &mut Policy, cfg: &TrainConfig) -> Result<Steps> {
+        let scale = raw_scale(&policy.act_norm);
+        Ok(match cfg.engine {
+            Engine::Fused => {
+                Steps::Fused(Box::new(Mlp::from_policy(policy, cfg.loss, &scale, cfg.lr, cfg.lanes)))
+            }
+            Engine::Autograd(device) => {
+                policy.vs.set_device(device);
+                let opt = tch::nn::Adam::default().build(&policy.vs, cfg.lr)?;
+                let scale =
+                    (cfg.loss == LossSpace::Raw).then(|| Tensor::from_slice(&scale).to_device(device));
+                Steps::Autograd { opt, scale }
+            }
+        })
+    }
+
+    /// One step on (x, y); writes the minibatch's sum of squared errors into `sq_err`.
+    fn step(&mut self, policy: &Policy, x: &Tensor, y: &Tensor, sq_err: &Tensor) {
+        match self {
+            Steps::Fused(mlp) => mlp.step(x, y, sq_err),
+            Steps::Autograd { opt, scale } => {
+                let mut d = policy.forward(x) - y;
+                if let Some(s) = scale {
+                    d *= &*s;
+                }
+                let sq = d.square().sum(Kind::Float);
+                opt.backward_step(&(&sq / d.numel() as f64));
+                sq_err.shallow_clone().copy_(&sq.detach());
+            }
+        }
+    }
+
+    /// The trained weights into `policy`, on the CPU (where it is deployed and saved).
+    fn finish(self, policy: &mut Policy) {
+        match self {
+            Steps::Fused(mlp) => mlp.write_into(policy),
+            Steps::Autograd { .. } => policy.vs.set_device(Device::Cpu),
+        }
+    }
+}
+
 /// The epoch's shuffled copy of the data, gathered into buffers allocated once, its
 /// minibatches as fixed views into them, and one slot per minibatch for its summed squared
 /// error, so a whole epoch runs without a host round trip.
@@ -148,11 +222,12 @@ struct Batches {
 }
 
 impl Batches {
-    fn new(x: &Tensor, y: &Tensor, batch_size: usize) -> Batches {
+    fn new(x: &Tensor, y: &Tensor, batch_size: usize, device: Device) -> Batches {
+        let (x, y) = (x.to_device(device), y.to_device(device));
         let (n, ydim) = (x.size()[0], y.size()[1]);
         let (xe, ye) = (x.zeros_like(), y.zeros_like());
         let starts: Vec<i64> = (0..n).step_by(batch_size).collect();
-        let sq_err = Tensor::zeros([starts.len() as i64], (Kind::Float, tch::Device::Cpu));
+        let sq_err = Tensor::zeros([starts.len() as i64], (Kind::Float, device));
         let mut views = Vec::new();
         let mut counts = Vec::new();
         for (k, &start) in starts.iter().enumerate() {
@@ -160,11 +235,11 @@ impl Batches {
             views.push((xe.narrow(0, start, len), ye.narrow(0, start, len), sq_err.get(k as i64)));
             counts.push((len * ydim) as f64);
         }
-        Batches { x: x.shallow_clone(), y: y.shallow_clone(), xe, ye, views, sq_err, counts }
+        Batches { x, y, xe, ye, views, sq_err, counts }
     }
 
     fn gather(&mut self, order: &[i64]) {
-        let perm = Tensor::from_slice(order);
+        let perm = Tensor::from_slice(order).to_device(self.x.device());
         let _ = self.x.index_select_out(&self.xe, 0, &perm);
         let _ = self.y.index_select_out(&self.ye, 0, &perm);
     }
@@ -176,7 +251,7 @@ impl Batches {
     /// Each minibatch's MSE of the epoch just run.
     fn losses(&self) -> Vec<f64> {
         let mut sq = vec![0f32; self.counts.len()];
-        self.sq_err.copy_data(&mut sq, self.counts.len());
+        self.sq_err.to_device(Device::Cpu).copy_data(&mut sq, self.counts.len());
         sq.iter().zip(&self.counts).map(|(s, c)| *s as f64 / c).collect()
     }
 }

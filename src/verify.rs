@@ -310,8 +310,9 @@ fn report_entry(name: &str) -> bool {
     matches!(name, "report.json" | "shard.json") || name.starts_with("seed-")
 }
 
-/// The chapter a shard folder was checked for (its shard.json's `chapter`).
-pub fn shard_chapter(dir: &Path) -> Result<String> {
+/// The chapter a shard folder was checked for and the tier it was measured on (its
+/// shard.json's `chapter` and `tier`).
+pub fn shard_origin(dir: &Path) -> Result<(String, String)> {
     let path = dir.join("shard.json");
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
@@ -321,7 +322,7 @@ pub fn shard_chapter(dir: &Path) -> Result<String> {
     })?;
     let shard: ShardReport =
         serde_json::from_str(&text).with_context(|| format!("{} is not a shard report", path.display()))?;
-    Ok(shard.chapter)
+    Ok((shard.chapter, shard.tier))
 }
 
 fn registry_sha256(path: &Path) -> Result<String> {

@@ -224,11 +224,20 @@ pub fn read(path: &Path, origin: &str, tiers: &[&str]) -> Result<Vec<Row>> {
 /// report.json, and only then said nothing could be recorded.
 pub fn can_record(
     chapter: &Chapter,
+    tier: &str,
     base: &crate::config::RunConfig,
     registry: &crate::claims::Registry,
     registry_path: &Path,
 ) -> Result<()> {
-    if *base != chapter.run {
+    let device = chapter.tier_device(tier);
+    if base.device != device {
+        bail!(
+            "--record-wallclock: tier '{tier}' records time trained on {}, and this check would train on {}; drop --device (a check trains on its tier's device)",
+            device.name(),
+            base.device.name()
+        );
+    }
+    if *base != chapter.check_settings(tier) {
         bail!("{RECORDS_DEFAULTS}");
     }
     if !registry.runs.values().any(|r| r.timed_alone) {
@@ -247,7 +256,7 @@ const RECORDS_DEFAULTS: &str =
 /// The wall-clock row of a check: one run of the chapter's own settings, timed alone after
 /// the parallel part (`--record-wallclock`).
 pub fn row_from_report(chapter: &Chapter, report: &Report) -> Result<Row> {
-    if report.config != chapter.run {
+    if report.config != chapter.check_settings(&report.tier) {
         bail!("{RECORDS_DEFAULTS}");
     }
     let wall_seconds =

@@ -100,7 +100,7 @@ impl Context {
         }
         let mut differ: Vec<String> = crate::config::differences(&req.config, &self.settings)
             .into_iter()
-            .filter(|d| !d.starts_with("seed ") && !d.starts_with("torch_threads "))
+            .filter(|d| !["seed ", "torch_threads ", "device "].iter().any(|p| d.starts_with(p)))
             .collect();
         // Another ref is another model of the arm (a mirror serves whatever ref it is given).
         if req.model.menagerie_ref != self.menagerie_ref {

@@ -200,7 +200,7 @@ pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
             chapter.tier_ids().join(", ")
         );
     }
-    let differ = crate::config::differences(&report.config, &chapter.check_settings());
+    let differ = crate::config::differences(&report.config, &chapter.check_settings(&report.tier));
     if !differ.is_empty() {
         bail!("it was checked with settings other than the chapter's ({}); {again}", differ.join(", "));
     }

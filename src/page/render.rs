@@ -138,7 +138,7 @@ pub(super) fn wallclock_table(rows: &[Row], tiers: &[Tier], rep: &Report) -> Str
 <caption>Wall-clock time of one default run of the loop (<code>course-check run</code>), per hardware tier</caption>\n\
 <thead><tr><th scope=\"col\">Tier</th><th scope=\"col\">Wall-clock</th><th scope=\"col\">Date</th><th scope=\"col\">Commit</th><th scope=\"col\">CPU</th><th scope=\"col\">Cores</th></tr></thead>\n<tbody>\n",
     );
-    for Tier { id: tier, label } in tiers {
+    for Tier { id: tier, label, .. } in tiers {
         match rows.iter().find(|r| r.tier == *tier) {
             Some(r) => {
                 let _ = writeln!(

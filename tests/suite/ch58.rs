@@ -188,6 +188,47 @@ fn bad_flags_are_one_line_errors() {
     assert!(!fresh.path().join("cache").exists() && !fresh.path().join("report").exists());
 }
 
+/// A GPU tier's row holds GPU time. On a machine whose nvidia-smi names a 4090 (a stand-in
+/// here) the check trains on CUDA by default and says, before anything runs, that libtorch
+/// has no CUDA device; and a check told to train on the CPU does not record the 4090's row
+/// (before, every run trained on the CPU, so a 4090 machine recorded CPU seconds as its own).
+#[test]
+fn a_gpu_tier_records_only_time_trained_on_its_gpu() {
+    let fake = tempfile::tempdir().unwrap();
+    let smi = fake.path().join("nvidia-smi");
+    std::fs::write(&smi, "#!/bin/sh\necho 'GPU 0: NVIDIA GeForce RTX 4090 (UUID: GPU-0)'\n").unwrap();
+    std::fs::set_permissions(&smi, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let path = format!("{}:{}", fake.path().display(), std::env::var("PATH").unwrap_or_default());
+    let csv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("chapters/ch5.8_real_loop/wallclock.csv");
+    let before = std::fs::read(&csv).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str]| {
+        let mut cmd = Command::new(common::bin());
+        cmd.env("PATH", &path).arg("ch5.8").arg("--mirror").arg(common::mirror());
+        cmd.arg("--cache").arg(dir.path().join("cache")).arg("--out").arg(dir.path().join("report"));
+        let out = cmd.args(extra).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).trim_end().to_string()
+    };
+    assert_eq!(
+        run(&["--record-wallclock"]),
+        "error: tier '4090' (detected) trains on cuda, and libtorch finds no cuda device on this machine; check another tier (--tier) or give --device cpu"
+    );
+    assert_eq!(
+        run(&["--record-wallclock", "--device", "cpu"]),
+        "error: --record-wallclock: tier '4090' records time trained on cuda, and this check would train on cpu; drop --device (a check trains on its tier's device)"
+    );
+    assert_eq!(
+        run(&["--device", "cuda"]),
+        "error: --device cuda: libtorch finds no cuda device on this machine; train on the CPU (--device cpu)"
+    );
+    assert_eq!(std::fs::read(&csv).unwrap(), before, "wallclock.csv untouched");
+    assert!(
+        !dir.path().join("cache").exists() && !dir.path().join("report").exists(),
+        "work done before refusing"
+    );
+}
+
 /// A wallclock.csv that `--record-wallclock` could not rewrite (a row of a tier the chapter no
 /// longer has) is said before the check runs: before, the check ran whole, wrote report.json,
 /// and only then refused to record.

@@ -105,6 +105,25 @@ fn an_unknown_break_is_a_usage_error_listing_the_choice() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("possible values: obs_swap"));
 }
 
+/// A device libtorch cannot reach here is one line before anything is fetched or written;
+/// a run says in its metrics.json where it trained.
+#[test]
+fn a_device_this_machine_lacks_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    for device in ["cuda", "mps"] {
+        let out = small_run(dir.path(), "run", &["--device", device]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(
+            err.trim_end(),
+            format!(
+                "error: --device {device}: libtorch finds no {device} device on this machine; train on the CPU (--device cpu)"
+            )
+        );
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "nothing fetched or written");
+}
+
 fn small_run(dir: &std::path::Path, out: &str, extra: &[&str]) -> std::process::Output {
     std::process::Command::new(common::bin())
         .args(["run", "--quiet", "--demos", "6", "--epochs", "30", "--eval-episodes", "6", "--mirror"])
@@ -135,6 +154,7 @@ fn a_run_exports_onnx_and_deploying_that_file_gives_the_same_rates() {
     let deployed = small_run(dir.path(), "deployed", &["--policy", onnx.to_str().unwrap()]);
     assert!(deployed.status.success(), "{}", String::from_utf8_lossy(&deployed.stderr));
     let (a, b) = (metrics_of(&dir.path().join("trained")), metrics_of(&dir.path().join("deployed")));
+    assert_eq!(a["config"]["device"], "cpu", "where it trained: {}", a["config"]);
     for key in
         ["clone_success_rate", "obs_swap_clone_success_rate", "noop_success_rate", "random_success_rate"]
     {

@@ -832,7 +832,11 @@ fn other_chapter(stages: usize) -> course_check::chapter::Chapter {
             region: if i == 0 { "train".into() } else { format!("nowhere{i}") },
         })
         .collect();
-    ch.tiers = vec![course_check::chapter::Tier { id: "pi".into(), label: "Raspberry Pi 5".into() }];
+    ch.tiers = vec![course_check::chapter::Tier {
+        id: "pi".into(),
+        label: "Raspberry Pi 5".into(),
+        device: Default::default(),
+    }];
     ch
 }
 

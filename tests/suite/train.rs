@@ -7,7 +7,7 @@ use course_check::config::{LossSpace, RunConfig};
 use course_check::dataset::LoadedDataset;
 use course_check::fetch;
 use course_check::pipeline::{record_dataset, train_config};
-use course_check::train::{TrainConfig, Trained, train};
+use course_check::train::{Engine, TrainConfig, Trained, train};
 
 /// Eight demos of the scripted expert on the real arm (480 frames: one short last batch).
 fn small_dataset(dir: &std::path::Path) -> LoadedDataset {
@@ -90,6 +90,36 @@ fn a_huge_learning_rate_stops_with_a_one_line_error() {
     assert!(err.starts_with("training diverged at epoch "), "{err}");
     assert!(err.ends_with("(loss is NaN/inf); lower --lr"), "{err}");
     assert!(!err.contains('\n'), "{err}");
+}
+
+/// What a GPU tier trains with (libtorch's autograd and Adam, on the device), here on the
+/// CPU: the same run as the fused path in both loss spaces, step for step up to float
+/// rounding, with the same weights at the end; and a pure function of its config too.
+#[test]
+fn libtorchs_autograd_engine_trains_the_fused_paths_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = small_dataset(dir.path());
+    for loss in [LossSpace::Normalised, LossSpace::Raw] {
+        let fused = small_config(loss);
+        assert_eq!(fused.engine, Engine::Fused, "the CPU's default engine");
+        let tch = TrainConfig { engine: Engine::Autograd(tch::Device::Cpu), ..fused.clone() };
+        let (a, b) = (train(&ds, &fused).unwrap(), train(&ds, &tch).unwrap());
+        assert_eq!(a.step_loss.len(), b.step_loss.len());
+        for (i, (x, y)) in a.step_loss.iter().zip(&b.step_loss).enumerate() {
+            assert!((x - y).abs() <= 1e-3 * x.abs(), "{loss:?} step {i}: fused {x}, autograd {y}");
+        }
+        assert!((a.final_loss - b.final_loss).abs() <= 1e-3 * a.final_loss, "{loss:?}");
+        assert_ne!(a.final_loss.to_bits(), b.final_loss.to_bits(), "{loss:?}: the engines are one engine");
+        let theirs = b.policy.vs.variables();
+        for (name, w) in a.policy.vs.variables() {
+            let t = &theirs[&name];
+            assert_eq!(t.device(), tch::Device::Cpu, "{name}: trained weights come back to the CPU");
+            let err = (&w - t).abs().max().double_value(&[]);
+            assert!(err < 1e-3, "{loss:?}: {name} differs by {err}");
+        }
+        let again = train(&ds, &tch).unwrap();
+        assert_eq!(again.final_loss.to_bits(), b.final_loss.to_bits(), "{loss:?}: autograd run repeated");
+    }
 }
 
 /// The test binary, like the CLI, answers MKL's vendor check itself (src/mkl.rs, exported by
