@@ -654,7 +654,8 @@ pub fn bench_check(
     let report = crate::verify::verify(model, &opts)?;
     let wall = report.seconds["wall"];
     let (steps, flops) = work_of(&crate::verify::runs_of(&report, &opts.out)?);
-    // The floor is the work the check did: not the evaluations its runs took from another.
+    // The floor is the work the check did: not the evaluations and recordings its runs took
+    // from another.
     let steps = steps - report.evaluations.as_ref().map_or(0, |s| s.taken_physics_steps);
     let floor = machine.floor(steps, flops);
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
@@ -684,8 +685,8 @@ pub fn bench_check(
     if let Some(s) = &report.evaluations {
         let _ = writeln!(
             o,
-            "  evaluations: {} made, {} taken from a run that had made the same one ({} physics steps not stepped again)",
-            s.made, s.taken, s.taken_physics_steps
+            "  evaluations: {} made, {} taken from a run that had made the same one; recordings: {} made, {} taken likewise ({} physics steps not stepped again)",
+            s.made, s.taken, s.recordings_made, s.recordings_taken, s.taken_physics_steps
         );
     }
     let _ = writeln!(

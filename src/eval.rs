@@ -9,8 +9,8 @@ use mujoco_rs::prelude::MjModel;
 use serde::Serialize;
 
 use crate::config::{Break, EVAL_SEED_BASE, RunConfig};
-use crate::eval_memo::{Lookup, Memo};
 use crate::expert;
+use crate::memo::{Lookup, Memo};
 use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::sim::{ACT_DIM, Action, HOME, Obs, ReachEnv};
@@ -253,7 +253,7 @@ pub fn evaluate_all(
     deployed: &Deployed,
     cfg: &RunConfig,
     threads: usize,
-    memo: Option<&Memo>,
+    memo: Option<&Memo<Evaluation>>,
     on_done: &mut dyn FnMut(usize, usize),
 ) -> Result<Evaluations> {
     let (n, steps, tol) = (cfg.eval_episodes, cfg.steps, cfg.success_tol);

@@ -12,12 +12,12 @@ pub mod config;
 pub mod dataset;
 pub mod drift;
 pub mod eval;
-pub mod eval_memo;
 pub mod exercises;
 pub mod expert;
 pub mod fetch;
 pub mod files;
 pub mod interval;
+pub mod memo;
 pub mod mkl;
 pub mod mlp;
 #[cfg(feature = "onnx")]

@@ -9,11 +9,11 @@ use anyhow::{Context as _, Result};
 use mujoco_rs::prelude::MjModel;
 
 use crate::config::{FPS, REPO_ID, ROBOT_TYPE, RunConfig};
-use crate::dataset::{self, DatasetMeta, LoadedDataset};
+use crate::dataset::{self, DatasetMeta, Episode, LoadedDataset};
 use crate::eval::{BatchPolicy, Deployed, Evaluation, Evaluations, evaluate_all};
-use crate::eval_memo::Memo;
 use crate::expert;
 use crate::files::StagedDir;
+use crate::memo::{Lookup, Memo};
 use crate::policy::Policy;
 use crate::record::{Expert, record_parallel};
 use crate::report::{Intervals, Metrics, Rates, Versions, loss_bits, write_json, write_rollouts};
@@ -93,8 +93,10 @@ pub struct RunOutput {
     pub random: Evaluation,
     pub expert: Evaluation,
     pub obs_swap: Evaluation,
-    /// Evaluations taken from a check's memo instead of made (`Extras::memo`).
+    /// Evaluations taken from a check's memo instead of made (`Extras::evaluations`).
     pub taken: usize,
+    /// Whether the demos were taken from another run's recording (`Extras::recordings`).
+    pub recording_taken: bool,
 }
 
 pub fn dataset_meta() -> DatasetMeta {
@@ -155,21 +157,74 @@ pub fn run(
     out: &Path,
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
-    run_sharing(cfg, model, menagerie_ref, out, None, progress)
+    run_sharing(cfg, model, menagerie_ref, out, Extras::default(), progress)
 }
 
-/// [`run`], taking from `memo` (and adding to it) the evaluations other runs share.
+/// [`run`], taking from `extras` (and adding to them) the evaluations and the recording that
+/// other runs of a check share.
 pub fn run_sharing(
     cfg: &RunConfig,
     model: &Arc<MjModel>,
     menagerie_ref: &str,
     out: &Path,
-    memo: Option<&Memo>,
+    extras: Extras,
     progress: &mut dyn FnMut(Event),
 ) -> Result<RunOutput> {
-    let expert = &mut |x, y| Ok(expert::target(x, y));
-    let extras = Extras { memo, ..Extras::default() };
-    run_from(cfg, model, menagerie_ref, out, Data::Record(expert), extras, progress)
+    run_from(cfg, model, menagerie_ref, out, Data::Scripted, extras, progress)
+}
+
+/// The scripted expert's demos shared between runs: what [`record_parallel`] returns.
+pub type Recording = Arc<Vec<Episode>>;
+
+/// The name of a scripted recording: the sha256 of everything it reads (the expert is the
+/// scripted one, fixed in this binary; the seed, demos and steps; the model's pinned ref).
+fn recording_key(cfg: &RunConfig, menagerie_ref: &str) -> String {
+    let inputs = format!(
+        "expert::target\nseed {}\ndemos {}\nsteps {}\nmenagerie {menagerie_ref}\n",
+        cfg.seed, cfg.demos, cfg.steps
+    );
+    crate::files::sha256_hex(inputs.as_bytes())
+}
+
+/// The scripted expert's demos as a dataset in `dir`: recorded, or taken from `recordings` when
+/// another run has recorded the same ones, and written by the same writer either way. Returns
+/// the dataset read back from disk and whether the demos were taken.
+fn record_scripted(
+    model: &Arc<MjModel>,
+    cfg: &RunConfig,
+    menagerie_ref: &str,
+    dir: &Path,
+    recordings: Option<&Memo<Recording>>,
+) -> Result<(LoadedDataset, bool)> {
+    let record = || -> Result<Recording> {
+        let expert = &mut |x, y| Ok(expert::target(x, y));
+        Ok(Arc::new(record_parallel(model, cfg.seed, cfg.demos, cfg.steps, expert, crate::budget::cores())?))
+    };
+    let (episodes, taken) = match recordings {
+        None => (record()?, false),
+        Some(memo) => {
+            let key = recording_key(cfg, menagerie_ref);
+            // A run records before it claims anything else, so waiting here never waits on a
+            // run that waits on this one.
+            loop {
+                match memo.lookup(&key) {
+                    Lookup::Made(episodes) => break (episodes, true),
+                    Lookup::Mine(claim) => {
+                        let episodes = record()?;
+                        claim.fill(&episodes);
+                        break (episodes, false);
+                    }
+                    Lookup::Making => {
+                        if let Some(episodes) = memo.wait(&key) {
+                            break (episodes, true);
+                        }
+                    }
+                }
+            }
+        }
+    };
+    dataset::write_dataset(dir, &dataset_meta(), &episodes)?;
+    Ok((dataset::read_dataset(dir)?, taken))
 }
 
 /// A folder a run wrote: it has the metrics.json a run writes last.
@@ -185,6 +240,9 @@ fn run_entry(name: &str) -> bool {
 
 /// Where a run's training data comes from.
 pub enum Data<'a> {
+    /// Record the scripted expert's demonstrations into the run's `dataset/`, or take them from
+    /// a run that recorded the same ones (`Extras::recordings`).
+    Scripted,
     /// Record demonstrations with this expert into the run's `dataset/` (the chapter's loop).
     Record(&'a mut Expert<'a>),
     /// Train on a LeRobotDataset v3.0 someone else recorded (`--dataset DIR`), after checking
@@ -197,8 +255,10 @@ pub enum Data<'a> {
 pub struct Extras<'a> {
     /// A Rerun recording of the training loss per step and the clone's rollouts.
     pub rerun: Option<&'a Path>,
-    /// Evaluations shared with the other runs of a check ([`crate::eval_memo`]).
-    pub memo: Option<&'a Memo>,
+    /// Evaluations shared with the other runs of a check ([`crate::memo`]).
+    pub evaluations: Option<&'a Memo<Evaluation>>,
+    /// The scripted expert's recordings shared likewise (only [`Data::Scripted`] reads them).
+    pub recordings: Option<&'a Memo<Recording>>,
 }
 
 /// The files a run reads or writes beside its output, as `run`'s flags name them.
@@ -281,7 +341,7 @@ pub fn run_from(
     cfg.check_device()?;
     let dataset = match data {
         Data::Dataset(dir) => Some(dir),
-        Data::Record(_) => None,
+        Data::Scripted | Data::Record(_) => None,
     };
     Inputs { dataset, rerun: extras.rerun, policy: None }.check(out)?;
     tch::set_num_threads(cfg.torch_threads as i32);
@@ -292,7 +352,13 @@ pub fn run_from(
 
     progress(Event::Stage(Stage::Record));
     let t = Instant::now();
+    let mut recording_taken = false;
     let (ds, trained_on) = match data {
+        Data::Scripted => {
+            let (ds, taken) = record_scripted(model, cfg, menagerie_ref, &paths.dataset, extras.recordings)?;
+            recording_taken = taken;
+            (ds, None)
+        }
         Data::Record(expert) => (record_dataset(model, cfg, &paths.dataset, expert)?, None),
         Data::Dataset(dir) => {
             let sha = crate::files::tree_sha256(dir)?;
@@ -331,7 +397,7 @@ pub fn run_from(
     staged.commit()?;
     progress(Event::Stage(Stage::Done));
     let Evaluations { clone, noop, random, expert, obs_swap, taken, .. } = ev;
-    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken })
+    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken, recording_taken })
 }
 
 #[cfg(feature = "onnx")]
@@ -450,9 +516,14 @@ fn deploy_and_report(
     progress(Event::Stage(Stage::Eval));
     let t = Instant::now();
     let (n, tol) = (cfg.eval_episodes, cfg.success_tol);
-    let ev = evaluate_all(model, deployed, cfg, crate::budget::cores(), extras.memo, &mut |done, total| {
-        progress(Event::Evaluated { done, total })
-    })?;
+    let ev = evaluate_all(
+        model,
+        deployed,
+        cfg,
+        crate::budget::cores(),
+        extras.evaluations,
+        &mut |done, total| progress(Event::Evaluated { done, total }),
+    )?;
     let Evaluations { clone, clean, obs_swap, noop, random, expert: expert_eval, keys, .. } = &ev;
     seconds.insert("eval".to_string(), t.elapsed().as_secs_f64());
 

@@ -3,7 +3,7 @@
 //! Each seed is trained once; clean, obs_swap, no-op, random and expert are all evaluated
 //! from those weights. Only the registry's named runs add more (for chapter 5.8, on the first
 //! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run). An evaluation whose
-//! inputs another run of the check has evaluated already is taken from it (`eval_memo`), but
+//! inputs another run of the check has evaluated already is taken from it (`memo`), but
 //! by the repeat, which makes everything again.
 
 use std::collections::{BTreeMap, VecDeque};
@@ -22,8 +22,10 @@ use crate::claims::{
     judge, pooled,
 };
 use crate::config::RunConfig;
-use crate::eval_memo::Memo;
+use crate::eval::Evaluation;
 use crate::files::StagedDir;
+use crate::memo::Memo;
+use crate::pipeline::Recording;
 use crate::pipeline::{self, Event, RunOutput, Stage};
 use crate::report::{Metrics, write_json};
 
@@ -83,6 +85,18 @@ impl Task {
                 .any(|c| c.test == Test::IdenticalRuns && c.against.as_ref() == Some(name))
     }
 
+    /// Whether the run records its own demos rather than take the clean run's: every run that
+    /// makes everything, and a run whose training loss a claim compares bit for bit with the
+    /// clean run's (that claim is about training again from a recording made again).
+    fn records_itself(&self, registry: &Registry) -> bool {
+        let Some(name) = &self.run else { return false };
+        self.makes_everything(registry)
+            || registry
+                .claims
+                .iter()
+                .any(|c| c.test == Test::SameLossBits && c.against.as_ref() == Some(name))
+    }
+
     fn label(&self) -> String {
         match &self.run {
             None => format!("seed {}", self.seed),
@@ -109,7 +123,7 @@ pub struct Report {
     /// The sources of the course-check that measured it (`crate::source::sha256`).
     #[serde(default)]
     pub source_sha256: String,
-    /// What this process's runs shared (`eval_memo`); not kept in report.json (a merge has
+    /// What this process's runs shared (`memo`); not kept in report.json (a merge has
     /// no such count).
     #[serde(skip)]
     pub evaluations: Option<Shared>,
@@ -155,8 +169,8 @@ impl Report {
         if let Some(s) = &self.evaluations {
             let _ = writeln!(
                 out,
-                "{} evaluations made, {} taken from a run that had made the same one (same inputs)",
-                s.made, s.taken
+                "{} evaluations made, {} taken from a run that had made the same one (same inputs); {} recordings made, {} taken likewise",
+                s.made, s.taken, s.recordings_made, s.recordings_taken
             );
         }
         out
@@ -258,12 +272,15 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     Ok(Report { evaluations: Some(evaluations), ..report })
 }
 
-/// Evaluations a check's runs shared: how many the memo made, how many runs took from it
-/// instead of making them again, and the physics steps those would have cost.
+/// What a check's runs shared: how many evaluations and recordings the memos made, how many
+/// runs took from them instead of making them again, and the physics steps those would have
+/// cost.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Shared {
     pub made: usize,
     pub taken: usize,
+    pub recordings_made: usize,
+    pub recordings_taken: usize,
     pub taken_physics_steps: usize,
 }
 
@@ -707,12 +724,14 @@ fn measure(
     let board = Board::new(tasks.iter().chain(&last), opts.progress);
     let mut results = BTreeMap::new();
     let memo = Memo::default();
+    let recordings = Memo::default();
+    let shared = (&memo, &recordings);
     if opts.time_one_run_alone {
-        results.extend(run_pool(model, opts, registry, out, &tasks, &board, &memo)?);
-        results.extend(run_pool(model, opts, registry, out, &last, &board, &memo)?);
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board, shared)?);
+        results.extend(run_pool(model, opts, registry, out, &last, &board, shared)?);
     } else {
         tasks.extend(last.iter().cloned());
-        results.extend(run_pool(model, opts, registry, out, &tasks, &board, &memo)?);
+        results.extend(run_pool(model, opts, registry, out, &tasks, &board, shared)?);
     }
     board.finish();
 
@@ -721,10 +740,18 @@ fn measure(
     let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
     let one_run =
         last.first().and_then(|t| results.get(t)).and_then(|r| r.metrics.seconds.get("total").copied());
-    let taken_physics_steps =
-        results.values().map(|r| r.taken * crate::eval::physics_steps(&r.metrics.config)).sum();
+    let taken_physics_steps = results
+        .values()
+        .map(|r| {
+            let c = &r.metrics.config;
+            let recording =
+                if r.recording_taken { c.demos * c.steps * crate::sim::PHYSICS_STEPS_PER_ACTION } else { 0 };
+            r.taken * crate::eval::physics_steps(c) + recording
+        })
+        .sum();
     let (made, taken) = memo.counts();
-    Ok((per_seed, one_run, Shared { made, taken, taken_physics_steps }))
+    let (recordings_made, recordings_taken) = recordings.counts();
+    Ok((per_seed, one_run, Shared { made, taken, recordings_made, recordings_taken, taken_physics_steps }))
 }
 
 /// The registry's named runs on `seed` (of a check whose first seed is `first`), each with
@@ -787,7 +814,7 @@ fn run_pool(
     out: &Path,
     tasks: &[Task],
     board: &Board,
-    memo: &Memo,
+    (memo, recordings): (&Memo<Evaluation>, &Memo<Recording>),
 ) -> Result<BTreeMap<Task, RunOutput>> {
     let queue = Mutex::new(tasks.iter().cloned().collect::<VecDeque<_>>());
     let done: Mutex<BTreeMap<Task, RunOutput>> = Mutex::new(BTreeMap::new());
@@ -815,9 +842,19 @@ fn run_pool(
                     board.set(&task, stage)
                 }
             };
-            let memo = (!task.makes_everything(registry)).then_some(memo);
-            match pipeline::run_sharing(&cfg, model, &opts.menagerie_ref, &task.dir(out), memo, &mut progress)
-            {
+            let extras = pipeline::Extras {
+                evaluations: (!task.makes_everything(registry)).then_some(memo),
+                recordings: (!task.records_itself(registry)).then_some(recordings),
+                ..Default::default()
+            };
+            match pipeline::run_sharing(
+                &cfg,
+                model,
+                &opts.menagerie_ref,
+                &task.dir(out),
+                extras,
+                &mut progress,
+            ) {
                 Ok(out) => {
                     done.lock().unwrap().insert(task, out);
                 }

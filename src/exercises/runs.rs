@@ -22,9 +22,10 @@ use crate::report::{Metrics, Versions};
 pub struct RunCache {
     root: PathBuf,
     pub dir: PathBuf,
-    /// Evaluations this process's runs share: a `--break obs_swap` run after its clean run
-    /// evaluates nothing again (`crate::eval_memo`).
-    memo: std::sync::Arc<crate::eval_memo::Memo>,
+    /// Evaluations and recordings this process's runs share: a `--break obs_swap` run after
+    /// its clean run records and evaluates nothing again (`crate::memo`).
+    evaluations: std::sync::Arc<crate::memo::Memo<crate::eval::Evaluation>>,
+    recordings: std::sync::Arc<crate::memo::Memo<pipeline::Recording>>,
 }
 
 impl RunCache {
@@ -32,7 +33,8 @@ impl RunCache {
         RunCache {
             root: root.to_path_buf(),
             dir: root.join("out").join("exercises").join("runs"),
-            memo: Default::default(),
+            evaluations: Default::default(),
+            recordings: Default::default(),
         }
     }
 
@@ -111,14 +113,18 @@ pub fn cached_or_run(
     }
     let t = Instant::now();
     let mut stage_err = Ok(());
-    let output =
-        pipeline::run_sharing(cfg, &model, &versions.menagerie_ref, &dir, Some(&cache.memo), &mut |e| {
-            let pipeline::Event::Stage(stage) = e else { return };
-            let name = stage.verb();
-            if !name.is_empty() && stage_err.is_ok() {
-                stage_err = write!(out, " {name}").and_then(|_| out.flush());
-            }
-        });
+    let shared = pipeline::Extras {
+        evaluations: Some(&cache.evaluations),
+        recordings: Some(&cache.recordings),
+        ..Default::default()
+    };
+    let output = pipeline::run_sharing(cfg, &model, &versions.menagerie_ref, &dir, shared, &mut |e| {
+        let pipeline::Event::Stage(stage) = e else { return };
+        let name = stage.verb();
+        if !name.is_empty() && stage_err.is_ok() {
+            stage_err = write!(out, " {name}").and_then(|_| out.flush());
+        }
+    });
     stage_err?;
     let output = output?;
     writeln!(out, "... ok ({:.1} s)", t.elapsed().as_secs_f64())?;

@@ -64,8 +64,13 @@ fn a_weak_clone_fails_direction_naming_claim_seed_figure_and_threshold() {
     // each: the no-op and the expert are made once for both seeds, the random baseline once a
     // seed, the clone clean and swapped by each seed and by the raw run; the obs_swap run
     // deploys seed 0's very weights, so all it evaluates is taken, like the raw run's baselines.
+    // The raw run's demos are the seed-0 clean run's (whichever records first); the obs_swap
+    // run records again, as its claim compares training from a recording made again, and the
+    // repeat makes everything.
     assert!(
-        stdout.contains("10 evaluations made, 10 taken from a run that had made the same one"),
+        stdout.contains(
+            "10 evaluations made, 10 taken from a run that had made the same one (same inputs); 2 recordings made, 1 taken likewise"
+        ),
         "{stdout}"
     );
     // Pooled, an evaluation made on both seeds counts once.

@@ -338,7 +338,7 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     assert_eq!(steps, 2.0 * 9_600.0 + 30_000.0, "{line}");
     assert!(
         stdout.contains(
-            "evaluations: 5 made, 5 taken from a run that had made the same one (30000 physics steps not stepped again)"
+            "evaluations: 5 made, 5 taken from a run that had made the same one; recordings: 1 made, 0 taken likewise (30000 physics steps not stepped again)"
         ),
         "{stdout}"
     );

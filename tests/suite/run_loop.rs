@@ -126,12 +126,12 @@ fn deployed(policy: &course_check::policy::Policy) -> course_check::eval::Deploy
 fn evaluations_taken_from_the_memo_are_the_ones_made_without_it() {
     use course_check::config::Break;
     use course_check::eval::{Evaluations, evaluate_all};
-    use course_check::eval_memo::Memo;
+    use course_check::memo::Memo;
     let dir = tempfile::tempdir().unwrap();
     let model = common::model(dir.path());
     let (a, b) = (small_policy(3), small_policy(5));
     let cfg = RunConfig { eval_episodes: 6, steps: 15, seed: 4, ..RunConfig::default() };
-    let memo = Memo::default();
+    let memo = Memo::<course_check::eval::Evaluation>::default();
     let eval =
         |p, cfg: &RunConfig, memo| evaluate_all(&model, &deployed(p), cfg, 1, memo, &mut |_, _| {}).unwrap();
     let json = |e: &Evaluations| {
@@ -156,6 +156,42 @@ fn evaluations_taken_from_the_memo_are_the_ones_made_without_it() {
     assert_eq!(memo.counts(), (8, 12), "only the random baseline depends on the seed");
     eval(&a, &RunConfig { eval_episodes: 5, ..cfg.clone() }, Some(&memo));
     assert_eq!(memo.counts(), (13, 12));
+}
+
+/// A run that takes another run's recording (same seed, demos, steps and model) writes the
+/// dataset that run wrote and trains on it from disk as if it had recorded; another seed, or
+/// another number of demos, is another recording.
+#[test]
+fn a_recording_taken_from_the_memo_writes_the_dataset_made_without_it() {
+    use course_check::config::LossSpace;
+    use course_check::memo::Memo;
+    let dir = tempfile::tempdir().unwrap();
+    let model = common::model(dir.path());
+    let cfg = RunConfig { demos: 4, epochs: 3, eval_episodes: 2, seed: 2, ..RunConfig::default() };
+    let recordings = Memo::default();
+    let run_in = |name: &str, cfg: &RunConfig, shared: bool| {
+        let extras = pipeline::Extras { recordings: shared.then_some(&recordings), ..Default::default() };
+        let out = dir.path().join(name);
+        let r = pipeline::run_sharing(cfg, &model, fetch::DEFAULT_REF, &out, extras, &mut |_| {}).unwrap();
+        (r, data_files(&out.join("dataset")).unwrap())
+    };
+    let (first, made) = run_in("first", &cfg, true);
+    assert!(!first.recording_taken);
+    assert_eq!(recordings.counts(), (1, 0));
+    let raw = RunConfig { loss: LossSpace::Raw, ..cfg.clone() };
+    let (taken, copied) = run_in("raw", &raw, true);
+    assert!(taken.recording_taken, "the raw-space run records what the clean run recorded");
+    assert_eq!(recordings.counts(), (1, 1));
+    let (alone, afresh) = run_in("alone", &raw, false);
+    assert!(!alone.recording_taken);
+    assert!(copied == made && copied == afresh, "a taken recording's dataset differs");
+    assert_eq!(taken.metrics.final_loss_bits, alone.metrics.final_loss_bits, "and so does its training");
+    assert_ne!(taken.metrics.final_loss_bits, first.metrics.final_loss_bits);
+    for other in [RunConfig { seed: 3, ..cfg.clone() }, RunConfig { demos: 3, ..cfg.clone() }] {
+        let (r, _) = run_in("other", &other, true);
+        assert!(!r.recording_taken, "seed {} demos {}", other.seed, other.demos);
+    }
+    assert_eq!(recordings.counts(), (3, 1));
 }
 
 /// Demos shared out over threads a piece at a time come back in demo order, each the

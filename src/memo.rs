@@ -1,50 +1,60 @@
-//! Evaluations a check's runs share, so nothing is computed twice. An evaluation is a pure
-//! function of its inputs (who drives, which placements, how many steps, the tolerance), and
-//! [`crate::eval::key`] names those inputs as one sha256: the no-op and the expert do the same
-//! thing on every seed, and a `--break obs_swap` run deploys the clean run's very weights. The
-//! first run to need a key makes the evaluation; the others take a copy. The check's repeat
-//! run keeps out of the memo, so the determinism claim still compares two computations.
+//! What a check's runs share, so nothing is computed twice: evaluations and recordings, each a
+//! pure function of its inputs, which a key names as one sha256. An evaluation's are who
+//! drives, which placements, how many steps and the tolerance ([`crate::eval::key`]): the no-op
+//! and the expert do the same thing on every seed, and a `--break obs_swap` run deploys the
+//! clean run's very weights. A recording's are the scripted expert's seed, demos, steps and
+//! model (`pipeline`): a `--loss raw` run records what the clean run of its seed recorded. The
+//! first run to need a key makes it; the others take a copy. The runs a claim compares bit for
+//! bit keep out (`verify`), so such a claim still compares two computations.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
-use crate::eval::Evaluation;
-
-#[derive(Default)]
-pub struct Memo {
-    slots: Mutex<HashMap<String, Slot>>,
+pub struct Memo<V> {
+    slots: Mutex<HashMap<String, Slot<V>>>,
     changed: Condvar,
     made: AtomicUsize,
     reused: AtomicUsize,
 }
 
-enum Slot {
+impl<V> Default for Memo<V> {
+    fn default() -> Self {
+        Memo {
+            slots: Mutex::default(),
+            changed: Condvar::new(),
+            made: AtomicUsize::new(0),
+            reused: AtomicUsize::new(0),
+        }
+    }
+}
+
+enum Slot<V> {
     /// A run has claimed the key and is making it.
     Making,
-    Made(Evaluation),
+    Made(V),
 }
 
 /// What [`Memo::lookup`] found for a key.
-pub enum Lookup<'a> {
+pub enum Lookup<'a, V> {
     /// Made already: a copy.
-    Made(Evaluation),
+    Made(V),
     /// Nobody has it: the caller makes it and fills the claim.
-    Mine(Claim<'a>),
+    Mine(Claim<'a, V>),
     /// Another run is making it: [`Memo::wait`] for it once the caller's own claims are filled.
     Making,
 }
 
-/// The right and duty to make one evaluation. Dropped unfilled (an error, a panic), it frees
+/// The right and duty to make one value. Dropped unfilled (an error, a panic), it frees
 /// the key, and whoever waits on it makes it instead.
-pub struct Claim<'a> {
-    memo: &'a Memo,
+pub struct Claim<'a, V> {
+    memo: &'a Memo<V>,
     key: String,
     filled: bool,
 }
 
-impl Memo {
-    pub fn lookup(&self, key: &str) -> Lookup<'_> {
+impl<V: Clone> Memo<V> {
+    pub fn lookup(&self, key: &str) -> Lookup<'_, V> {
         let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
         match slots.get(key) {
             Some(Slot::Made(e)) => {
@@ -62,7 +72,7 @@ impl Memo {
     /// Blocks until the run making `key` has filled it (a copy) or given it up (`None`: make
     /// it yourself). A run waits only after filling all its own claims, so two runs never
     /// wait on each other.
-    pub fn wait(&self, key: &str) -> Option<Evaluation> {
+    pub fn wait(&self, key: &str) -> Option<V> {
         let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
         loop {
             match slots.get(key) {
@@ -76,30 +86,33 @@ impl Memo {
         }
     }
 
-    /// Evaluations made, and evaluations taken from the memo instead of made again.
+    /// Values made, and values taken from the memo instead of made again.
     pub fn counts(&self) -> (usize, usize) {
         (self.made.load(Ordering::Relaxed), self.reused.load(Ordering::Relaxed))
     }
 }
 
-impl std::fmt::Debug for Memo {
+impl<V: Clone> std::fmt::Debug for Memo<V> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let (made, reused) = self.counts();
         f.debug_struct("Memo").field("made", &made).field("reused", &reused).finish()
     }
 }
 
-impl Claim<'_> {
-    pub fn fill(mut self, evaluation: &Evaluation) {
+impl<V> Claim<'_, V> {
+    pub fn fill(mut self, value: &V)
+    where
+        V: Clone,
+    {
         let mut slots = self.memo.slots.lock().unwrap_or_else(|e| e.into_inner());
-        slots.insert(self.key.clone(), Slot::Made(evaluation.clone()));
+        slots.insert(self.key.clone(), Slot::Made(value.clone()));
         self.memo.made.fetch_add(1, Ordering::Relaxed);
         self.filled = true;
         self.memo.changed.notify_all();
     }
 }
 
-impl Drop for Claim<'_> {
+impl<V> Drop for Claim<'_, V> {
     fn drop(&mut self) {
         if !self.filled {
             let mut slots = self.memo.slots.lock().unwrap_or_else(|e| e.into_inner());
@@ -112,6 +125,7 @@ impl Drop for Claim<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::Evaluation;
 
     fn evaluation(rate: f64) -> Evaluation {
         Evaluation { rate, episodes: Vec::new() }
@@ -119,7 +133,7 @@ mod tests {
 
     #[test]
     fn the_first_to_ask_makes_it_and_the_rest_take_a_copy() {
-        let memo = Memo::default();
+        let memo = Memo::<Evaluation>::default();
         let Lookup::Mine(claim) = memo.lookup("k") else { panic!("a new key is the asker's to make") };
         assert!(matches!(memo.lookup("k"), Lookup::Making));
         claim.fill(&evaluation(0.25));
@@ -131,7 +145,7 @@ mod tests {
 
     #[test]
     fn a_waiter_gets_what_another_thread_fills() {
-        let memo = Memo::default();
+        let memo = Memo::<Evaluation>::default();
         let Lookup::Mine(claim) = memo.lookup("k") else { panic!() };
         std::thread::scope(|s| {
             let waiter = s.spawn(|| memo.wait("k").map(|e| e.rate));
@@ -143,7 +157,7 @@ mod tests {
 
     #[test]
     fn a_claim_given_up_frees_the_key_for_the_waiter() {
-        let memo = Memo::default();
+        let memo = Memo::<Evaluation>::default();
         let Lookup::Mine(claim) = memo.lookup("k") else { panic!() };
         std::thread::scope(|s| {
             let waiter = s.spawn(|| memo.wait("k").is_none());
