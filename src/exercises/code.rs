@@ -60,6 +60,7 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         bail!("{name} closes the clean loop with your expert; --break does not apply");
     }
     req.config.validate()?;
+    req.config.check_device()?;
     let mut model = LazyModel::new(&req.model);
     if req.solution {
         let path = ctx.solutions.join(&code.file);

@@ -18,6 +18,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     // Usage errors first, before a single line is printed.
     let letter = req.predict.as_deref().map(|t| p.parse_letter(t)).transpose()?;
     req.config.validate()?;
+    req.config.check_device()?;
     evidence::refuse(&p.evidence, name, &req.config)?;
     let command = req.command_for(ctx, name);
     let letters: Vec<String> = p.letter_list().iter().map(char::to_string).collect();

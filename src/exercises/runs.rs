@@ -93,6 +93,7 @@ pub fn cached_or_run(
     step: &str,
 ) -> Result<CachedRun> {
     cfg.validate()?;
+    cfg.check_device()?;
     let versions = pipeline::versions(model.menagerie_ref());
     let dir = cache.dir.join(run_key(cfg, &versions));
     if let Some(metrics) = finished_run(&dir, cfg, &versions) {

@@ -774,6 +774,15 @@ fn invalid_predictions_are_a_one_line_usage_error() {
     let r = course_check(root.path(), &["ex2", "--predict", "C", "--break", "obs_swap"]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("drop --break"), "{}", r.stderr);
+    // A device this machine lacks is the learner's slip, not their first prediction: before,
+    // the prediction was recorded and only then did the run fail.
+    let r = course_check(root.path(), &["ex1", "--predict", "B", "--device", "cuda"]);
+    assert_eq!(r.code, 2, "{}", r.stdout);
+    assert!(r.stdout.is_empty(), "{}", r.stdout);
+    assert_eq!(
+        r.stderr.trim(),
+        "error: --device cuda: libtorch finds no cuda device on this machine; train on the CPU (--device cpu)"
+    );
     assert!(!root.path().join(WORKSPACE).join("state.json").exists(), "no prediction recorded");
 }
 
