@@ -65,8 +65,9 @@ struct Spec {
     loop_: LoopSpec,
     regions: RegionSpec,
     tiers: Vec<Tier>,
+    /// Spanned keys, so a bad setting is named with its line.
     #[serde(default)]
-    run: serde_json::Map<String, serde_json::Value>,
+    run: std::collections::BTreeMap<toml::Spanned<String>, serde_json::Value>,
 }
 
 /// A chapter, loaded and validated.
@@ -151,8 +152,8 @@ impl Chapter {
                 spec.loop_.stages.iter().map(|s| s.region.as_str()).collect::<Vec<_>>().join(", ")
             );
         }
-        let line_of =
-            |s: &toml::Spanned<PathBuf>| text[..s.span().start.min(text.len())].matches('\n').count() + 1;
+        let line_at = |at: usize| text[..at.min(text.len())].matches('\n').count() + 1;
+        let line_of = |s: &toml::Spanned<PathBuf>| line_at(s.span().start);
         if let Some(s) =
             spec.regions.sources.iter().find(|s| {
                 s.get_ref().is_absolute() || s.get_ref().components().any(|c| c.as_os_str() == "..")
@@ -193,19 +194,23 @@ impl Chapter {
                 s.get_ref().display()
             );
         }
-        // Where a run trains is the hardware's, so each tier names its device.
-        if spec.run.contains_key("device") {
-            bail!(
-                "{origin}: [run]: device is a hardware tier's; give it as `device` in that [[tiers]] entry"
-            );
-        }
-        let run = RunConfig::DEFAULT.with_overrides(&spec.run).with_context(|| format!("{origin}: [run]"))?;
-        // The chapter's runs are its clean loop; a break is a named run of the registry's.
-        if run.break_.is_some() {
-            bail!(
-                "{origin}: [run]: break would break every clean run; name it in a run of checks/{}.json instead",
-                spec.id
-            );
+        // One setting at a time, so a mistake is named with its line.
+        let mut run = RunConfig::DEFAULT;
+        for (key, value) in &spec.run {
+            let at = format!("{origin}:{}: [run]", line_at(key.span().start));
+            // Where a run trains is the hardware's, so each tier names its device.
+            if key.get_ref() == "device" {
+                bail!("{at}: device is a hardware tier's; give it as `device` in that [[tiers]] entry");
+            }
+            let one = serde_json::Map::from_iter([(key.get_ref().clone(), value.clone())]);
+            run = run.with_overrides(&one).with_context(|| at.clone())?;
+            // The chapter's runs are its clean loop; a break is a named run of the registry's.
+            if run.break_.is_some() {
+                bail!(
+                    "{at}: break would break every clean run; name it in a run of checks/{}.json instead",
+                    spec.id
+                );
+            }
         }
         Ok(Chapter {
             id: spec.id,
@@ -379,12 +384,21 @@ demos = 16
     #[test]
     fn mistakes_name_the_file_and_the_key() {
         let e = |t: &str| format!("{:#}", parse(t).unwrap_err());
-        assert!(e(&GOOD.replace("epochs = 40", "epocs = 40")).contains("[run]: unknown setting 'epocs'"));
-        assert!(e(&GOOD.replace("epochs = 40", "epochs = \"many\"")).contains("[run]"));
+        // Each [run] mistake is named with its line (before: "chapter.toml: [run]: ..."), the
+        // second of two settings too.
+        let unknown = e(&GOOD.replace("epochs = 40", "epocs = 40"));
+        assert!(unknown.starts_with("chapter.toml:17: [run]: unknown setting 'epocs'"), "{unknown}");
+        let typed = e(&GOOD.replace("demos = 16", "demos = \"many\""));
+        assert!(
+            typed.starts_with("chapter.toml:18: [run]: setting 'demos' = \"many\" is not valid"),
+            "{typed}"
+        );
+        let zero = e(&GOOD.replace("demos = 16", "demos = 0"));
+        assert_eq!(zero, "chapter.toml:18: [run]: --demos must be at least 1");
         let broken = e(&GOOD.replace("epochs = 40", "epochs = 40\nbreak = \"obs_swap\""));
-        assert!(broken.contains("[run]: break would break every clean run"), "{broken}");
+        assert!(broken.starts_with("chapter.toml:18: [run]: break would break every clean run"), "{broken}");
         let device = e(&GOOD.replace("epochs = 40", "epochs = 40\ndevice = \"cuda\""));
-        assert!(device.contains("[run]: device is a hardware tier's"), "{device}");
+        assert!(device.starts_with("chapter.toml:18: [run]: device is a hardware tier's"), "{device}");
         let tpu = e(&GOOD.replace("label = \"CPU laptop\"", "label = \"CPU laptop\"\ndevice = \"tpu\""));
         assert_eq!(tpu, "chapter.toml:16: unknown variant `tpu`, expected one of `cpu`, `cuda`, `mps`");
         assert!(e(&GOOD.replace("fps = 10", "fps = 30")).contains("loop.fps = 30"));
