@@ -243,7 +243,7 @@ pub enum Data<'a> {
     /// Record the scripted expert's demonstrations into the run's `dataset/`, or take them from
     /// a run that recorded the same ones (`Extras::recordings`).
     Scripted,
-    /// Record demonstrations with this expert into the run's `dataset/` (the chapter's loop).
+    /// Record demonstrations with this expert into the run's `dataset/` (ex3: the learner's).
     Record(&'a mut Expert<'a>),
     /// Train on a LeRobotDataset v3.0 someone else recorded (`--dataset DIR`), after checking
     /// that its state and action fit the environment.
