@@ -373,7 +373,8 @@ fn chapter_and_registry_mistakes_are_one_line_errors() {
     let r = course_check(&root, &["check", "ch0.1"]);
     assert_eq!(r.code, Some(2));
     assert!(
-        r.stderr.starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml: [run]: unknown setting 'epocs'"),
+        r.stderr
+            .starts_with("error: chapters/ch0.1_tiny_loop/chapter.toml:29: [run]: unknown setting 'epocs'"),
         "{}",
         r.stderr
     );
