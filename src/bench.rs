@@ -615,6 +615,7 @@ pub fn bench(
         run.metrics.rates.expert,
         run.metrics.final_loss
     );
+    engines_side_by_side(&mut o, &cfg, &out.join("dataset"))?;
     // The Python loop gets what the run gets: every core, for torch (its default).
     let threads = cores;
     let run_wall = whole_run(whole);
@@ -626,6 +627,28 @@ pub fn bench(
         }
     }
     Ok((o, machine))
+}
+
+/// Training alone on the run's dataset, one thread each: the fused path the CPU runs, and
+/// libtorch's autograd and Adam, the engine a GPU tier trains with (`--device`), here on the
+/// CPU: what the fused path buys, and that both reach the same loss.
+fn engines_side_by_side(o: &mut String, cfg: &RunConfig, dataset: &std::path::Path) -> Result<()> {
+    use crate::train::{Engine, TrainConfig, train};
+    let ds = crate::dataset::read_dataset(dataset)?;
+    let one_lane = TrainConfig { lanes: Some(1), ..pipeline::train_config(cfg) };
+    let timed = |engine: Engine| -> Result<(f64, f64)> {
+        let t = Instant::now();
+        let trained = train(&ds, &TrainConfig { engine, ..one_lane.clone() })?;
+        Ok((t.elapsed().as_secs_f64(), trained.final_loss))
+    };
+    let (fused, fused_loss) = timed(Engine::Fused)?;
+    let (autograd, autograd_loss) = timed(Engine::Autograd(tch::Device::Cpu))?;
+    let _ = writeln!(
+        o,
+        "  training alone, one thread: fused {fused:.2} s, libtorch autograd + Adam (a GPU tier's engine) {autograd:.2} s = {:.2}x; final loss {fused_loss:.3e} and {autograd_loss:.3e}",
+        autograd / fused
+    );
+    Ok(())
 }
 
 /// The chapter check over `seeds`, timed, next to its floor on `machine` (every run's physics

@@ -287,6 +287,22 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     assert!(out.status.success(), "{stderr}");
     assert!(stdout.contains("the 2 runs' metrics apart from timings: identical"), "{stdout}");
     assert!(stdout.contains("python loop side by side: skipped"), "{stdout}");
+    // Both engines train the run's dataset to a small loss of the same order (4500 steps of
+    // other roundings part their last digits: 4.1e-6 and 7.3e-6 at the defaults on a Zen 4).
+    let engines = stdout.lines().find(|l| l.contains("training alone, one thread: fused ")).unwrap_or("");
+    let losses: Vec<f64> = engines
+        .rsplit("final loss ")
+        .next()
+        .unwrap_or("")
+        .split(" and ")
+        .filter_map(|x| x.trim().parse().ok())
+        .collect();
+    assert!(
+        losses.len() == 2
+            && losses.iter().all(|l| *l > 0.0 && *l < 1e-4)
+            && losses[0].max(losses[1]) < 4.0 * losses[0].min(losses[1]),
+        "{engines}"
+    );
     // The binary exports its answer to MKL's vendor check (build.rs), so MKL picks its
     // kernels by the CPU's features in the process that trains.
     assert!(stdout.contains("MKL: kernels by the CPU's features"), "{stdout}");
