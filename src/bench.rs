@@ -183,8 +183,7 @@ pub fn training_flops(cfg: &RunConfig, frames: usize) -> f64 {
 /// Physics steps one run does: (recording, the five evaluations: clone, obs_swap, no-op,
 /// random, expert).
 pub fn physics_steps(cfg: &RunConfig) -> (usize, usize) {
-    let recording = cfg.demos * cfg.steps * PHYSICS_STEPS_PER_ACTION;
-    (recording, crate::eval::EVALUATIONS * crate::eval::physics_steps(cfg))
+    (crate::record::physics_steps(cfg), crate::eval::EVALUATIONS * crate::eval::physics_steps(cfg))
 }
 
 /// The CPU's family and model numbers and its widest vector unit, from /proc/cpuinfo: its
@@ -679,7 +678,7 @@ pub fn bench_check(
     let (steps, flops) = work_of(&crate::verify::runs_of(&report, &opts.out)?);
     // The floor is the work the check did: not the evaluations and recordings its runs took
     // from another.
-    let steps = steps - report.evaluations.as_ref().map_or(0, |s| s.taken_physics_steps);
+    let steps = steps - report.shared.as_ref().map_or(0, |s| s.taken_physics_steps);
     let floor = machine.floor(steps, flops);
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
     let names: std::collections::BTreeSet<&String> =
@@ -705,7 +704,7 @@ pub fn bench_check(
         "  wall {wall:.1} s; {}",
         if report.passed { "all gating claims held" } else { "CHECK FAILED" }
     );
-    if let Some(s) = &report.evaluations {
+    if let Some(s) = &report.shared {
         let _ = writeln!(
             o,
             "  evaluations: {} made, {} taken from a run that had made the same one; recordings: {} made, {} taken likewise ({} physics steps not stepped again)",

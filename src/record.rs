@@ -13,6 +13,11 @@ use crate::sim::{ACT_DIM, Action, ReachEnv};
 /// Fallible, because a learner's expert (ex3) runs in another process.
 pub type Expert<'a> = dyn FnMut(f64, f64) -> Result<Action> + 'a;
 
+/// The physics steps of one recording at `cfg`: every demo, every control step.
+pub fn physics_steps(cfg: &crate::config::RunConfig) -> usize {
+    cfg.demos * cfg.steps * crate::sim::PHYSICS_STEPS_PER_ACTION
+}
+
 /// Where each demo's box starts: the expert is asked once per demo, before any physics.
 pub fn demo_boxes(model: &Arc<MjModel>, seed: u64, demos: usize) -> Result<Vec<(f64, f64)>> {
     let mut env = ReachEnv::new(model.clone())?;

@@ -2,9 +2,9 @@
 //!
 //! Each seed is trained once; clean, obs_swap, no-op, random and expert are all evaluated
 //! from those weights. Only the registry's named runs add more (for chapter 5.8, on the first
-//! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run). An evaluation whose
-//! inputs another run of the check has evaluated already is taken from it (`memo`), but
-//! by the repeat, which makes everything again.
+//! seed: a repeat, a full `--break obs_swap` run and a `--loss raw` run). An evaluation or a
+//! recording whose inputs another run of the check has made already is taken from it
+//! (`memo`), but by the runs a claim compares bit for bit (see `Task::records_itself`).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fmt::Write as _;
@@ -78,23 +78,20 @@ impl Task {
     /// computation, not a copy), and the run timed alone (its time is one whole run's).
     fn makes_everything(&self, registry: &Registry) -> bool {
         let Some(name) = &self.run else { return false };
-        registry.runs[name].timed_alone
-            || registry
-                .claims
-                .iter()
-                .any(|c| c.test == Test::IdenticalRuns && c.against.as_ref() == Some(name))
+        registry.runs[name].timed_alone || self.compared_by(registry, Test::IdenticalRuns)
     }
 
     /// Whether the run records its own demos rather than take the clean run's: every run that
     /// makes everything, and a run whose training loss a claim compares bit for bit with the
     /// clean run's (that claim is about training again from a recording made again).
     fn records_itself(&self, registry: &Registry) -> bool {
+        self.makes_everything(registry) || self.compared_by(registry, Test::SameLossBits)
+    }
+
+    /// Whether a claim of kind `test` compares this named run with the clean run.
+    fn compared_by(&self, registry: &Registry, test: Test) -> bool {
         let Some(name) = &self.run else { return false };
-        self.makes_everything(registry)
-            || registry
-                .claims
-                .iter()
-                .any(|c| c.test == Test::SameLossBits && c.against.as_ref() == Some(name))
+        registry.claims.iter().any(|c| c.test == test && c.against.as_ref() == Some(name))
     }
 
     fn label(&self) -> String {
@@ -126,7 +123,7 @@ pub struct Report {
     /// What this process's runs shared (`memo`); not kept in report.json (a merge has
     /// no such count).
     #[serde(skip)]
-    pub evaluations: Option<Shared>,
+    pub shared: Option<Shared>,
 }
 
 impl Report {
@@ -166,7 +163,7 @@ impl Report {
                 self.jobs
             ),
         };
-        if let Some(s) = &self.evaluations {
+        if let Some(s) = &self.shared {
             let _ = writeln!(
                 out,
                 "{} evaluations made, {} taken from a run that had made the same one (same inputs); {} recordings made, {} taken likewise",
@@ -259,7 +256,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let staged =
         StagedDir::owning(&opts.out, "report folder", |d| d.join("report.json").is_file(), report_entry)?;
     let started = Instant::now();
-    let (per_seed, one_run, evaluations) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
+    let (per_seed, one_run, shared) = measure(model, opts, &registry, &opts.seeds, staged.path())?;
     let mut seconds = BTreeMap::new();
     seconds.insert("wall".to_string(), started.elapsed().as_secs_f64());
     // Only a run timed alone stands for "one run on this machine", and only one that ran.
@@ -269,7 +266,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
     let report = assemble(&registry, &opts.seeds, &opts.tier, &opts.base, per_seed, seconds, opts.jobs)?;
     write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
-    Ok(Report { evaluations: Some(evaluations), ..report })
+    Ok(Report { shared: Some(shared), ..report })
 }
 
 /// What a check's runs shared: how many evaluations and recordings the memos made, how many
@@ -696,15 +693,15 @@ fn assemble(
         seconds,
         jobs,
         source_sha256: crate::source::sha256(),
-        evaluations: None,
+        shared: None,
     })
 }
 
 /// The runs `seeds` need under `out`: each seed's clean run, trained once and deployed as
 /// every policy, and the registry's named runs (`first_seed` ones only when the check's first
 /// seed is among `seeds`). The `timed_alone` run goes last, alone when asked. Returns the
-/// figures per seed, that run's total seconds if the registry has such a run, and the
-/// evaluations made and reused.
+/// figures per seed, that run's total seconds if the registry has such a run, and what the
+/// runs shared.
 fn measure(
     model: &Arc<MjModel>,
     opts: &VerifyOptions,
@@ -744,8 +741,7 @@ fn measure(
         .values()
         .map(|r| {
             let c = &r.metrics.config;
-            let recording =
-                if r.recording_taken { c.demos * c.steps * crate::sim::PHYSICS_STEPS_PER_ACTION } else { 0 };
+            let recording = if r.recording_taken { crate::record::physics_steps(c) } else { 0 };
             r.taken * crate::eval::physics_steps(c) + recording
         })
         .sum();
