@@ -516,22 +516,20 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let (scene, fetched) = model.load(course)?;
             let reference = model.reference();
             let root = course.root()?;
-            // A whole `run` process, timed from outside like the Python script beside it.
-            let mut whole = std::process::Command::new(std::env::current_exe()?);
-            whole
-                .arg("--root")
-                .arg(root)
-                .arg("run")
-                .args(model.as_flags(course)?)
-                .arg("--out")
-                .arg(out.join("whole"));
-            let (text, machine) = course_check::bench::bench(
+            // Each timed run is a whole `run` process, timed from outside like the Python
+            // script beside it.
+            let (exe, flags) = (std::env::current_exe()?, model.as_flags(course)?);
+            let run = |out: &std::path::Path| {
+                let mut cmd = std::process::Command::new(&exe);
+                cmd.arg("--root").arg(root).arg("run").args(&flags).arg("--out").arg(out);
+                cmd
+            };
+            let (text, peaks) = course_check::bench::bench(
                 root,
                 &scene,
                 &fetched.model_dir,
-                &reference,
+                &run,
                 &out.join("run"),
-                whole,
                 runs as usize,
             )?;
             print!("{text}");
@@ -543,7 +541,7 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
                 print!(
                     "{}",
                     course_check::bench::bench_check(
-                        &machine,
+                        &peaks,
                         &scene,
                         &reference,
                         &out,

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Break, RunConfig};
@@ -242,4 +242,10 @@ pub fn write_rollouts(path: &Path, tol: f64, clone: &Evaluation, swapped: &Evalu
         obs_swap: Rollout::from(s),
     };
     write_json(path, &rollouts)
+}
+
+/// A run's metrics.json.
+pub fn read_metrics(path: &Path) -> Result<Metrics> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a run's metrics", path.display()))
 }

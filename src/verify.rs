@@ -27,7 +27,7 @@ use crate::files::StagedDir;
 use crate::memo::Memo;
 use crate::pipeline::Recording;
 use crate::pipeline::{self, Event, RunOutput, Stage};
-use crate::report::{Metrics, write_json};
+use crate::report::{Metrics, read_metrics, write_json};
 
 pub struct VerifyOptions {
     pub seeds: Vec<u64>,
@@ -470,12 +470,6 @@ fn tasks_of(registry: &Registry, seed: u64, first: u64) -> Vec<Task> {
     let mut tasks = vec![Task::clean(seed)];
     tasks.extend(named_runs(registry, seed, first).into_iter().map(|(t, _)| t));
     tasks
-}
-
-/// A run's metrics.json.
-fn read_metrics(path: &Path) -> Result<Metrics> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not a run's metrics", path.display()))
 }
 
 /// Every run of a report's check, each seed's clean run and then its named runs, as their

@@ -335,11 +335,36 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
             .map(|w| w.trim_end_matches('x').parse().unwrap_or_else(|_| panic!("{line}")))
             .collect();
         let [median, best, floor, ratio, best_ratio] = f[..] else { panic!("{line}") };
-        assert!(0.0 < best && best <= median && floor > 0.0, "{line}");
-        // Printed to two decimals, from unrounded seconds.
-        assert!((median / floor - ratio).abs() <= 0.02 * ratio + 0.02, "{line}");
-        assert!((best / floor - best_ratio).abs() <= 0.02 * best_ratio + 0.02, "{line}");
+        assert!(
+            0.0 < best && best <= median && floor > 0.0 && 0.0 < best_ratio && best_ratio <= ratio,
+            "{line}"
+        );
     }
+    // Each round's total against the floors probed around it, at best and at the host's pace:
+    // "N TOTAL WALL | MJ us GFLOPS FLOOR RATIOx | MJ us GFLOPS FLOOR RATIOx".
+    let rounds: Vec<Vec<f64>> = stdout
+        .lines()
+        .filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit()) && l.contains(" | "))
+        .map(|l| l.split_whitespace().filter_map(|w| w.trim_end_matches('x').parse().ok()).collect())
+        .collect();
+    assert_eq!(rounds.len(), 2, "{stdout}");
+    for (i, r) in rounds.iter().enumerate() {
+        let [n, total, wall, _, gflops, floor, ratio, _, pace_gflops, pace_floor, pace_ratio] = r[..] else {
+            panic!("{r:?} in\n{stdout}")
+        };
+        assert_eq!(n, (i + 1) as f64);
+        assert!(total > 0.0 && wall > total, "a whole process outlasts its stages: {r:?}");
+        // Printed to two decimals, from unrounded seconds.
+        assert!((total / floor - ratio).abs() <= 0.02 * ratio + 0.02, "{r:?}");
+        assert!((total / pace_floor - pace_ratio).abs() <= 0.02 * pace_ratio + 0.02, "{r:?}");
+        // A median batch is never faster than the best, so the floor at pace is never lower.
+        assert!(pace_gflops <= gflops && pace_floor >= floor, "{r:?}");
+    }
+    // The total row's ratio is the median round's (of two, the higher), its best the lower.
+    let total_row: Vec<f64> = numbers("total ").0;
+    let by_round: Vec<f64> = rounds.iter().map(|r| r[6]).collect();
+    let (low, high) = (by_round[0].min(by_round[1]), by_round[0].max(by_round[1]));
+    assert!(total_row[3] == high && total_row[4] == low, "{total_row:?} against rounds {by_round:?}");
     // "  wall W s; ...", then "  floor F s = STEPS physics steps x MJ us / C cores + FLOPS
     // FLOPs / G GFLOP/s: wall is Rx it".
     assert!(
@@ -361,6 +386,9 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     assert!(cores >= 1.0 && mj > 0.0 && flops > 0.0 && gflops > 0.0, "{line}");
     let sum = steps * mj * 1e-6 / cores + flops / (gflops * 1e9);
     assert!((sum - floor).abs() <= 0.01 * floor + 0.05, "{line}");
+    // The same work at the host's pace around the check can only take longer.
+    let (pace, line) = numbers("at the host's pace around it");
+    assert!(pace.len() == 4 && pace[2] >= floor - 0.01, "{line}");
     // The ratio is of unrounded seconds; wall is printed to 0.1 s and the floor to 0.01 s.
     let (low, high) = ((wall - 0.05) / (floor + 0.005), (wall + 0.05) / (floor - 0.005));
     assert!(low - 0.01 <= ratio && ratio <= high + 0.01, "{line} (wall {wall})");
