@@ -51,6 +51,22 @@ pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize) 
     Ok(Rate { best: sum(|t| t[0]), pace: sum(|t| t[t.len() / 2]) })
 }
 
+/// The cores' time so far, from /proc/stat's first line: (stolen, all), in clock ticks.
+/// Steal is time our vCPUs were ready to run while the hypervisor ran another guest.
+pub fn cpu_ticks() -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let ticks: Vec<u64> =
+        stat.lines().next()?.split_whitespace().skip(1).filter_map(|t| t.parse().ok()).collect();
+    // user nice system idle iowait irq softirq steal (guest time is inside user already).
+    Some((*ticks.get(7)?, ticks.iter().take(8).sum()))
+}
+
+/// Steal's share of the cores' time between two readings of [`cpu_ticks`].
+pub fn steal_share(from: Option<(u64, u64)>, to: Option<(u64, u64)>) -> Option<f64> {
+    let ((s0, t0), (s1, t1)) = (from?, to?);
+    (t1 > t0).then(|| (s1.saturating_sub(s0)) as f64 / (t1 - t0) as f64)
+}
+
 /// The GEMM kernels libtorch offers on a CPU: its matmul (MKL's sgemm where libtorch has
 /// MKL), and oneDNN's inner product (`mkldnn_linear`), which is not tied to a CPU vendor. The
 /// floor takes the faster: it must be the hardware's, and MKL may take a slow path off Intel.
@@ -85,11 +101,6 @@ pub fn gemm_rate(kernel: Gemm, threads: usize, (m, k, n): Shape, reps: usize, ba
     let t = batch_seconds(batches, || (0..reps).for_each(|_| run()));
     let flops = (2 * m * k * n * reps as i64) as f64;
     Rate { best: flops / t[0], pace: flops / t[t.len() / 2] }
-}
-
-/// The best rate of five batches: [`gemm_rate`] as the full measurement takes it.
-pub fn gemm_flops(kernel: Gemm, threads: usize, shape: Shape, reps: usize) -> f64 {
-    gemm_rate(kernel, threads, shape, reps, 5).best
 }
 
 /// Seconds of each of `batches` timed calls of `batch`, shortest first.

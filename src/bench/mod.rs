@@ -15,10 +15,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use mujoco_rs::prelude::*;
 
-pub use floors::{
-    Figures, Floors, Gemm, Kernel, Machine, Peaks, Probe, Rate, fma_peak, gemm_flops, gemm_rate,
-    seconds_per_mj_step,
-};
+use floors::{Figures, Floors, Gemm, Kernel, Probe, cpu_ticks, steal_share};
+pub use floors::{Machine, Peaks};
 
 use crate::config::RunConfig;
 use crate::pipeline;
@@ -101,6 +99,8 @@ struct Round {
     after: Probe,
     metrics: Metrics,
     wall: f64,
+    /// Steal's share of the cores' time while the run ran, where /proc/stat tells.
+    steal: Option<f64>,
     python: Option<Result<python::Loop, String>>,
 }
 
@@ -166,13 +166,15 @@ pub fn bench(
         let loop_once = || py.as_ref().ok().map(|p| python::run_loop(root, p, model_dir, cores));
         let mut python = if py_first { loop_once() } else { None };
         let before = peaks.probe(model, cfg.steps)?;
+        let ticks = cpu_ticks();
         let wall = whole_run(run(out))?;
+        let steal = steal_share(ticks, cpu_ticks());
         let after = peaks.probe(model, cfg.steps)?;
         if !py_first {
             python = loop_once();
         }
         let metrics = crate::report::read_metrics(&out.join("metrics.json"))?;
-        rounds.push(Round { before, after, metrics, wall, python });
+        rounds.push(Round { before, after, metrics, wall, steal, python });
     }
     let mut o = String::new();
     machine_table(&mut o, &floors, &at_start, &load);
@@ -243,6 +245,11 @@ fn machine_table(o: &mut String, f: &Floors, at_start: &Figures, load: &str) {
     );
 }
 
+/// A share as a percentage, or "?" where /proc/stat did not tell.
+fn percent(share: Option<f64>) -> String {
+    share.map_or("?".into(), |s| format!("{:.1}%", 100.0 * s))
+}
+
 /// A kernel as the round table names it.
 fn kernel_name(k: Kernel) -> String {
     let lib = |g: Gemm| match g {
@@ -273,9 +280,9 @@ fn run_rounds(o: &mut String, cfg: &RunConfig, rounds: &[Round], peaks: &Peaks, 
         kernel_name(peaks.one),
         kernel_name(peaks.all)
     );
-    let _ = writeln!(o, "  {:>5} {:>8} {:>8} | {:<36} | at pace", "", "", "", "at best");
+    let _ = writeln!(o, "  {:>5} {:>8} {:>8} {:>6} | {:<36} | at pace", "", "", "", "", "at best");
     let cols = format!("{:>9} {:>7} {:>7} {:>7}", "mj_step", "GFLOP/s", "floor", "ratio");
-    let _ = writeln!(o, "  {:>5} {:>8} {:>8} | {cols} | {cols}", "round", "total", "wall");
+    let _ = writeln!(o, "  {:>5} {:>8} {:>8} {:>6} | {cols} | {cols}", "round", "total", "wall", "steal");
     let best: Vec<_> = rounds.iter().map(|r| r.floors(cfg, r.probe().best, cores, lanes)).collect();
     let pace: Vec<_> = rounds.iter().map(|r| r.floors(cfg, r.probe().pace, cores, lanes)).collect();
     for (i, r) in rounds.iter().enumerate() {
@@ -290,9 +297,10 @@ fn run_rounds(o: &mut String, cfg: &RunConfig, rounds: &[Round], peaks: &Peaks, 
         };
         let _ = writeln!(
             o,
-            "  {:>5} {total:>8.2} {:>8.2} | {} | {}",
+            "  {:>5} {total:>8.2} {:>8.2} {:>6} | {} | {}",
             i + 1,
             r.wall,
+            percent(r.steal),
             at(r.probe().best, best[i]["total"]),
             at(r.probe().pace, pace[i]["total"])
         );
@@ -480,7 +488,9 @@ pub fn bench_check(
     };
     // The floor is the machine of the check's own minutes: probed just before and just after.
     let before = peaks.probe(model, opts.base.steps)?;
+    let ticks = cpu_ticks();
     let report = crate::verify::verify(model, &opts)?;
+    let steal = steal_share(ticks, cpu_ticks());
     let after = peaks.probe(model, opts.base.steps)?;
     let machine = before.around(after).best.machine(crate::budget::cores());
     let pace = before.around(after).pace.machine(machine.cores);
@@ -511,8 +521,9 @@ pub fn bench_check(
     );
     let _ = writeln!(
         o,
-        "  wall {wall:.1} s; {}",
-        if report.passed { "all gating claims held" } else { "CHECK FAILED" }
+        "  wall {wall:.1} s; {}; steal {} of the cores' time meanwhile (/proc/stat)",
+        if report.passed { "all gating claims held" } else { "CHECK FAILED" },
+        percent(steal)
     );
     if let Some(s) = &report.shared {
         let _ = writeln!(

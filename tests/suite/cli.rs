@@ -341,18 +341,20 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
         );
     }
     // Each round's total against the floors probed around it, at best and at the host's pace:
-    // "N TOTAL WALL | MJ us GFLOPS FLOOR RATIOx | MJ us GFLOPS FLOOR RATIOx".
+    // "N TOTAL WALL STEAL% | MJ us GFLOPS FLOOR RATIOx | MJ us GFLOPS FLOOR RATIOx".
     let rounds: Vec<Vec<f64>> = stdout
         .lines()
         .filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit()) && l.contains(" | "))
-        .map(|l| l.split_whitespace().filter_map(|w| w.trim_end_matches('x').parse().ok()).collect())
+        .map(|l| l.split_whitespace().filter_map(|w| w.trim_end_matches(['x', '%']).parse().ok()).collect())
         .collect();
     assert_eq!(rounds.len(), 2, "{stdout}");
     for (i, r) in rounds.iter().enumerate() {
-        let [n, total, wall, _, gflops, floor, ratio, _, pace_gflops, pace_floor, pace_ratio] = r[..] else {
+        let [n, total, wall, steal, _, gflops, floor, ratio, _, pace_gflops, pace_floor, pace_ratio] = r[..]
+        else {
             panic!("{r:?} in\n{stdout}")
         };
         assert_eq!(n, (i + 1) as f64);
+        assert!((0.0..=100.0).contains(&steal), "{r:?}");
         assert!(total > 0.0 && wall > total, "a whole process outlasts its stages: {r:?}");
         // Printed to two decimals, from unrounded seconds.
         assert!((total / floor - ratio).abs() <= 0.02 * ratio + 0.02, "{r:?}");
@@ -362,7 +364,7 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     }
     // The total row's ratio is the median round's (of two, the higher), its best the lower.
     let total_row: Vec<f64> = numbers("total ").0;
-    let by_round: Vec<f64> = rounds.iter().map(|r| r[6]).collect();
+    let by_round: Vec<f64> = rounds.iter().map(|r| r[7]).collect();
     let (low, high) = (by_round[0].min(by_round[1]), by_round[0].max(by_round[1]));
     assert!(total_row[3] == high && total_row[4] == low, "{total_row:?} against rounds {by_round:?}");
     // "  wall W s; ...", then "  floor F s = STEPS physics steps x MJ us / C cores + FLOPS
