@@ -495,7 +495,8 @@ pub fn bench_check(
     let machine = before.around(after).best.machine(crate::budget::cores());
     let pace = before.around(after).pace.machine(machine.cores);
     let wall = report.seconds["wall"];
-    let (steps, flops) = work_of(&crate::verify::runs_of(&report, &opts.out)?);
+    let runs = crate::verify::runs_of(&report, &opts.out)?;
+    let (steps, flops) = work_of(&runs);
     // The floor is the work the check did: not the evaluations and recordings its runs took
     // from another.
     let steps = steps - report.shared.as_ref().map_or(0, |s| s.taken_physics_steps);
@@ -503,10 +504,10 @@ pub fn bench_check(
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
     let names: std::collections::BTreeSet<&String> =
         report.per_seed.iter().flat_map(|s| s.runs.keys()).collect();
-    let mut stage: std::collections::BTreeMap<&str, f64> = Default::default();
-    for s in &report.per_seed {
+    let mut stage: BTreeMap<&str, f64> = Default::default();
+    for m in &runs {
         for k in ["record", "train", "eval", "report"] {
-            *stage.entry(k).or_default() += s.seconds.get(k).copied().unwrap_or(0.0);
+            *stage.entry(k).or_default() += m.seconds.get(k).copied().unwrap_or(0.0);
         }
     }
     let mut o = String::new();
@@ -534,7 +535,9 @@ pub fn bench_check(
     }
     let _ = writeln!(
         o,
-        "  summed over the per-seed runs: record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
+        "  summed over the {} runs (seconds each run took, {} at a time): record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
+        runs.len(),
+        opts.jobs,
         stage["record"], stage["train"], stage["eval"], stage["report"]
     );
     let _ = writeln!(
