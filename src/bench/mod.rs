@@ -538,7 +538,10 @@ pub fn bench_check(
         "  summed over the {} runs (seconds each run took, {} at a time): record {:.1} s, train {:.1} s, eval {:.1} s, report {:.2} s",
         runs.len(),
         opts.jobs,
-        stage["record"], stage["train"], stage["eval"], stage["report"]
+        stage["record"],
+        stage["train"],
+        stage["eval"],
+        stage["report"]
     );
     let _ = writeln!(
         o,

@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// The loop's script, from the course root.
+const SCRIPT: &str = "tests/bench_loop.py";
+
 /// The lerobot venv's python (`COURSE_CHECK_LEROBOT_PYTHON`, else the Makefile's place).
 fn interop_python(root: &Path) -> Option<PathBuf> {
     let p = std::env::var_os("COURSE_CHECK_LEROBOT_PYTHON")
@@ -16,6 +19,10 @@ fn interop_python(root: &Path) -> Option<PathBuf> {
 /// without mujoco: `make lerobot`).
 pub fn ready(root: &Path, model_dir: &Path) -> Result<PathBuf, String> {
     let py = interop_python(root).ok_or("no interop venv (make lerobot)")?;
+    let script = root.join(SCRIPT);
+    if !script.is_file() {
+        return Err(format!("no {} in this course (it comes with course-check's repository)", SCRIPT));
+    }
     let has_mujoco = std::process::Command::new(&py)
         .args(["-c", "import mujoco"])
         .output()
@@ -47,7 +54,7 @@ impl Loop {
 pub fn run_loop(root: &Path, py: &Path, model_dir: &Path, threads: usize) -> Result<Loop, String> {
     let started = Instant::now();
     let out = std::process::Command::new(py)
-        .arg(root.join("tests/bench_loop.py"))
+        .arg(root.join(SCRIPT))
         .arg(model_dir)
         .args(["--threads", &threads.to_string()])
         .output()
