@@ -405,3 +405,34 @@ impl Floors {
         (Peaks { one, all }, Figures { mj_step: self.mj, one: one_rate, all: all_rate })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steal_is_the_stolen_share_of_the_ticks_between_two_readings() {
+        assert_eq!(steal_share(Some((10, 1000)), Some((60, 2000))), Some(0.05));
+        // No time between them, or a reading missing: nothing to say.
+        assert_eq!(steal_share(Some((10, 1000)), Some((10, 1000))), None);
+        assert_eq!(steal_share(None, Some((10, 1000))), None);
+        // This machine's /proc/stat reads, with steal inside the total.
+        let (stolen, all) = cpu_ticks().expect("/proc/stat's cpu line");
+        assert!(stolen <= all && all > 0);
+    }
+
+    #[test]
+    fn two_probes_give_the_faster_figures_at_best_and_the_mean_at_pace() {
+        let fig = |mj_step, one, all| Figures { mj_step, one, all };
+        let before = Probe { best: fig(20e-6, 100e9, 180e9), pace: fig(30e-6, 60e9, 120e9) };
+        let after = Probe { best: fig(15e-6, 90e9, 200e9), pace: fig(40e-6, 40e9, 100e9) };
+        let p = before.around(after);
+        assert_eq!((p.best.mj_step, p.best.one, p.best.all), (15e-6, 100e9, 200e9));
+        let near = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b;
+        assert!(near(p.pace.mj_step, 35e-6) && near(p.pace.one, 50e9) && near(p.pace.all, 110e9), "{p:?}");
+        // A process held to one core has one core's rate; two cores, the faster of the two.
+        assert_eq!(p.best.machine(1).gemm_all_cores, 100e9);
+        assert_eq!(p.best.machine(2).gemm_all_cores, 200e9);
+        assert_eq!(fig(1e-6, 90e9, 80e9).machine(2).gemm_all_cores, 90e9);
+    }
+}
