@@ -180,8 +180,9 @@ pub fn bench(
     machine_table(&mut o, &floors, &at_start, &load);
     let lanes = pipeline::train_config(&cfg).lanes_now();
     run_rounds(&mut o, &cfg, &rounds, &peaks, cores, lanes);
-    engines_side_by_side(&mut o, &cfg, &out.join("dataset"))?;
+    // The probes left libtorch at their own thread count; training takes the run's.
     tch::set_num_threads(cfg.torch_threads as i32);
+    engines_side_by_side(&mut o, &cfg, &out.join("dataset"))?;
     match &py {
         Ok(_) => python_rounds(&mut o, &rounds),
         Err(why) => {
