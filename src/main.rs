@@ -149,7 +149,8 @@ enum Command {
         /// The chapter whose check --check-seeds times [default: the course's only chapter].
         #[arg(long)]
         chapter: Option<String>,
-        /// How many times to time the run: each stage shows the median and the best.
+        /// How many rounds: each times a whole run between two probes of the floors (and the
+        /// Python loop beside it); each stage shows the median and the best.
         #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=50))]
         runs: u32,
     },
