@@ -176,6 +176,9 @@ pub struct Evaluations {
     pub keys: BTreeMap<String, String>,
     /// How many of the five were taken from the memo rather than made here.
     pub taken: usize,
+    /// Whether the no-op's was one of them (its held pose steps faster than a moving arm, so
+    /// a floor prices its steps apart).
+    pub noop_taken: bool,
 }
 
 /// A policy as deployed, with what it computes: its engine and the sha256 of its weights.
@@ -260,17 +263,20 @@ pub fn evaluate_all(
     let keys: Vec<String> =
         (0..EVALUATIONS).map(|i| key(&driver(i, &deployed.id, cfg.seed), n, steps, tol)).collect();
     let mut got: [Option<Evaluation>; EVALUATIONS] = Default::default();
+    let mut from_memo = [false; EVALUATIONS];
     let (mut mine, mut elsewhere) = (Vec::new(), Vec::new());
     for (i, k) in keys.iter().enumerate() {
         match memo.map(|m| m.lookup(k)) {
             None => mine.push((i, None)),
             Some(Lookup::Mine(claim)) => mine.push((i, Some(claim))),
-            Some(Lookup::Made(e)) => got[i] = Some(e),
+            Some(Lookup::Made(e)) => {
+                got[i] = Some(e);
+                from_memo[i] = true;
+            }
             Some(Lookup::Making) => elsewhere.push(i),
         }
     }
-    let mut taken = got.iter().flatten().count();
-    let mut done = taken;
+    let mut done = got.iter().flatten().count();
     let mut tick = || {
         done += 1;
         on_done(done, EVALUATIONS)
@@ -287,7 +293,7 @@ pub fn evaluate_all(
     for i in elsewhere {
         got[i] = Some(match memo.and_then(|m| m.wait(&keys[i])) {
             Some(e) => {
-                taken += 1;
+                from_memo[i] = true;
                 e
             }
             None => make(model, deployed.policy, cfg, threads, &[i], &mut || {})?.remove(0),
@@ -305,7 +311,8 @@ pub fn evaluate_all(
         ("expert", 4),
     ];
     let keys = names.iter().map(|(name, i)| (name.to_string(), keys[*i].clone())).collect();
-    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert, keys, taken })
+    let taken = from_memo.iter().filter(|t| **t).count();
+    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert, keys, taken, noop_taken: from_memo[2] })
 }
 
 /// Makes the evaluations `which` (indices in the order above), in that order. The clone's run

@@ -95,6 +95,8 @@ pub struct RunOutput {
     pub obs_swap: Evaluation,
     /// Evaluations taken from a check's memo instead of made (`Extras::evaluations`).
     pub taken: usize,
+    /// Whether the no-op's evaluation was one of them.
+    pub noop_taken: bool,
     /// Whether the demos were taken from another run's recording (`Extras::recordings`).
     pub recording_taken: bool,
 }
@@ -396,8 +398,19 @@ pub fn run_from(
     )?;
     staged.commit()?;
     progress(Event::Stage(Stage::Done));
-    let Evaluations { clone, noop, random, expert, obs_swap, taken, .. } = ev;
-    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken, recording_taken })
+    let Evaluations { clone, noop, random, expert, obs_swap, taken, noop_taken, .. } = ev;
+    Ok(RunOutput {
+        metrics,
+        policy,
+        clone,
+        noop,
+        random,
+        expert,
+        obs_swap,
+        taken,
+        noop_taken,
+        recording_taken,
+    })
 }
 
 #[cfg(feature = "onnx")]

@@ -279,6 +279,8 @@ pub struct Shared {
     pub recordings_made: usize,
     pub recordings_taken: usize,
     pub taken_physics_steps: usize,
+    /// Of those, the no-op's held-pose steps.
+    pub taken_held_steps: usize,
 }
 
 /// Runs one shard's seeds and writes `out/shard.json`; no verdicts (they need every seed).
@@ -739,9 +741,18 @@ fn measure(
             r.taken * crate::eval::physics_steps(c) + recording
         })
         .sum();
+    let taken_held_steps = results
+        .values()
+        .filter(|r| r.noop_taken)
+        .map(|r| crate::eval::physics_steps(&r.metrics.config))
+        .sum();
     let (made, taken) = memo.counts();
     let (recordings_made, recordings_taken) = recordings.counts();
-    Ok((per_seed, one_run, Shared { made, taken, recordings_made, recordings_taken, taken_physics_steps }))
+    Ok((
+        per_seed,
+        one_run,
+        Shared { made, taken, recordings_made, recordings_taken, taken_physics_steps, taken_held_steps },
+    ))
 }
 
 /// The registry's named runs on `seed` (of a check whose first seed is `first`), each with

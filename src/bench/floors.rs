@@ -27,15 +27,16 @@ pub struct Rate {
 
 /// Seconds per `mj_step` on the box scene while the expert reaches, one thread, over
 /// `episodes` episodes of `steps` actions: what recording steps through, and most of
-/// evaluation. (A held pose steps about twice as fast, so it would set a floor too low.) Each
-/// episode is timed three times: `best` sums each episode's best pass, `pace` its median one.
-pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize) -> Result<Rate> {
+/// evaluation; or, with `held`, while the servos hold HOME, as the no-op baseline does (a held
+/// pose steps about twice as fast). Each episode is timed three times: `best` sums each
+/// episode's best pass, `pace` its median one.
+pub fn seconds_per_mj_step(model: &Arc<MjModel>, episodes: usize, steps: usize, held: bool) -> Result<Rate> {
     let mut env = ReachEnv::new(model.clone())?;
     let mut passes = vec![Vec::with_capacity(3); episodes];
     for _ in 0..3 {
         for (e, times) in passes.iter_mut().enumerate() {
             let obs = env.reset(EVAL_SEED_BASE + e as u64);
-            let target = expert::target(obs[6] as f64, obs[7] as f64);
+            let target = if held { crate::sim::HOME } else { expert::target(obs[6] as f64, obs[7] as f64) };
             let t = Instant::now();
             for _ in 0..steps {
                 env.step(&target);
@@ -245,15 +246,18 @@ impl Kernel {
 #[derive(Clone, Copy, Debug)]
 pub struct Machine {
     pub mj_step: f64,
+    /// Seconds per physics step while the servos hold a pose (the no-op baseline's).
+    pub mj_held: f64,
     pub gemm_all_cores: f64,
     pub cores: usize,
 }
 
 impl Machine {
-    /// The least time `steps` physics steps and `flops` of training can take here, each
-    /// spread over every core.
-    pub fn floor(&self, steps: usize, flops: f64) -> f64 {
-        steps as f64 * self.mj_step / self.cores as f64 + flops / self.gemm_all_cores
+    /// The least time `steps` physics steps of a moving arm, `held` ones of a held pose and
+    /// `flops` of training can take here, each spread over every core.
+    pub fn floor(&self, steps: usize, held: usize, flops: f64) -> f64 {
+        (steps as f64 * self.mj_step + held as f64 * self.mj_held) / self.cores as f64
+            + flops / self.gemm_all_cores
     }
 }
 
@@ -269,6 +273,7 @@ pub struct Peaks {
 #[derive(Clone, Copy, Debug)]
 pub struct Figures {
     pub mj_step: f64,
+    pub mj_held: f64,
     pub one: f64,
     pub all: f64,
 }
@@ -277,13 +282,14 @@ impl Figures {
     /// The machine for a process with `cores` cores.
     pub fn machine(&self, cores: usize) -> Machine {
         let gemm_all_cores = if cores > 1 { self.all.max(self.one) } else { self.one };
-        Machine { mj_step: self.mj_step, gemm_all_cores, cores }
+        Machine { mj_step: self.mj_step, mj_held: self.mj_held, gemm_all_cores, cores }
     }
 
     /// The faster of two, figure by figure.
     pub fn faster(self, other: Figures) -> Figures {
         Figures {
             mj_step: self.mj_step.min(other.mj_step),
+            mj_held: self.mj_held.min(other.mj_held),
             one: self.one.max(other.one),
             all: self.all.max(other.all),
         }
@@ -293,6 +299,7 @@ impl Figures {
     pub fn mean(self, other: Figures) -> Figures {
         Figures {
             mj_step: (self.mj_step + other.mj_step) / 2.0,
+            mj_held: (self.mj_held + other.mj_held) / 2.0,
             one: (self.one + other.one) / 2.0,
             all: (self.all + other.all) / 2.0,
         }
@@ -309,11 +316,12 @@ pub struct Probe {
 
 impl Peaks {
     pub fn probe(&self, model: &Arc<MjModel>, steps: usize) -> Result<Probe> {
-        let mj = seconds_per_mj_step(model, 10, steps)?;
+        let mj = seconds_per_mj_step(model, 10, steps, false)?;
+        let held = seconds_per_mj_step(model, 10, steps, true)?;
         let (one, all) = (self.one.probe(), self.all.probe());
         Ok(Probe {
-            best: Figures { mj_step: mj.best, one: one.best, all: all.best },
-            pace: Figures { mj_step: mj.pace, one: one.pace, all: all.pace },
+            best: Figures { mj_step: mj.best, mj_held: held.best, one: one.best, all: all.best },
+            pace: Figures { mj_step: mj.pace, mj_held: held.pace, one: one.pace, all: all.pace },
         })
     }
 }
@@ -331,6 +339,8 @@ impl Probe {
 /// GEMM rates in FLOP/s of every kernel and shape a floor may come from.
 pub struct Floors {
     pub mj: f64,
+    /// `mj` while the servos hold a pose.
+    pub mj_held: f64,
     /// libtorch's matmul, 1024^3, on one core and on all.
     pub peak_one: f64,
     pub peak_all: f64,
@@ -352,7 +362,8 @@ const BIG: Shape = (1024, 1024, 1024);
 
 impl Floors {
     pub fn measure(model: &Arc<MjModel>, cfg: &RunConfig) -> Result<Floors> {
-        let mj = seconds_per_mj_step(model, 20, cfg.steps)?.best;
+        let mj = seconds_per_mj_step(model, 20, cfg.steps, false)?.best;
+        let mj_held = seconds_per_mj_step(model, 20, cfg.steps, true)?.best;
         let peak_one = Kernel::One(Gemm::Matmul, BIG).best(10);
         let peak_all = Kernel::All(Gemm::Matmul, BIG).best(20);
         let (b, h) = (cfg.batch_size as i64, cfg.hidden_dim as i64);
@@ -375,7 +386,7 @@ impl Floors {
         });
         let lanes_at_once = Kernel::Lanes((b / 2, h, h)).best(200);
         let fma = fma_peak();
-        Ok(Floors { mj, peak_one, peak_all, shapes, shape_flops, onednn, lanes_at_once, fma })
+        Ok(Floors { mj, mj_held, peak_one, peak_all, shapes, shape_flops, onednn, lanes_at_once, fma })
     }
 
     /// The half-rows hidden shape, the one training's lanes each multiply.
@@ -402,7 +413,10 @@ impl Floors {
             v.into_iter().fold((Kernel::Lanes(BIG), 0.0), |a, b| if b.1 > a.1 { b } else { a })
         };
         let ((one, one_rate), (all, all_rate)) = (best(one), best(all));
-        (Peaks { one, all }, Figures { mj_step: self.mj, one: one_rate, all: all_rate })
+        (
+            Peaks { one, all },
+            Figures { mj_step: self.mj, mj_held: self.mj_held, one: one_rate, all: all_rate },
+        )
     }
 }
 
@@ -423,7 +437,7 @@ mod tests {
 
     #[test]
     fn two_probes_give_the_faster_figures_at_best_and_the_mean_at_pace() {
-        let fig = |mj_step, one, all| Figures { mj_step, one, all };
+        let fig = |mj_step, one, all| Figures { mj_step, mj_held: mj_step / 2.0, one, all };
         let before = Probe { best: fig(20e-6, 100e9, 180e9), pace: fig(30e-6, 60e9, 120e9) };
         let after = Probe { best: fig(15e-6, 90e9, 200e9), pace: fig(40e-6, 40e9, 100e9) };
         let p = before.around(after);

@@ -72,12 +72,17 @@ fn median_and_best(mut v: Vec<f64>) -> (f64, f64) {
     (v[v.len() / 2], v[0])
 }
 
+/// The physics steps of a run's evaluations that hold a pose: the no-op's, one evaluation.
+pub fn held_steps(cfg: &RunConfig) -> usize {
+    crate::eval::physics_steps(cfg)
+}
+
 /// The work of some runs, from what each recorded: physics steps (recording and the five
-/// evaluations) and training FLOPs.
-pub fn work_of(runs: &[crate::report::Metrics]) -> (usize, f64) {
-    runs.iter().fold((0, 0.0), |(steps, flops), m| {
+/// evaluations), the no-op's held-pose steps among them, and training FLOPs.
+pub fn work_of(runs: &[crate::report::Metrics]) -> (usize, usize, f64) {
+    runs.iter().fold((0, 0, 0.0), |(steps, held, flops), m| {
         let (rec, eval) = physics_steps(&m.config);
-        (steps + rec + eval, flops + training_flops(&m.config, m.frames))
+        (steps + rec + eval, held + held_steps(&m.config), flops + training_flops(&m.config, m.frames))
     })
 }
 
@@ -126,9 +131,9 @@ impl Round {
         let (rec, eval) = physics_steps(cfg);
         let peak = if lanes > 1 { machine.gemm_all_cores } else { at.one };
         let mut f = BTreeMap::from([
-            ("record", machine.floor(rec, 0.0)),
+            ("record", machine.floor(rec, 0, 0.0)),
             ("train", training_flops(cfg, self.metrics.frames) / peak),
-            ("eval", machine.floor(eval, 0.0)),
+            ("eval", machine.floor(eval - held_steps(cfg), held_steps(cfg), 0.0)),
         ]);
         f.insert("total", f.values().sum());
         f
@@ -202,7 +207,12 @@ fn machine_table(o: &mut String, f: &Floors, at_start: &Figures, load: &str) {
         cpu_kind(),
         crate::wallclock::cores()
     );
-    let _ = writeln!(o, "  mj_step: {:.2} us (one thread, the expert reaching), before the runs", f.mj * 1e6);
+    let _ = writeln!(
+        o,
+        "  mj_step: {:.2} us (one thread, the expert reaching), {:.2} us with the servos holding a pose (the no-op's), before the runs",
+        f.mj * 1e6,
+        f.mj_held * 1e6
+    );
     let _ = writeln!(
         o,
         "  f32 GEMM, libtorch {} matmul ({}), one thread, GFLOP/s:",
@@ -326,7 +336,10 @@ fn run_rounds(o: &mut String, cfg: &RunConfig, rounds: &[Round], peaks: &Peaks, 
         };
         let why = match stage {
             "record" => steps(rec),
-            "eval" => steps(eval),
+            "eval" => format!(
+                "{eval} physics steps, {} of them the no-op's held pose, / {cores} cores",
+                held_steps(cfg)
+            ),
             "train" => {
                 let flops = training_flops(cfg, rounds[0].metrics.frames);
                 let on = if lanes > 1 { "all cores" } else { "one core" };
@@ -497,11 +510,12 @@ pub fn bench_check(
     let pace = before.around(after).pace.machine(machine.cores);
     let wall = report.seconds["wall"];
     let runs = crate::verify::runs_of(&report, &opts.out)?;
-    let (steps, flops) = work_of(&runs);
+    let (steps, held, flops) = work_of(&runs);
     // The floor is the work the check did: not the evaluations and recordings its runs took
     // from another.
-    let steps = steps - report.shared.as_ref().map_or(0, |s| s.taken_physics_steps);
-    let floor = machine.floor(steps, flops);
+    let taken = report.shared.as_ref().map_or((0, 0), |s| (s.taken_physics_steps, s.taken_held_steps));
+    let (steps, held) = (steps - taken.0, held - taken.1);
+    let floor = machine.floor(steps - held, held, flops);
     let extra: usize = report.per_seed.iter().map(|s| s.runs.len()).sum();
     let names: std::collections::BTreeSet<&String> =
         report.per_seed.iter().flat_map(|s| s.runs.keys()).collect();
@@ -546,8 +560,10 @@ pub fn bench_check(
     );
     let _ = writeln!(
         o,
-        "  floor {floor:.2} s = {steps} physics steps x {:.2} us / {} cores + {flops:.2e} FLOPs / {:.0} GFLOP/s: wall is {:.2}x it",
+        "  floor {floor:.2} s = {} physics steps x {:.2} us and {held} of a held pose x {:.2} us, over {} cores, + {flops:.2e} FLOPs / {:.0} GFLOP/s: wall is {:.2}x it",
+        steps - held,
         machine.mj_step * 1e6,
+        machine.mj_held * 1e6,
         machine.cores,
         machine.gemm_all_cores / 1e9,
         wall / floor
@@ -560,7 +576,7 @@ pub fn bench_check(
         before.best.machine(machine.cores).gemm_all_cores / 1e9,
         after.best.machine(machine.cores).gemm_all_cores / 1e9
     );
-    let at_pace = pace.floor(steps, flops);
+    let at_pace = pace.floor(steps - held, held, flops);
     let _ = writeln!(
         o,
         "  at the host's pace around it: mj_step {:.2} us, GEMM {:.0} GFLOP/s (the probes' median batches): floor {at_pace:.2} s, wall is {:.2}x it",

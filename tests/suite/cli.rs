@@ -375,10 +375,14 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
     );
     let wall = numbers("wall ").0[0];
     let (floor_line, line) = numbers("floor ");
-    let [floor, steps, mj, cores, flops, gflops, ratio] = floor_line[..] else { panic!("{line}") };
+    let [floor, steps, mj, held, mj_held, cores, flops, gflops, ratio] = floor_line[..] else {
+        panic!("{line}")
+    };
     // Two runs, each recording 16 x 60 x 10 physics steps. The swapped run deploys the clean
-    // run's very weights, so the five evaluations (5 x 10 x 60 x 10 steps) are made once.
-    assert_eq!(steps, 2.0 * 9_600.0 + 30_000.0, "{line}");
+    // run's very weights, so the five evaluations (5 x 10 x 60 x 10 steps) are made once, the
+    // no-op's (its servos holding HOME) priced at a held pose's steps.
+    assert_eq!((steps, held), (2.0 * 9_600.0 + 24_000.0, 6_000.0), "{line}");
+    assert!(mj > 0.0 && mj_held > 0.0, "{line}");
     assert!(
         stdout.contains(
             "evaluations: 5 made, 5 taken from a run that had made the same one; recordings: 1 made, 0 taken likewise (30000 physics steps not stepped again)"
@@ -386,7 +390,7 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
         "{stdout}"
     );
     assert!(cores >= 1.0 && mj > 0.0 && flops > 0.0 && gflops > 0.0, "{line}");
-    let sum = steps * mj * 1e-6 / cores + flops / (gflops * 1e9);
+    let sum = (steps * mj + held * mj_held) * 1e-6 / cores + flops / (gflops * 1e9);
     assert!((sum - floor).abs() <= 0.01 * floor + 0.05, "{line}");
     // The same work at the host's pace around the check can only take longer.
     let (pace, line) = numbers("at the host's pace around it");
