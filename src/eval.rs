@@ -174,11 +174,9 @@ pub struct Evaluations {
     /// Each rate's [`key`], under the rate's name (`clone`, `obs_swap_clone`, `noop`,
     /// `random`, `expert`): pooling over seeds counts one computation once.
     pub keys: BTreeMap<String, String>,
-    /// How many of the five were taken from the memo rather than made here.
-    pub taken: usize,
-    /// Whether the no-op's was one of them (its held pose steps faster than a moving arm, so
-    /// a floor prices its steps apart).
-    pub noop_taken: bool,
+    /// Which of the five (in [`EVALUATIONS`] order) were taken from the memo rather than
+    /// made here.
+    pub taken: [bool; EVALUATIONS],
 }
 
 /// A policy as deployed, with what it computes: its engine and the sha256 of its weights.
@@ -229,9 +227,11 @@ const EPISODES_PER_PIECE: usize = 5;
 /// box_y swapped, then no-op, random and the expert.
 const CLEAN: usize = 0;
 const SWAPPED: usize = 1;
+/// The no-op's place: its servos hold HOME, which steps faster than a moving arm.
+pub const NOOP: usize = 2;
 
 fn scripted(i: usize, seed: u64) -> Scripted {
-    [Scripted::NoOp, Scripted::Random { seed }, Scripted::Expert][i - 2]
+    [Scripted::NoOp, Scripted::Random { seed }, Scripted::Expert][i - NOOP]
 }
 
 fn driver(i: usize, policy_id: &str, seed: u64) -> String {
@@ -263,7 +263,7 @@ pub fn evaluate_all(
     let keys: Vec<String> =
         (0..EVALUATIONS).map(|i| key(&driver(i, &deployed.id, cfg.seed), n, steps, tol)).collect();
     let mut got: [Option<Evaluation>; EVALUATIONS] = Default::default();
-    let mut from_memo = [false; EVALUATIONS];
+    let mut taken = [false; EVALUATIONS];
     let (mut mine, mut elsewhere) = (Vec::new(), Vec::new());
     for (i, k) in keys.iter().enumerate() {
         match memo.map(|m| m.lookup(k)) {
@@ -271,7 +271,7 @@ pub fn evaluate_all(
             Some(Lookup::Mine(claim)) => mine.push((i, Some(claim))),
             Some(Lookup::Made(e)) => {
                 got[i] = Some(e);
-                from_memo[i] = true;
+                taken[i] = true;
             }
             Some(Lookup::Making) => elsewhere.push(i),
         }
@@ -293,7 +293,7 @@ pub fn evaluate_all(
     for i in elsewhere {
         got[i] = Some(match memo.and_then(|m| m.wait(&keys[i])) {
             Some(e) => {
-                from_memo[i] = true;
+                taken[i] = true;
                 e
             }
             None => make(model, deployed.policy, cfg, threads, &[i], &mut || {})?.remove(0),
@@ -306,13 +306,12 @@ pub fn evaluate_all(
     let names = [
         ("clone", if swapped { SWAPPED } else { CLEAN }),
         ("obs_swap_clone", SWAPPED),
-        ("noop", 2),
+        ("noop", NOOP),
         ("random", 3),
         ("expert", 4),
     ];
     let keys = names.iter().map(|(name, i)| (name.to_string(), keys[*i].clone())).collect();
-    let taken = from_memo.iter().filter(|t| **t).count();
-    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert, keys, taken, noop_taken: from_memo[2] })
+    Ok(Evaluations { clone, clean, obs_swap, noop, random, expert, keys, taken })
 }
 
 /// Makes the evaluations `which` (indices in the order above), in that order. The clone's run

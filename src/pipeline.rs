@@ -93,10 +93,9 @@ pub struct RunOutput {
     pub random: Evaluation,
     pub expert: Evaluation,
     pub obs_swap: Evaluation,
-    /// Evaluations taken from a check's memo instead of made (`Extras::evaluations`).
-    pub taken: usize,
-    /// Whether the no-op's evaluation was one of them.
-    pub noop_taken: bool,
+    /// Which of the five evaluations (in `eval::EVALUATIONS` order) were taken from a check's
+    /// memo instead of made (`Extras::evaluations`).
+    pub taken: [bool; crate::eval::EVALUATIONS],
     /// Whether the demos were taken from another run's recording (`Extras::recordings`).
     pub recording_taken: bool,
 }
@@ -398,19 +397,8 @@ pub fn run_from(
     )?;
     staged.commit()?;
     progress(Event::Stage(Stage::Done));
-    let Evaluations { clone, noop, random, expert, obs_swap, taken, noop_taken, .. } = ev;
-    Ok(RunOutput {
-        metrics,
-        policy,
-        clone,
-        noop,
-        random,
-        expert,
-        obs_swap,
-        taken,
-        noop_taken,
-        recording_taken,
-    })
+    let Evaluations { clone, noop, random, expert, obs_swap, taken, .. } = ev;
+    Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken, recording_taken })
 }
 
 #[cfg(feature = "onnx")]

@@ -733,19 +733,14 @@ fn measure(
     let per_seed = seeds.iter().map(|&seed| seed_figures(seed, &metrics, out)).collect::<Result<Vec<_>>>()?;
     let one_run =
         last.first().and_then(|t| results.get(t)).and_then(|r| r.metrics.seconds.get("total").copied());
-    let taken_physics_steps = results
-        .values()
-        .map(|r| {
-            let c = &r.metrics.config;
-            let recording = if r.recording_taken { crate::record::physics_steps(c) } else { 0 };
-            r.taken * crate::eval::physics_steps(c) + recording
-        })
-        .sum();
-    let taken_held_steps = results
-        .values()
-        .filter(|r| r.noop_taken)
-        .map(|r| crate::eval::physics_steps(&r.metrics.config))
-        .sum();
+    let (mut taken_physics_steps, mut taken_held_steps) = (0, 0);
+    for r in results.values() {
+        let c = &r.metrics.config;
+        let evaluation = crate::eval::physics_steps(c);
+        let recording = if r.recording_taken { crate::record::physics_steps(c) } else { 0 };
+        taken_physics_steps += r.taken.iter().filter(|t| **t).count() * evaluation + recording;
+        taken_held_steps += if r.taken[crate::eval::NOOP] { evaluation } else { 0 };
+    }
     let (made, taken) = memo.counts();
     let (recordings_made, recordings_taken) = recordings.counts();
     Ok((
