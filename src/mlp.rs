@@ -424,12 +424,21 @@ struct Parts {
 }
 
 impl Parts {
-    /// Runs each part, in `order`, that the other lane has not claimed.
-    fn run_unclaimed(&self, buffers: &Buffers, order: [usize; 2], before_each: impl Fn(&Offer)) {
+    /// Runs each part, in `order`, that the other lane has not claimed, adding the time each
+    /// took to `busy` before it says the part is done.
+    fn run_unclaimed(
+        &self,
+        buffers: &Buffers,
+        order: [usize; 2],
+        busy: &Clock,
+        before_each: impl Fn(&Offer),
+    ) {
         for i in order {
             before_each(&self.offers[i]);
             if self.offers[i].claim() {
+                let started = Instant::now();
                 buffers.run(&self.jobs[i]);
+                busy.add(started.elapsed());
                 self.offers[i].0.store(DONE, Ordering::Release);
             }
         }
@@ -438,6 +447,29 @@ impl Parts {
     fn done(&self) -> bool {
         self.offers.iter().all(Offer::done)
     }
+}
+
+/// Time added up across threads, to the nanosecond.
+#[derive(Default)]
+struct Clock(AtomicU64);
+
+impl Clock {
+    fn add(&self, d: Duration) {
+        self.0.fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
+    }
+
+    fn seconds(&self) -> f64 {
+        self.0.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+}
+
+/// Where a training's steps spent their time: each lane's seconds running parts (the
+/// second's 0 when there was none) and the first lane's seconds waiting for the second to
+/// finish a part it had claimed. Timings only: they never touch the bits.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LaneSeconds {
+    pub busy: [f64; 2],
+    pub waiting: f64,
 }
 
 /// One offered part's state: offered, claimed by one lane, done.
@@ -472,6 +504,8 @@ struct Helper {
 #[derive(Default)]
 struct Lane {
     queue: Mutex<VecDeque<Msg>>,
+    /// Time this lane spent running parts.
+    busy: Clock,
     /// Messages sent so far.
     sent: AtomicU64,
     stop: AtomicBool,
@@ -515,7 +549,7 @@ impl Helper {
                 }
                 let msg = lane.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
                 match msg {
-                    Some(Msg::Parts(parts)) => parts.run_unclaimed(&buffers, [1, 0], |_offer| {
+                    Some(Msg::Parts(parts)) => parts.run_unclaimed(&buffers, [1, 0], &lane.busy, |_offer| {
                         #[cfg(test)]
                         wait_until(|| {
                             !lane.hold.load(Ordering::Acquire) || _offer.0.load(Ordering::Acquire) != OFFERED
@@ -585,6 +619,11 @@ pub struct Mlp {
     helper: Option<Helper>,
     /// Fixed lanes, or `None` to follow the core budget.
     lanes: Option<usize>,
+    /// The first lane's time running parts and waiting for the second's, and the second
+    /// lanes' time running parts, of lanes since stopped (the running one keeps its own).
+    busy: Clock,
+    waiting: Clock,
+    stopped_busy: f64,
 }
 
 /// Steps between two looks at the core budget (a look reads the environment).
@@ -635,7 +674,15 @@ impl Mlp {
             loss,
             raw_scale: raw_scale.to_vec(),
         };
-        let mut mlp = Mlp { buf, adam: Adam { lr, t: 0 }, helper: None, lanes };
+        let mut mlp = Mlp {
+            buf,
+            adam: Adam { lr, t: 0 },
+            helper: None,
+            lanes,
+            busy: Clock::default(),
+            waiting: Clock::default(),
+            stopped_busy: 0.0,
+        };
         mlp.set_lanes(lanes.unwrap_or_else(crate::budget::cores));
         mlp
     }
@@ -645,7 +692,10 @@ impl Mlp {
     fn set_lanes(&mut self, lanes: usize) {
         match (lanes > 1, self.helper.is_some()) {
             (true, false) => self.helper = Some(Helper::start(self.buf.shallow())),
-            (false, true) => self.helper = None, // joins it: it has nothing left to do
+            (false, true) => {
+                self.stopped_busy += self.helper.as_ref().map_or(0.0, |h| h.shared.busy.seconds());
+                self.helper = None; // joins it: it has nothing left to do
+            }
             _ => {}
         }
     }
@@ -678,9 +728,20 @@ impl Mlp {
         if let Some(h) = &self.helper {
             h.send(Msg::Parts(parts.clone()));
         }
-        parts.run_unclaimed(&self.buf, [0, 1], |_| {});
+        parts.run_unclaimed(&self.buf, [0, 1], &self.busy, |_| {});
         if let Some(h) = &self.helper {
+            let started = Instant::now();
             h.wait_for(&parts);
+            self.waiting.add(started.elapsed());
+        }
+    }
+
+    /// Where the steps so far spent their time, lane by lane.
+    pub fn lane_seconds(&self) -> LaneSeconds {
+        let second = self.helper.as_ref().map_or(0.0, |h| h.shared.busy.seconds());
+        LaneSeconds {
+            busy: [self.busy.seconds(), self.stopped_busy + second],
+            waiting: self.waiting.seconds(),
         }
     }
 
@@ -956,6 +1017,39 @@ mod tests {
         assert!(m.helper.is_some(), "a second core came free and was not taken");
         steps(&mut m, 1, BUDGET_EVERY as usize);
         assert!(m.helper.is_none());
+    }
+
+    /// The lanes' timings cover no more than the steps took: one lane runs every part and
+    /// waits for nobody; a second lane held off every part runs none of them; and stopping a
+    /// second lane keeps what it ran.
+    #[test]
+    fn the_lane_timings_account_for_the_steps() {
+        let f32 = (Kind::Float, tch::Device::Cpu);
+        let (x, y) = (Tensor::rand([64, OBS_DIM as i64], f32), Tensor::rand([64, ACT_DIM as i64], f32));
+        let (sq, scale) = (Tensor::zeros([], f32), [1.0; ACT_DIM]);
+        let timed = |m: &mut Mlp, n: usize| {
+            let start = Instant::now();
+            (0..n).for_each(|_| m.step(&x, &y, &sq));
+            start.elapsed().as_secs_f64()
+        };
+        let mut one = Mlp::from_policy(&policy(16, 2), LossSpace::Normalised, &scale, 1e-3, Some(1));
+        let wall = timed(&mut one, 20);
+        let l = one.lane_seconds();
+        assert!(l.busy[0] > 0.0 && l.busy[0] <= wall && l.busy[1] == 0.0 && l.waiting == 0.0, "{l:?}");
+
+        let mut two = Mlp::from_policy(&policy(16, 2), LossSpace::Normalised, &scale, 1e-3, Some(2));
+        let lane = two.helper.as_ref().unwrap().shared.clone();
+        lane.hold.store(true, Ordering::Release);
+        let held = timed(&mut two, 10);
+        let l = two.lane_seconds();
+        assert!(l.busy[1] == 0.0 && l.busy[0] > 0.0 && l.busy[0] + l.waiting <= held, "held: {l:?}");
+        lane.hold.store(false, Ordering::Release);
+        let wall = held + timed(&mut two, 20);
+        let before = two.lane_seconds();
+        assert!(before.busy[0] + before.waiting <= wall && before.busy[1] <= wall, "{before:?}");
+        two.set_lanes(1);
+        assert!(two.helper.is_none());
+        assert_eq!(two.lane_seconds(), before, "a stopped lane's time is kept");
     }
 
     /// Each parameter is updated by exactly one part: the ranges tile the flat buffer.

@@ -373,13 +373,16 @@ pub fn run_from(
     progress(Event::Stage(Stage::Train));
     let t = Instant::now();
     let epochs = cfg.epochs;
-    let Trained { policy, final_loss, frames, epoch_loss, step_loss } =
+    let Trained { policy, final_loss, frames, epoch_loss, step_loss, lanes } =
         train_watched(&ds, &train_config(cfg), &mut |epoch, loss| {
             progress(Event::Epoch { epoch, epochs, loss })
         })?;
     policy.save(&paths.policy)?;
     export_onnx(&policy, &paths.onnx)?;
     seconds.insert("train".to_string(), t.elapsed().as_secs_f64());
+    if let Some(lanes) = &lanes {
+        crate::report::insert_lane_seconds(&mut seconds, lanes);
+    }
 
     let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
     let deployed = Deployed::of_policy(&policy);

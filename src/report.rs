@@ -10,6 +10,7 @@ use crate::config::{Break, RunConfig};
 use crate::eval::{EpisodeOutcome, Evaluation};
 pub use crate::files::write_json;
 use crate::interval::{successes, wilson95};
+use crate::mlp::LaneSeconds;
 
 /// Success rates, under the key names the chapter's exercises quote (`clone_success_rate`...).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -154,6 +155,31 @@ impl Metrics {
     pub fn without_timings(&self) -> Metrics {
         Metrics { seconds: BTreeMap::new(), ..self.clone() }
     }
+}
+
+/// The keys of `seconds` under which a run keeps its training's lane timings
+/// ([`LaneSeconds`]): each lane's time running the steps' parts, and the first lane's time
+/// waiting for the second.
+const LANE_KEYS: [&str; 3] = ["train_lane1_busy", "train_lane2_busy", "train_lane1_waiting"];
+
+/// Whether a `seconds` key is one of a run's stages (record, train, eval, report, total),
+/// not a finer timing inside one.
+pub fn is_stage(key: &str) -> bool {
+    !LANE_KEYS.contains(&key)
+}
+
+/// A training's lane timings into a run's `seconds`.
+pub fn insert_lane_seconds(seconds: &mut BTreeMap<String, f64>, lanes: &LaneSeconds) {
+    let values = [lanes.busy[0], lanes.busy[1], lanes.waiting];
+    for (k, v) in LANE_KEYS.iter().zip(values) {
+        seconds.insert(k.to_string(), v);
+    }
+}
+
+/// A run's lane timings, when its training kept them (the fused engine does).
+pub fn lane_seconds(m: &Metrics) -> Option<LaneSeconds> {
+    let [a, b, w] = LANE_KEYS.map(|k| m.seconds.get(k).copied());
+    Some(LaneSeconds { busy: [a?, b?], waiting: w? })
 }
 
 /// What `--break` changed and what it did not, next to a clean run of the same settings:

@@ -6,7 +6,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::LossSpace;
 use crate::dataset::LoadedDataset;
-use crate::mlp::Mlp;
+use crate::mlp::{LaneSeconds, Mlp};
 use crate::policy::{MinMax, Policy};
 use crate::rng::Rng;
 use crate::sim::{ACT_DIM, OBS_DIM};
@@ -60,6 +60,8 @@ pub struct Trained {
     /// The loss of every minibatch step, in order (epochs x batches per epoch).
     pub step_loss: Vec<f64>,
     pub frames: usize,
+    /// Where the fused engine's steps spent their time, lane by lane (None on libtorch's).
+    pub lanes: Option<LaneSeconds>,
 }
 
 fn to_tensor(values: &[f32], norm: &MinMax, dim: usize, clamp: bool) -> Tensor {
@@ -118,12 +120,12 @@ pub fn train_watched(
         step_loss.extend(losses);
         on_epoch(epoch, epoch_loss[epoch - 1]);
     }
-    steps.finish(&mut policy);
+    let lanes = steps.finish(&mut policy); // and where the steps' time went
     let final_loss = dataset_loss(&policy, &x, &y, cfg.loss);
     if !final_loss.is_finite() {
         bail!("training diverged at epoch {} (loss is NaN/inf); lower --lr", cfg.epochs);
     }
-    Ok(Trained { policy, final_loss, epoch_loss, step_loss, frames: n })
+    Ok(Trained { policy, final_loss, epoch_loss, step_loss, frames: n, lanes })
 }
 // ANCHOR_END: train
 
@@ -198,11 +200,18 @@ impl Steps {
         }
     }
 
-    /// The trained weights into `policy`, on the CPU (where it is deployed and saved).
-    fn finish(self, policy: &mut Policy) {
+    /// The trained weights into `policy`, on the CPU (where it is deployed and saved), and
+    /// the fused engine's lane timings.
+    fn finish(self, policy: &mut Policy) -> Option<LaneSeconds> {
         match self {
-            Steps::Fused(mlp) => mlp.write_into(policy),
-            Steps::Autograd { .. } => policy.vs.set_device(Device::Cpu),
+            Steps::Fused(mlp) => {
+                mlp.write_into(policy);
+                Some(mlp.lane_seconds())
+            }
+            Steps::Autograd { .. } => {
+                policy.vs.set_device(Device::Cpu);
+                None
+            }
         }
     }
 }

@@ -176,7 +176,7 @@ pub(super) fn wallclock_table(rows: &[Row], tiers: &[Tier], rep: &Report) -> Str
     };
     let mut stages: BTreeMap<(i32, String), Vec<f64>> = BTreeMap::new();
     for r in &rep.per_seed {
-        for (k, v) in &r.seconds {
+        for (k, v) in r.seconds.iter().filter(|(k, _)| crate::report::is_stage(k)) {
             stages.entry((order(k), k.clone())).or_default().push(*v);
         }
     }

@@ -340,6 +340,36 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
             "{line}"
         );
     }
+    // Where the median round's training went: "the steps' parts ran B0 s on the first lane
+    // and B1 s on the second, at R GFLOP/s a lane: Xx their time at the probes' best (P a
+    // core), Yx at their pace (Q); the first lane waited W s for the second (S% of the
+    // stage); O s went outside the steps" (one lane: "ran B0 s on one lane", no wait).
+    let lanes_line = numbers("train, the median round's").1;
+    let lanes: Vec<f64> = lanes_line
+        .split_whitespace()
+        .filter_map(|w| w.trim_matches(['(', ')', '%', ';', ':', ',', 'x']).parse().ok())
+        .collect();
+    let (b0, b1, rest, wait) = match lanes[..] {
+        [b0, ref rest @ .., outside] if rest.len() == 5 => (b0, 0.0, rest.to_vec(), [0.0, 0.0, outside]),
+        [b0, b1, ref rest @ .., w, share, outside] if rest.len() == 5 => {
+            (b0, b1, rest.to_vec(), [w, share, outside])
+        }
+        _ => panic!("{lanes_line}"),
+    };
+    let [rate, at_best, best_rate, at_pace, pace_rate] = rest[..] else { panic!("{lanes_line}") };
+    let [waited, share, outside] = wait;
+    let train_row = stdout.lines().find(|l| l.split_whitespace().next() == Some("train")).unwrap();
+    let train_median: f64 = train_row.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let flops: f64 = train_row.split(" FLOPs").next().unwrap().rsplit(' ').next().unwrap().parse().unwrap();
+    // Two-decimal seconds, whole GFLOP/s and percentages, from unrounded figures.
+    assert!((b0 + waited + outside - train_median).abs() <= 0.03, "{lanes_line} against {train_row}");
+    assert!(b0 > 0.0 && outside >= -0.01 && waited >= 0.0, "{lanes_line}");
+    assert!((flops / (b0 + b1) / 1e9 - rate).abs() <= 0.5 + 0.01 * rate, "{lanes_line}");
+    for (ratio, probe) in [(at_best, best_rate), (at_pace, pace_rate)] {
+        assert!((probe / rate - ratio).abs() <= 0.02 + (0.5 / rate + 0.5 / probe) * ratio, "{lanes_line}");
+    }
+    assert!(pace_rate <= best_rate, "{lanes_line}");
+    assert!((100.0 * waited / train_median - share).abs() <= 1.0, "{lanes_line}");
     // Each round's total against the floors probed around it, at best and at the host's pace:
     // "N TOTAL WALL STEAL% | MJ us GFLOPS FLOOR RATIOx | MJ us GFLOPS FLOOR RATIOx".
     let rounds: Vec<Vec<f64>> = stdout
