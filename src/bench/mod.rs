@@ -424,6 +424,26 @@ fn lanes_of_training(o: &mut String, cfg: &RunConfig, rounds: &[Round], cores: u
     );
 }
 
+/// Where the check's trainings spent their time, summed over its runs: the lanes' seconds
+/// running the steps' parts and their rate next to the probes' one-thread kernel (a job's
+/// lane has a core, or less), the first lanes' waits, and the rest of the train stages.
+fn lanes_of_check(o: &mut String, runs: &[Metrics], flops: f64, probe: Probe) {
+    let Some(lanes) = runs.iter().map(crate::report::lane_seconds).collect::<Option<Vec<_>>>() else {
+        return;
+    };
+    let sum = |f: fn(&crate::mlp::LaneSeconds) -> f64| lanes.iter().map(f).sum::<f64>();
+    let (first, second, waited) = (sum(|l| l.busy[0]), sum(|l| l.busy[1]), sum(|l| l.waiting));
+    let train: f64 = runs.iter().map(|m| m.seconds.get("train").copied().unwrap_or(0.0)).sum();
+    let _ = writeln!(
+        o,
+        "  their trainings: the steps' parts ran {first:.1} s on first lanes and {second:.1} s on second ones, at {:.0} GFLOP/s a lane (the probes' one-thread kernel: {:.0} at best, {:.0} at pace); the first lanes waited {waited:.1} s; {:.1} s of the train stages went outside the steps",
+        flops / (first + second) / 1e9,
+        probe.best.one / 1e9,
+        probe.pace.one / 1e9,
+        train - first - waited
+    );
+}
+
 /// The Python loop's stages next to the run's, and the ratios the issue asks about, round by
 /// round: stage time against stage time, and whole process against whole process.
 fn python_rounds(o: &mut String, rounds: &[Round]) {
@@ -600,6 +620,7 @@ pub fn bench_check(
         stage["eval"],
         stage["report"]
     );
+    lanes_of_check(&mut o, &runs, flops, before.around(after));
     let _ = writeln!(
         o,
         "  floor {floor:.2} s = {} physics steps x {:.2} us and {held} of a held pose x {:.2} us, over {} cores, + {flops:.2e} FLOPs / {:.0} GFLOP/s: wall is {:.2}x it",

@@ -403,6 +403,16 @@ fn bench_prints_each_stage_against_its_floor_and_the_runs_agree() {
         stdout.contains("ch0.1 over 1 seed (2 runs: one per seed + 1 of the registry's runs"),
         "{stdout}"
     );
+    // The check's trainings, summed over its runs: "summed over the N runs (...): record R s,
+    // train T s, ..." then "their trainings: the steps' parts ran A s on first lanes and B s
+    // on second ones, at G GFLOP/s a lane (...: P at best, Q at pace); the first lanes
+    // waited W s; O s of the train stages went outside the steps".
+    let train_sum = numbers("summed over the ").0[3];
+    let (trainings, line) = numbers("their trainings: ");
+    let [first, second, rate, at_best, at_pace, waited, outside] = trainings[..] else { panic!("{line}") };
+    assert!(first > 0.0 && second >= 0.0 && waited >= 0.0 && outside >= -0.05, "{line}");
+    assert!((first + waited + outside - train_sum).abs() <= 0.15, "{line} against {train_sum}");
+    assert!(rate > 0.0 && at_pace <= at_best, "{line}");
     let wall = numbers("wall ").0[0];
     let (floor_line, line) = numbers("floor ");
     let [floor, steps, mj, held, mj_held, cores, flops, gflops, ratio] = floor_line[..] else {
