@@ -360,7 +360,7 @@ fn run_rounds(o: &mut String, cfg: &RunConfig, rounds: &[Round], peaks: &Peaks, 
         o,
         "  (ratio: the median of the rounds' ratios, best: the least; at pace: the same against the floor at the host's pace)"
     );
-    lanes_of_training(o, cfg, rounds, cores);
+    lanes_of_training(o, cfg, rounds, cores, lanes);
     let first = &rounds[0].metrics;
     if rounds.len() > 1 {
         let same = rounds.iter().all(|r| r.metrics.without_timings() == first.without_timings());
@@ -387,20 +387,19 @@ fn run_rounds(o: &mut String, cfg: &RunConfig, rounds: &[Round], peaks: &Peaks, 
 /// steps' parts and the rate they ran at, against one core's share of the probes' peak (at
 /// best and at pace), the first lane's waits for the second, and the rest of the stage. So a
 /// train stage above its floor says whether the kernels, the lanes or the host kept it there.
-fn lanes_of_training(o: &mut String, cfg: &RunConfig, rounds: &[Round], cores: usize) {
+fn lanes_of_training(o: &mut String, cfg: &RunConfig, rounds: &[Round], cores: usize, lanes: usize) {
     let mut by_train: Vec<&Round> = rounds.iter().collect();
     by_train.sort_by(|a, b| a.seconds("train").total_cmp(&b.seconds("train")));
     let r = by_train[by_train.len() / 2];
     let Some(l) = crate::report::lane_seconds(&r.metrics) else {
         return;
     };
-    let used = if l.busy[1] > 0.0 { 2 } else { 1 };
     let rate = training_flops(cfg, r.metrics.frames) / (l.busy[0] + l.busy[1]);
     let share =
-        |fig: Figures| if used > 1 { fig.machine(cores).gemm_all_cores / used as f64 } else { fig.one };
+        |fig: Figures| if lanes > 1 { fig.machine(cores).gemm_all_cores / cores as f64 } else { fig.one };
     let (best, pace) = (share(r.probe().best), share(r.probe().pace));
     let train = r.seconds("train");
-    let (lanes, waited) = if used > 1 {
+    let (ran, waited) = if lanes > 1 {
         (
             format!("{:.2} s on the first lane and {:.2} s on the second", l.busy[0], l.busy[1]),
             format!(
@@ -414,7 +413,7 @@ fn lanes_of_training(o: &mut String, cfg: &RunConfig, rounds: &[Round], cores: u
     };
     let _ = writeln!(
         o,
-        "  train, the median round's: the steps' parts ran {lanes}, at {:.0} GFLOP/s a lane: {:.2}x their time at the probes' best ({:.0} a core), {:.2}x at their pace ({:.0}){waited}; {:.2} s went outside the steps (minibatches, the policy saved and exported)",
+        "  train, the median round's: the steps' parts ran {ran}, at {:.0} GFLOP/s a lane: {:.2}x their time at the probes' best ({:.0} a core), {:.2}x at their pace ({:.0}){waited}; {:.2} s went outside the steps (minibatches, the steps' bookkeeping, the final loss, the policy saved and exported)",
         rate / 1e9,
         best / rate,
         best / 1e9,
