@@ -504,8 +504,6 @@ struct Helper {
 #[derive(Default)]
 struct Lane {
     queue: Mutex<VecDeque<Msg>>,
-    /// Time this lane spent running parts.
-    busy: Clock,
     /// Messages sent so far.
     sent: AtomicU64,
     stop: AtomicBool,
@@ -532,7 +530,8 @@ fn wait_until(ready: impl Fn() -> bool) {
 }
 
 impl Helper {
-    fn start(mut buffers: Buffers) -> Helper {
+    /// A second lane over `buffers`, adding the time it spends running parts to `busy`.
+    fn start(mut buffers: Buffers, busy: Arc<Clock>) -> Helper {
         let shared = Arc::new(Lane::default());
         let lane = shared.clone();
         // libtorch's intra-op thread count is per thread: this lane's kernels get the
@@ -549,7 +548,7 @@ impl Helper {
                 }
                 let msg = lane.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
                 match msg {
-                    Some(Msg::Parts(parts)) => parts.run_unclaimed(&buffers, [1, 0], &lane.busy, |_offer| {
+                    Some(Msg::Parts(parts)) => parts.run_unclaimed(&buffers, [1, 0], &busy, |_offer| {
                         #[cfg(test)]
                         wait_until(|| {
                             !lane.hold.load(Ordering::Acquire) || _offer.0.load(Ordering::Acquire) != OFFERED
@@ -619,11 +618,11 @@ pub struct Mlp {
     helper: Option<Helper>,
     /// Fixed lanes, or `None` to follow the core budget.
     lanes: Option<usize>,
-    /// The first lane's time running parts and waiting for the second's, and the second
-    /// lanes' time running parts, of lanes since stopped (the running one keeps its own).
+    /// The first lane's time running parts and waiting for the second's, and the time every
+    /// second lane this trainer has started spent running parts (each one adds to it).
     busy: Clock,
     waiting: Clock,
-    stopped_busy: f64,
+    second_busy: Arc<Clock>,
 }
 
 /// Steps between two looks at the core budget (a look reads the environment).
@@ -681,7 +680,7 @@ impl Mlp {
             lanes,
             busy: Clock::default(),
             waiting: Clock::default(),
-            stopped_busy: 0.0,
+            second_busy: Arc::default(),
         };
         mlp.set_lanes(lanes.unwrap_or_else(crate::budget::cores));
         mlp
@@ -691,11 +690,8 @@ impl Mlp {
     /// count, so a training can take a core that frees up halfway through.
     fn set_lanes(&mut self, lanes: usize) {
         match (lanes > 1, self.helper.is_some()) {
-            (true, false) => self.helper = Some(Helper::start(self.buf.shallow())),
-            (false, true) => {
-                self.stopped_busy += self.helper.as_ref().map_or(0.0, |h| h.shared.busy.seconds());
-                self.helper = None; // joins it: it has nothing left to do
-            }
+            (true, false) => self.helper = Some(Helper::start(self.buf.shallow(), self.second_busy.clone())),
+            (false, true) => self.helper = None, // joins it: it has nothing left to do
             _ => {}
         }
     }
@@ -738,9 +734,8 @@ impl Mlp {
 
     /// Where the steps so far spent their time, lane by lane.
     pub fn lane_seconds(&self) -> LaneSeconds {
-        let second = self.helper.as_ref().map_or(0.0, |h| h.shared.busy.seconds());
         LaneSeconds {
-            busy: [self.busy.seconds(), self.stopped_busy + second],
+            busy: [self.busy.seconds(), self.second_busy.seconds()],
             waiting: self.waiting.seconds(),
         }
     }

@@ -425,14 +425,14 @@ fn lanes_of_training(o: &mut String, cfg: &RunConfig, rounds: &[Round], cores: u
 
 /// Where the check's trainings spent their time, summed over its runs: the lanes' seconds
 /// running the steps' parts and their rate next to the probes' one-thread kernel (a job's
-/// lane has a core, or less), the first lanes' waits, and the rest of the train stages.
-fn lanes_of_check(o: &mut String, runs: &[Metrics], flops: f64, probe: Probe) {
+/// lane has a core, or less), the first lanes' waits, and the rest of the train stages
+/// (`train`, their seconds summed).
+fn lanes_of_check(o: &mut String, runs: &[Metrics], train: f64, flops: f64, probe: Probe) {
     let Some(lanes) = runs.iter().map(crate::report::lane_seconds).collect::<Option<Vec<_>>>() else {
         return;
     };
     let sum = |f: fn(&crate::mlp::LaneSeconds) -> f64| lanes.iter().map(f).sum::<f64>();
     let (first, second, waited) = (sum(|l| l.busy[0]), sum(|l| l.busy[1]), sum(|l| l.waiting));
-    let train: f64 = runs.iter().map(|m| m.seconds.get("train").copied().unwrap_or(0.0)).sum();
     let _ = writeln!(
         o,
         "  their trainings: the steps' parts ran {first:.1} s on first lanes and {second:.1} s on second ones, at {:.0} GFLOP/s a lane (the probes' one-thread kernel: {:.0} at best, {:.0} at pace); the first lanes waited {waited:.1} s; {:.1} s of the train stages went outside the steps",
@@ -567,8 +567,9 @@ pub fn bench_check(
     let report = crate::verify::verify(model, &opts)?;
     let steal = steal_share(ticks, cpu_ticks());
     let after = peaks.probe(model, opts.base.steps)?;
-    let machine = before.around(after).best.machine(crate::budget::cores());
-    let pace = before.around(after).pace.machine(machine.cores);
+    let probe = before.around(after);
+    let machine = probe.best.machine(crate::budget::cores());
+    let pace = probe.pace.machine(machine.cores);
     let wall = report.seconds["wall"];
     let runs = crate::verify::runs_of(&report, &opts.out)?;
     let (steps, held, flops) = work_of(&runs);
@@ -619,7 +620,7 @@ pub fn bench_check(
         stage["eval"],
         stage["report"]
     );
-    lanes_of_check(&mut o, &runs, flops, before.around(after));
+    lanes_of_check(&mut o, &runs, stage["train"], flops, probe);
     let _ = writeln!(
         o,
         "  floor {floor:.2} s = {} physics steps x {:.2} us and {held} of a held pose x {:.2} us, over {} cores, + {flops:.2e} FLOPs / {:.0} GFLOP/s: wall is {:.2}x it",
