@@ -13,11 +13,17 @@
 
 /// Lanes of the partial sums in a dot product: one AVX-512 register, two AVX2 ones.
 const L: usize = 16;
-/// Output elements a row kernel keeps in registers at once.
-const C: usize = 128;
+/// Output elements a row kernel keeps in registers at once: eight registers' worth, which
+/// leaves room for the broadcast input and the loads on either register file.
+const fn row_block(v: usize) -> usize {
+    8 * v
+}
 
 /// Defines `pub fn $name(args)`, which runs `$body` (an `#[inline(always)]` fn with the same
-/// signature) compiled for the best of AVX-512, AVX2 + FMA and the baseline this CPU has.
+/// arguments) compiled for the best of AVX-512, AVX2 + FMA and the baseline this CPU has. The
+/// body's last const parameter `V` is the build's f32 lanes per vector register (16, 8, 4), so
+/// its register blocks fit the build's registers: a block sized for AVX-512's 32 registers
+/// spills on AVX2's 16 (on a Zen 3, `outer_sum` ran half its time in stack loads and stores).
 macro_rules! multiversion {
     ($(#[$doc:meta])* pub fn $name:ident$(<const $k:ident: usize>)?($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident;) => {
         $(#[$doc])*
@@ -26,11 +32,11 @@ macro_rules! multiversion {
             {
                 #[target_feature(enable = "avx512f")]
                 fn avx512$(<const $k: usize>)?($($arg: $ty),*) $(-> $ret)? {
-                    $body$(::<$k>)?($($arg),*)
+                    $body::<$($k,)? 16>($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
                 fn avx2$(<const $k: usize>)?($($arg: $ty),*) $(-> $ret)? {
-                    $body$(::<$k>)?($($arg),*)
+                    $body::<$($k,)? 8>($($arg),*)
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU has AVX-512F (checked just above).
@@ -41,9 +47,14 @@ macro_rules! multiversion {
                     return unsafe { avx2$(::<$k>)?($($arg),*) };
                 }
             }
-            $body$(::<$k>)?($($arg),*)
+            $body::<$($k,)? 4>($($arg),*)
         }
     };
+}
+
+/// Vector registers a build with `V` lanes has: AVX-512's 32, or AVX2's and SSE's 16.
+const fn registers(v: usize) -> usize {
+    if v >= 16 { 32 } else { 16 }
 }
 
 /// ReLU that keeps a NaN (so a diverging run still shows as NaN in its loss).
@@ -73,6 +84,27 @@ macro_rules! in_blocks {
         while j < n {
             $block::<$k, 1>($($arg,)* j);
             j += 1;
+        }
+    }};
+}
+
+/// `in_blocks!` with the register block `$w`, a constant expression of the build's `V`: each
+/// width it can take is its own monomorphised block, and the match folds away at compile time.
+macro_rules! in_blocks_of {
+    ($n:expr, $w:expr, $block:ident::<$k:ident>($($arg:expr),*)) => {{
+        macro_rules! with {
+            ($width:literal) => {{
+                const W: usize = $width;
+                in_blocks!($n, W, $block::<$k>($($arg),*))
+            }};
+        }
+        match $w {
+            128 => with!(128),
+            64 => with!(64),
+            32 => with!(32),
+            16 => with!(16),
+            8 => with!(8),
+            _ => with!(4),
         }
     }};
 }
@@ -116,11 +148,11 @@ multiversion! {
 }
 
 #[inline(always)]
-fn first_forward_body<const K: usize>(x: &[f32], wt: &[f32], b: &[f32], h: &mut [f32]) {
+fn first_forward_body<const K: usize, const V: usize>(x: &[f32], wt: &[f32], b: &[f32], h: &mut [f32]) {
     let n = b.len();
     assert!(wt.len() == K * n && x.len() * n == h.len() * K);
     for (xr, hr) in x.as_chunks::<K>().0.iter().zip(h.chunks_exact_mut(n)) {
-        in_blocks!(n, C, first_forward_block::<K>(xr, wt, b, hr));
+        in_blocks_of!(n, row_block(V), first_forward_block::<K>(xr, wt, b, hr));
     }
 }
 
@@ -180,7 +212,7 @@ multiversion! {
 }
 
 #[inline(always)]
-fn last_forward_loss_body<const O: usize>(
+fn last_forward_loss_body<const O: usize, const V: usize>(
     h: &[f32],
     w: &[f32],
     b: &[f32],
@@ -232,12 +264,18 @@ multiversion! {
 }
 
 #[inline(always)]
-fn last_backward_body<const O: usize>(g: &[f32], w: &[f32], h: &[f32], dh: &mut [f32], sums: &mut [f32]) {
+fn last_backward_body<const O: usize, const V: usize>(
+    g: &[f32],
+    w: &[f32],
+    h: &[f32],
+    dh: &mut [f32],
+    sums: &mut [f32],
+) {
     let n = w.len() / O;
     assert!(w.len() == O * n && h.len() == dh.len() && g.len() * n == h.len() * O && sums.len() == n);
     sums.fill(0.0);
     for ((gr, hr), dr) in g.as_chunks::<O>().0.iter().zip(h.chunks_exact(n)).zip(dh.chunks_exact_mut(n)) {
-        in_blocks!(n, C, last_backward_block::<O>(gr, w, hr, dr, sums));
+        in_blocks_of!(n, row_block(V), last_backward_block::<O>(gr, w, hr, dr, sums));
     }
 }
 
@@ -247,7 +285,7 @@ multiversion! {
 }
 
 #[inline(always)]
-fn bias_relu_body(h: &mut [f32], b: &[f32]) {
+fn bias_relu_body<const V: usize>(h: &mut [f32], b: &[f32]) {
     for hr in h.chunks_exact_mut(b.len()) {
         for (v, b) in hr.iter_mut().zip(b) {
             *v = relu(*v + b);
@@ -262,13 +300,18 @@ multiversion! {
 }
 
 #[inline(always)]
-fn relu_backward_sums_body(dh: &mut [f32], h: &[f32], sums: &mut [f32]) {
+fn relu_backward_sums_body<const V: usize>(dh: &mut [f32], h: &[f32], sums: &mut [f32]) {
     assert!(dh.len() == h.len());
     sums.fill(0.0);
     for (dr, hr) in dh.chunks_exact_mut(sums.len()).zip(h.chunks_exact(sums.len())) {
         for ((d, h), s) in dr.iter_mut().zip(hr).zip(sums.iter_mut()) {
-            *d = relu_backward(*d, *h);
-            *s += *d;
+            // relu_backward(d, h), spelled so LLVM stores every element: the plain select of the
+            // element it loaded became a masked store of the zeros (vmaskmovps), which took
+            // over 80% of this loop's time on a Zen 3.
+            let keep = if *h <= 0.0 { 0f32 } else { 1.0 };
+            let v = if keep == 0.0 { 0.0 } else { *d };
+            *s += v;
+            *d = v;
         }
     }
 }
@@ -279,15 +322,18 @@ multiversion! {
 }
 
 #[inline(always)]
-fn add_body(a: &[f32], b: &[f32], out: &mut [f32]) {
+fn add_body<const V: usize>(a: &[f32], b: &[f32], out: &mut [f32]) {
     assert!(a.len() == out.len() && b.len() == out.len());
     for ((o, a), b) in out.iter_mut().zip(a).zip(b) {
         *o = a + b;
     }
 }
 
-/// Width of a weight-gradient block: the narrow width x this many sums stay in registers.
-const G: usize = 32;
+/// Width of a weight-gradient block: the narrow width K x this many sums stay in registers,
+/// two registers a row of K where that leaves four free, else one.
+const fn outer_block_width(k: usize, v: usize) -> usize {
+    if 2 * k + 4 <= registers(v) { 2 * v } else { v }
+}
 
 /// Columns [j, j + W) of `out[k] += narrow[r, k] * wide[r]` over every row, in row order.
 #[inline(always)]
@@ -314,10 +360,10 @@ multiversion! {
 }
 
 #[inline(always)]
-fn outer_sum_body<const K: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32]) {
+fn outer_sum_body<const K: usize, const V: usize>(narrow: &[f32], wide: &[f32], out: &mut [f32]) {
     let n = out.len() / K;
     assert!(out.len() == K * n && narrow.len() * n == wide.len() * K);
-    in_blocks!(n, G, outer_block::<K>(narrow, wide, out));
+    in_blocks_of!(n, outer_block_width(K, V), outer_block::<K>(narrow, wide, out));
 }
 
 multiversion! {
@@ -326,7 +372,7 @@ multiversion! {
 }
 
 #[inline(always)]
-fn column_sums_body<const K: usize>(x: &[f32], out: &mut [f32]) {
+fn column_sums_body<const K: usize, const V: usize>(x: &[f32], out: &mut [f32]) {
     assert!(out.len() == K);
     let mut total = [0f32; K];
     for r in x.as_chunks::<K>().0 {
@@ -355,7 +401,7 @@ multiversion! {
 }
 
 #[inline(always)]
-fn adam_update_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+fn adam_update_body<const V: usize>(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
     for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         // torch.lerp's formula for weights below one half.
         *m += s.w1 * (g - *m);
@@ -459,6 +505,57 @@ mod tests {
         }
     }
 
+    /// The register blocks each build's vector width picks (so the builds this CPU lacks too)
+    /// give the bits of the baseline's, for the kernels whose blocks depend on it.
+    #[test]
+    fn every_register_block_gives_the_same_bits() {
+        const K: usize = 9;
+        const O: usize = 6;
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (rows, n) = (7, 200);
+        let (x, wt, b) = (values(rows * K, 18), values(K * n, 19), values(n, 20));
+        let (w, g) = (values(O * n, 21), values(rows * O, 22));
+        let h = values(rows * n, 23);
+        let run = |v: usize| {
+            let (mut hf, mut dh, mut sums, mut gw, mut gl) = (
+                vec![0f32; rows * n],
+                vec![0f32; rows * n],
+                vec![0f32; n],
+                vec![0f32; K * n],
+                vec![0f32; O * n],
+            );
+            match v {
+                16 => {
+                    first_forward_body::<K, 16>(&x, &wt, &b, &mut hf);
+                    last_backward_body::<O, 16>(&g, &w, &h, &mut dh, &mut sums);
+                    outer_sum_body::<K, 16>(&x, &h, &mut gw);
+                    outer_sum_body::<O, 16>(&g, &h, &mut gl);
+                }
+                8 => {
+                    first_forward_body::<K, 8>(&x, &wt, &b, &mut hf);
+                    last_backward_body::<O, 8>(&g, &w, &h, &mut dh, &mut sums);
+                    outer_sum_body::<K, 8>(&x, &h, &mut gw);
+                    outer_sum_body::<O, 8>(&g, &h, &mut gl);
+                }
+                _ => {
+                    first_forward_body::<K, 4>(&x, &wt, &b, &mut hf);
+                    last_backward_body::<O, 4>(&g, &w, &h, &mut dh, &mut sums);
+                    outer_sum_body::<K, 4>(&x, &h, &mut gw);
+                    outer_sum_body::<O, 4>(&g, &h, &mut gl);
+                }
+            }
+            [bits(&hf), bits(&dh), bits(&sums), bits(&gw), bits(&gl)]
+        };
+        let baseline = run(4);
+        for v in [8, 16] {
+            let names =
+                ["first_forward", "last_backward", "last_backward's sums", "outer_sum K", "outer_sum O"];
+            for ((name, a), b) in names.iter().zip(run(v)).zip(&baseline) {
+                assert!(a == *b, "{name} with {v} lanes a register");
+            }
+        }
+    }
+
     /// The build picked for this CPU gives the bits of the baseline build (the bodies called
     /// directly from this test, which has no target features), kernel by kernel.
     #[test]
@@ -472,41 +569,41 @@ mod tests {
         let (x, wt, b) = (values(rows * K, 8), values(K * n, 9), values(n, 10));
         let (mut h, mut h0) = (vec![0f32; rows * n], vec![0f32; rows * n]);
         first_forward::<K>(&x, &wt, &b, &mut h);
-        first_forward_body::<K>(&x, &wt, &b, &mut h0);
+        first_forward_body::<K, 4>(&x, &wt, &b, &mut h0);
         assert!(same(&h, &h0), "first_forward");
         let (w, bo, y, s) = (values(O * n, 11), values(O, 12), values(rows * O, 13), values(O, 14));
         let loss = Loss { y: &y, scale: Some(&s), coef: 0.25 };
         let (mut g, mut g0) = (vec![0f32; rows * O], vec![0f32; rows * O]);
         let sq = last_forward_loss::<O>(&h, &w, &bo, &loss, &mut g);
-        let sq0 = last_forward_loss_body::<O>(&h, &w, &bo, &loss, &mut g0);
+        let sq0 = last_forward_loss_body::<O, 4>(&h, &w, &bo, &loss, &mut g0);
         assert!(same(&g, &g0) && sq.to_bits() == sq0.to_bits(), "last_forward_loss");
         let (mut dh, mut dh0, mut gb, mut gb0) =
             (vec![0f32; rows * n], vec![0f32; rows * n], vec![0f32; n], vec![0f32; n]);
         last_backward::<O>(&g, &w, &h, &mut dh, &mut gb);
-        last_backward_body::<O>(&g, &w, &h, &mut dh0, &mut gb0);
+        last_backward_body::<O, 4>(&g, &w, &h, &mut dh0, &mut gb0);
         assert!(same(&dh, &dh0) && same(&gb, &gb0), "last_backward");
         let (mut hb, mut hb0) = (dh.clone(), dh.clone());
         bias_relu(&mut hb, &b);
-        bias_relu_body(&mut hb0, &b);
+        bias_relu_body::<4>(&mut hb0, &b);
         assert!(same(&hb, &hb0), "bias_relu");
         let (mut s, mut s0) = (vec![0f32; n], vec![0f32; n]);
         relu_backward_sums(&mut hb, &h, &mut s);
-        relu_backward_sums_body(&mut hb0, &h, &mut s0);
+        relu_backward_sums_body::<4>(&mut hb0, &h, &mut s0);
         assert!(same(&hb, &hb0) && same(&s, &s0), "relu_backward_sums");
         let (mut gw, mut gw0) = (vec![0f32; K * n], vec![0f32; K * n]);
         outer_sum::<K>(&x, &dh, &mut gw);
-        outer_sum_body::<K>(&x, &dh, &mut gw0);
+        outer_sum_body::<K, 4>(&x, &dh, &mut gw0);
         assert!(same(&gw, &gw0), "outer_sum");
         let (mut cs, mut cs0) = (vec![0f32; O], vec![0f32; O]);
         column_sums::<O>(&g, &mut cs);
-        column_sums_body::<O>(&g, &mut cs0);
+        column_sums_body::<O, 4>(&g, &mut cs0);
         assert!(same(&cs, &cs0), "column_sums");
         let step = AdamStep { w1: 0.1, w2: 0.001, eps: 1e-8, k: -1000.0 };
         let (mut p, mut m, mut v) =
             (values(n, 15), values(n, 16), values(n, 17).iter().map(|a| a.abs()).collect::<Vec<_>>());
         let (mut p0, mut m0, mut v0) = (p.clone(), m.clone(), v.clone());
         adam_update(&mut p, &gb, &mut m, &mut v, step);
-        adam_update_body(&mut p0, &gb, &mut m0, &mut v0, step);
+        adam_update_body::<4>(&mut p0, &gb, &mut m0, &mut v0, step);
         assert!(same(&p, &p0) && same(&m, &m0) && same(&v, &v0), "adam_update");
     }
 }
