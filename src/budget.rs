@@ -91,7 +91,9 @@ pub fn with<T>(n: usize, f: impl FnOnce() -> T) -> T {
 /// Runs `f` over `items` on `threads` threads, each taking the next item when it finishes one
 /// (so a core a neighbour slows takes fewer, instead of holding up the rest), and returns the
 /// results in item order. The calling thread first runs `first`, work only it can do (a tch
-/// policy cannot be shared), then joins in. A panic on a helper is passed on to the caller.
+/// policy cannot be shared), then joins in. Cores this thread's pool frees meanwhile (a
+/// neighbour finished, or waiting on another's work: [`idle`]) each start one more helper for
+/// what is left. A panic on a helper is passed on to the caller.
 pub fn share_out<T: Sync, R: Send, F>(
     items: &[T],
     threads: usize,
@@ -99,16 +101,47 @@ pub fn share_out<T: Sync, R: Send, F>(
     f: impl Fn(&T) -> R + Sync,
 ) -> (F, Vec<R>) {
     let next = AtomicUsize::new(0);
+    let at_start = cores();
     std::thread::scope(|scope| {
-        let helpers: Vec<_> = (1..threads.max(1)).map(|_| scope.spawn(|| tagged(&next, items, &f))).collect();
+        let helper = || scope.spawn(|| tagged(&next, items, &f));
+        let mut helpers: Vec<_> = (1..threads.max(1)).map(|_| helper()).collect();
         let mine = first();
-        let mut all = tagged(&next, items, &f);
+        let mut all = Vec::new();
+        loop {
+            let freed = cores().saturating_sub(at_start);
+            while helpers.len() + 1 < threads.max(1) + freed && next.load(Ordering::Relaxed) + 1 < items.len()
+            {
+                helpers.push(helper());
+            }
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some(item) = items.get(i) else { break };
+            all.push((i, f(item)));
+        }
         for h in helpers {
             all.extend(h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)));
         }
         all.sort_by_key(|(i, _)| *i);
         (mine, all.into_iter().map(|(_, r)| r).collect())
     })
+}
+
+/// Runs `f`, a wait on another worker's work, with this thread's core left to the rest of its
+/// pool meanwhile (none to leave outside a pool).
+pub fn idle<T>(f: impl FnOnce() -> T) -> T {
+    struct Back(Option<Arc<Pool>>);
+    impl Drop for Back {
+        fn drop(&mut self) {
+            if let Some(pool) = &self.0 {
+                pool.busy.fetch_add(1, Ordering::AcqRel);
+            }
+        }
+    }
+    let pool = POOL.with(|p| p.borrow().clone());
+    if let Some(pool) = &pool {
+        pool.busy.fetch_sub(1, Ordering::AcqRel);
+    }
+    let _back = Back(pool);
+    f()
 }
 
 /// Takes items from `next` until none are left: (index, result) for each one taken.
@@ -160,6 +193,71 @@ mod tests {
             // The other worker has left: this one gets all four, and none once it leaves.
             assert_eq!(pool.work(super::cores), 4);
             assert_eq!(super::cores(), 4, "the pool's share outlived its worker");
+        });
+    }
+
+    /// A worker waiting on another's work leaves its cores to the busy ones until it is back.
+    #[test]
+    fn an_idle_worker_leaves_its_cores_to_the_rest() {
+        super::with(4, || {
+            let pool = super::Pool::new(2);
+            let (to_main, from_idle) = std::sync::mpsc::channel();
+            let (to_idle, from_main) = std::sync::mpsc::channel::<()>();
+            std::thread::scope(|s| {
+                let p = pool.clone();
+                s.spawn(move || {
+                    p.work(|| {
+                        super::idle(|| {
+                            to_main.send(()).unwrap();
+                            from_main.recv().unwrap();
+                        });
+                        to_main.send(()).unwrap();
+                        from_main.recv().unwrap();
+                    })
+                });
+                pool.work(|| {
+                    from_idle.recv().unwrap();
+                    assert_eq!(super::cores(), 4, "the waiting worker's cores are this one's");
+                    to_idle.send(()).unwrap();
+                    from_idle.recv().unwrap();
+                    assert_eq!(super::cores(), 2, "back from its wait, it has its share again");
+                    to_idle.send(()).unwrap();
+                });
+            });
+            assert_eq!(super::idle(super::cores), 4, "outside a pool there is nothing to leave");
+        });
+    }
+
+    /// Items shared out on one thread spread to a core the pool frees while they run.
+    #[test]
+    fn shared_out_items_spread_to_a_freed_core() {
+        super::with(2, || {
+            let pool = super::Pool::new(2);
+            let (left, has_left) = std::sync::mpsc::channel::<()>();
+            let (started, has_started) = std::sync::mpsc::channel::<()>();
+            let items: Vec<u64> = (0..40).collect();
+            let threads = std::thread::scope(|s| {
+                let p = pool.clone();
+                s.spawn(move || {
+                    p.work(|| has_started.recv().unwrap());
+                    left.send(()).unwrap();
+                });
+                pool.work(|| {
+                    let on_thread = |x: &u64| {
+                        std::thread::sleep(std::time::Duration::from_millis(1));
+                        (*x, std::thread::current().id())
+                    };
+                    let first = || {
+                        assert_eq!(super::cores(), 1, "two busy workers share two cores");
+                        started.send(()).unwrap();
+                        has_left.recv().unwrap();
+                    };
+                    let ((), out) = super::share_out(&items, super::cores(), first, on_thread);
+                    assert_eq!(out.iter().map(|(x, _)| *x).collect::<Vec<_>>(), items);
+                    out.iter().map(|(_, t)| *t).collect::<std::collections::HashSet<_>>().len()
+                })
+            });
+            assert!(threads >= 2, "the freed core took some of the items ({threads} thread)");
         });
     }
 }

@@ -71,19 +71,21 @@ impl<V: Clone> Memo<V> {
 
     /// Blocks until the run making `key` has filled it (a copy) or given it up (`None`: make
     /// it yourself). A run waits only after filling all its own claims, so two runs never
-    /// wait on each other.
+    /// wait on each other; meanwhile its core goes to the rest of its pool (`budget::idle`).
     pub fn wait(&self, key: &str) -> Option<V> {
-        let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
-        loop {
-            match slots.get(key) {
-                Some(Slot::Made(e)) => {
-                    self.reused.fetch_add(1, Ordering::Relaxed);
-                    return Some(e.clone());
+        crate::budget::idle(|| {
+            let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+            loop {
+                match slots.get(key) {
+                    Some(Slot::Made(e)) => {
+                        self.reused.fetch_add(1, Ordering::Relaxed);
+                        return Some(e.clone());
+                    }
+                    Some(Slot::Making) => slots = self.changed.wait(slots).unwrap_or_else(|e| e.into_inner()),
+                    None => return None,
                 }
-                Some(Slot::Making) => slots = self.changed.wait(slots).unwrap_or_else(|e| e.into_inner()),
-                None => return None,
             }
-        }
+        })
     }
 
     /// Values made, and values taken from the memo instead of made again.
