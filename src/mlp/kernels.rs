@@ -23,7 +23,7 @@ const fn row_block(v: usize) -> usize {
 /// arguments) compiled for the best of AVX-512, AVX2 + FMA and the baseline this CPU has. The
 /// body's last const parameter `V` is the build's f32 lanes per vector register (16, 8, 4), so
 /// its register blocks fit the build's registers: a block sized for AVX-512's 32 registers
-/// spills on AVX2's 16 (on a Zen 3, `outer_sum` ran half its time in stack loads and stores).
+/// spills on AVX2's 16 (on a Zen 3, over a third of `outer_sum`'s samples were stack loads and stores).
 macro_rules! multiversion {
     ($(#[$doc:meta])* pub fn $name:ident$(<const $k:ident: usize>)?($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident;) => {
         $(#[$doc])*
@@ -306,8 +306,8 @@ fn relu_backward_sums_body<const V: usize>(dh: &mut [f32], h: &[f32], sums: &mut
     for (dr, hr) in dh.chunks_exact_mut(sums.len()).zip(h.chunks_exact(sums.len())) {
         for ((d, h), s) in dr.iter_mut().zip(hr).zip(sums.iter_mut()) {
             // relu_backward(d, h), spelled so LLVM stores every element: the plain select of the
-            // element it loaded became a masked store of the zeros (vmaskmovps), which took
-            // over 80% of this loop's time on a Zen 3.
+            // element it loaded became a masked store of the zeros (vmaskmovps), and 82% of
+            // this loop's samples on a Zen 3 fell on it and the instruction after it.
             let keep = if *h <= 0.0 { 0f32 } else { 1.0 };
             let v = if keep == 0.0 { 0.0 } else { *d };
             *s += v;
