@@ -102,13 +102,15 @@ pub fn share_out<T: Sync, R: Send, F>(
 ) -> (F, Vec<R>) {
     let next = AtomicUsize::new(0);
     let at_start = cores();
+    // Only a pool frees cores; outside one the budget is fixed, and not asked again per item.
+    let in_pool = POOL.with(|p| p.borrow().is_some());
     std::thread::scope(|scope| {
         let helper = || scope.spawn(|| tagged(&next, items, &f));
         let mut helpers: Vec<_> = (1..threads.max(1)).map(|_| helper()).collect();
         let mine = first();
         let mut all = Vec::new();
         loop {
-            let freed = cores().saturating_sub(at_start);
+            let freed = if in_pool { cores().saturating_sub(at_start) } else { 0 };
             while helpers.len() + 1 < threads.max(1) + freed && next.load(Ordering::Relaxed) + 1 < items.len()
             {
                 helpers.push(helper());
