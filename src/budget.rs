@@ -105,20 +105,17 @@ pub fn share_out<T: Sync, R: Send, F>(
     // Only a pool frees cores; outside one the budget is fixed, and not asked again per item.
     let in_pool = POOL.with(|p| p.borrow().is_some());
     std::thread::scope(|scope| {
-        let helper = || scope.spawn(|| tagged(&next, items, &f));
+        let helper = || scope.spawn(|| tagged(&next, items, &f, || {}));
         let mut helpers: Vec<_> = (1..threads.max(1)).map(|_| helper()).collect();
         let mine = first();
-        let mut all = Vec::new();
-        loop {
+        let top_up = || {
             let freed = if in_pool { cores().saturating_sub(at_start) } else { 0 };
             while helpers.len() + 1 < threads.max(1) + freed && next.load(Ordering::Relaxed) + 1 < items.len()
             {
                 helpers.push(helper());
             }
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            let Some(item) = items.get(i) else { break };
-            all.push((i, f(item)));
-        }
+        };
+        let mut all = tagged(&next, items, &f, top_up);
         for h in helpers {
             all.extend(h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)));
         }
@@ -146,10 +143,17 @@ pub fn idle<T>(f: impl FnOnce() -> T) -> T {
     f()
 }
 
-/// Takes items from `next` until none are left: (index, result) for each one taken.
-fn tagged<T, R>(next: &AtomicUsize, items: &[T], f: &impl Fn(&T) -> R) -> Vec<(usize, R)> {
+/// Takes items from `next` until none are left, calling `before_each` before each take:
+/// (index, result) for each one taken.
+fn tagged<T, R>(
+    next: &AtomicUsize,
+    items: &[T],
+    f: &impl Fn(&T) -> R,
+    mut before_each: impl FnMut(),
+) -> Vec<(usize, R)> {
     let mut done = Vec::new();
     loop {
+        before_each();
         let i = next.fetch_add(1, Ordering::Relaxed);
         let Some(item) = items.get(i) else { return done };
         done.push((i, f(item)));
