@@ -198,6 +198,12 @@ pub struct SeedFigures {
     #[serde(default)]
     pub evaluation_keys: BTreeMap<String, String>,
     pub seconds: std::collections::BTreeMap<String, f64>,
+    /// The sha256 of each file of the seed's run folders that the page draws from
+    /// (`seed-N[-run]/metrics.json` and `rollouts.json`), by its path in the report folder, as
+    /// the check wrote them: loss curves and replays are not among the figures above, so an
+    /// edit to them would otherwise reach the page unseen.
+    #[serde(default)]
+    pub files: BTreeMap<String, String>,
 }
 
 /// The rates of all seeds pooled: successes and episodes summed, one interval over them all.

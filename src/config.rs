@@ -116,6 +116,8 @@ impl Default for RunConfig {
 impl RunConfig {
     /// Bad numbers are the user's mistake: say which flag, before any work starts.
     pub fn validate(&self) -> anyhow::Result<()> {
+        /// Frames a recording may hold (demos x steps): a few hundred MB in memory.
+        const MAX_FRAMES: usize = 5_000_000;
         let positive = [
             ("--demos", self.demos),
             ("--steps", self.steps),
@@ -130,6 +132,28 @@ impl RunConfig {
                 anyhow::bail!("{flag} must be at least 1");
             }
         }
+        // Sizes far past any lesson's would abort on an allocation or wake the OOM killer
+        // halfway (a billion held-out episodes, a hundred-million-wide layer): refused here.
+        let at_most = [
+            ("--steps", self.steps, 10_000),
+            ("--epochs", self.epochs, 100_000),
+            ("--hidden-dim", self.hidden_dim, 8192),
+            ("--eval-episodes", self.eval_episodes, 100_000),
+            ("--torch-threads", self.torch_threads, 256),
+        ];
+        for (flag, v, max) in at_most {
+            if v > max {
+                anyhow::bail!("{flag} {v} is more than this checker runs (at most {max})");
+            }
+        }
+        let frames = self.demos.saturating_mul(self.steps);
+        if frames > MAX_FRAMES {
+            anyhow::bail!(
+                "--demos {} x --steps {} is {frames} frames to record, more than this checker holds (at most {MAX_FRAMES})",
+                self.demos,
+                self.steps
+            );
+        }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             anyhow::bail!("--lr must be a positive number, got {}", self.lr);
         }
@@ -138,7 +162,7 @@ impl RunConfig {
         }
         if self.seed >= EVAL_SEED_BASE || self.seed + self.demos as u64 > EVAL_SEED_BASE {
             anyhow::bail!(
-                "--seed {} with --demos {} would reuse held-out env seeds (from {EVAL_SEED_BASE}); use a smaller seed",
+                "--seed {} with --demos {} would reuse held-out env seeds (from {EVAL_SEED_BASE}); seed + demos may be {EVAL_SEED_BASE} at most",
                 self.seed,
                 self.demos
             );

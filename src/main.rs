@@ -381,6 +381,21 @@ struct ConfigArgs {
 }
 
 impl ConfigArgs {
+    /// The flags given that only recording and training read: a `--policy` run skips both.
+    fn training_flags(&self) -> Vec<&'static str> {
+        let given = [
+            ("--demos", self.demos.is_some()),
+            ("--epochs", self.epochs.is_some()),
+            ("--batch-size", self.batch_size.is_some()),
+            ("--lr", self.lr.is_some()),
+            ("--hidden-dim", self.hidden_dim.is_some()),
+            ("--loss", self.loss.is_some()),
+            ("--torch-threads", self.torch_threads.is_some()),
+            ("--device", self.device.is_some()),
+        ];
+        given.iter().filter(|(_, g)| *g).map(|(f, _)| *f).collect()
+    }
+
     /// `base` with every given flag applied.
     fn over(&self, base: &RunConfig) -> RunConfig {
         let b = base.clone();
@@ -425,7 +440,11 @@ impl ModelArgs {
 
     fn cache(&self, course: &Course) -> Result<PathBuf> {
         match &self.cache {
-            Some(c) => Ok(c.clone()),
+            // The cache is written too: never into the course's sources (as --out is not).
+            Some(c) => {
+                course_check::root::refuse_output_in_sources(course.root().ok(), c, "--cache")?;
+                Ok(c.clone())
+            }
             None => Ok(fetch::default_cache(course.root()?)),
         }
     }
@@ -665,9 +684,20 @@ fn run(
     sources: &SourceArgs,
 ) -> Result<ExitCode> {
     let cfg = config.over(&RunConfig::DEFAULT);
+    // Before, `--policy f.onnx --epochs 7 --hidden-dim 17` ran and wrote those numbers into
+    // metrics.json's config, for a policy they never made.
+    let unused = config.training_flags();
+    if sources.policy.is_some() && !unused.is_empty() {
+        bail!(
+            "--policy deploys a trained policy, so {} (recording and training) would do nothing; drop {}",
+            unused.join(", "),
+            if unused.len() == 1 { "it" } else { "them" }
+        );
+    }
     cfg.validate()?;
     cfg.check_device()?;
     let out = course.out(out, "run")?;
+    model.cache(course)?; // a --cache among the sources is refused before the progress starts
     // Inputs the run would destroy or fail on are refused before anything is fetched.
     pipeline::Inputs {
         dataset: sources.dataset.as_deref(),
@@ -791,7 +821,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         );
     }
     if args.record_wallclock {
-        wallclock::can_record(chapter, &tier, &base, &claims, &registry)?;
+        wallclock::can_record(chapter, &tier, &base, &seeds, &claims, &registry)?;
     }
     if args.config.device.is_none() && !base.device.available() {
         bail!(
@@ -806,13 +836,14 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         return Ok(code);
     }
     course_check::source::check_checkout(course.root()?)?;
+    let out = course.out_or(args.out.clone(), || chapter.report_dir())?;
+    verify::refuse_the_other_output(&out, args.shard.is_some())?;
     eprintln!(
         "{} {}: seeds {seeds:?}, {jobs} jobs, tier {tier}{}",
         chapter.id,
         chapter.title,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let out = course.out_or(args.out.clone(), || chapter.report_dir())?;
     let model = args.model.for_chapter(chapter);
     let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {
@@ -965,6 +996,13 @@ fn exercises_list(chapter: &Chapter) -> Result<ExitCode> {
 /// `dataset check DIR`: findings on stdout, a summary line; exit 1 if any is an error.
 fn dataset_check(dir: &std::path::Path) -> Result<ExitCode> {
     use course_check::dataset::check::{self, Severity};
+    // A path that is not there is a mistake in the command, not a finding about a dataset.
+    if !dir.exists() {
+        bail!(
+            "{}: no such folder; give the dataset's root (the folder holding meta/ and data/)",
+            dir.display()
+        );
+    }
     let findings = check::check(dir);
     for f in &findings {
         println!("{f}");

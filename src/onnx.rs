@@ -210,6 +210,7 @@ pub fn load(path: &Path) -> Result<OnnxPolicy> {
         ),
         _ => bail!("{shown} is not an ONNX model (no protobuf ModelProto with a graph)"),
     };
+    check_names(path, &proto)?;
     let graph = proto.graph.clone().unwrap_or_default();
     check_io(path, "input", &graph.input, OBS_DIM)?;
     check_io(path, "output", &graph.output, ACT_DIM)?;
@@ -229,6 +230,25 @@ pub fn load(path: &Path) -> Result<OnnxPolicy> {
     let plan =
         model.into_runnable().map_err(|e| anyhow::anyhow!("{shown}: tract cannot plan this graph: {e:#}"))?;
     Ok(OnnxPolicy { plan, path: path.to_path_buf() })
+}
+
+/// A policy that names its inputs and outputs (as ours do, in `metadata_props`) must name the
+/// environment's, in its order: one exported with box_y before box_x deployed silently, the
+/// way `--dataset` refuses columns in another order. A file without the names is taken as is.
+fn check_names(path: &Path, proto: &ModelProto) -> Result<()> {
+    let expected = [("observation_names", OBS_NAMES.join(",")), ("action_names", JOINTS.join(","))];
+    for (key, want) in expected {
+        if let Some(p) = proto.metadata_props.iter().find(|p| p.key == key)
+            && p.value != want
+        {
+            bail!(
+                "{}: its metadata names {key} {:?}, but this environment's are {want:?}; a policy must read and write them in this order",
+                path.display(),
+                p.value
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The graph must have one float32 [batch, width] input (or output) with a dynamic batch.

@@ -309,6 +309,13 @@ impl Inputs<'_> {
                     r.display()
                 );
             }
+            if r.is_file() && !crate::rerun_log::is_ours(r) {
+                anyhow::bail!(
+                    "--rerun {} is a Rerun recording of another application than course-check's ({}); refusing to overwrite it (name a new file)",
+                    r.display(),
+                    crate::rerun_log::APP_ID
+                );
+            }
         }
         Ok(())
     }

@@ -26,6 +26,16 @@ const GREEN: u32 = 0x2ca02cff;
 const RED: u32 = 0xd62728ff;
 const BOX: u32 = 0xff7f0eff;
 
+/// Whether the file at `path` is a recording course-check wrote (its application id is in the
+/// store info at the file's start, uncompressed), so `--rerun` may replace it; a recording of
+/// someone else's application is theirs.
+pub fn is_ours(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = Vec::new();
+    let read = fs::File::open(path).and_then(|f| f.take(64 * 1024).read_to_end(&mut head));
+    read.is_ok() && head.starts_with(b"RRF2") && head.windows(APP_ID.len()).any(|w| w == APP_ID.as_bytes())
+}
+
 /// Writes `path` whole or not at all: Rerun's file sink streams into a temp file in the same
 /// folder, which is renamed over `path` only once the recording is flushed and closed.
 pub fn write_run(

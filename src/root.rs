@@ -51,7 +51,7 @@ pub fn refuse_output_in_sources(root: Option<&Path>, out: &Path, flag: &str) -> 
             if out.starts_with(root.join(folder)) {
                 anyhow::bail!(
                     "{flag} {} is inside the {folder}/ folder of the course at {}, which holds its sources; \
-                     write outputs under out/ (the default) or outside the course",
+                     drop {flag} (its default is the course's own place for it) or point it outside the course",
                     out.display(),
                     root.display()
                 );

@@ -318,6 +318,25 @@ pub fn verify_shard(model: &Arc<MjModel>, opts: &VerifyOptions, shard: Shard) ->
     Ok(report)
 }
 
+/// A check and a shard write to the same default folder: the one's output is not the other's
+/// to replace, and "not a course-check folder" would be wrong about it. `shard`: whether the
+/// output about to be written is a shard. The CLI asks before its header; the staged folder
+/// refuses either way, in words less exact.
+pub fn refuse_the_other_output(out: &Path, shard: bool) -> Result<()> {
+    let (file, what) = if shard {
+        ("report.json", "a whole check's report")
+    } else {
+        ("shard.json", "a shard of `check --shard`")
+    };
+    if out.join(file).is_file() {
+        bail!(
+            "{} holds {what} ({file}); give this check another --out, or move that folder away",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
 /// A merged report's one timing: its slowest shard's wall seconds (in place of `wall`).
 const SLOWEST_SHARD: &str = "slowest_shard";
 
@@ -397,7 +416,8 @@ pub fn merge(
         let differ = crate::config::differences(&s.config, base);
         anyhow::ensure!(
             differ.is_empty(),
-            "{name} was run with settings other than {}'s: {} (merge joins shards of the chapter's own check)",
+            "{name} was run with other settings than this merge takes ({}'s own, with any settings flags \
+             given to merge): {}",
             registry.chapter,
             differ.join(", ")
         );
@@ -433,6 +453,13 @@ pub fn merge(
                 fig.seed
             );
             let recomputed = figures_on_disk(dir, fig.seed, first.seeds[0], base, &registry)?;
+            if let Some(file) = changed_file(&fig.files, &recomputed.files) {
+                bail!(
+                    "{}/{file} is not the file the shard's check wrote; was the shard edited after its check? \
+                     Run it again",
+                    dir.display()
+                );
+            }
             anyhow::ensure!(
                 serde_json::to_value(&recomputed)? == serde_json::to_value(fig)?,
                 "{}/shard.json's figures for seed {} are not what its run folders hold; was the shard \
@@ -441,7 +468,7 @@ pub fn merge(
                 fig.seed
             );
             for task in tasks_of(&registry, fig.seed, first.seeds[0]) {
-                copy_dir(&task.dir(dir), &task.dir(staged.path()))?;
+                crate::files::copy_dir(&task.dir(dir), &task.dir(staged.path()))?;
             }
             per_seed.insert(fig.seed, recomputed);
         }
@@ -579,6 +606,9 @@ pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name:
     let mut per_seed = Vec::new();
     for fig in &report.per_seed {
         let disk = figures_on_disk(dir, fig.seed, first, &report.config, &registry)?;
+        if let Some(file) = changed_file(&fig.files, &disk.files) {
+            bail!("its {file} is not the file its check wrote (edited after its check?)");
+        }
         anyhow::ensure!(
             serde_json::to_value(&disk)? == serde_json::to_value(fig)?,
             "its figures for seed {} are not what its run folders hold (edited after its check?)",
@@ -645,22 +675,6 @@ fn refuse_out_among_shards(out: &Path, shard_dirs: &[PathBuf]) -> Result<()> {
             if o.starts_with(&d) && o != d { "sit inside" } else { "replace" },
             dir.display()
         );
-    }
-    Ok(())
-}
-
-fn copy_dir(from: &Path, to: &Path) -> Result<()> {
-    std::fs::create_dir(to)
-        .with_context(|| format!("cannot create {} (two shards wrote it?)", to.display()))?;
-    for entry in std::fs::read_dir(from)? {
-        let entry = entry?;
-        let target = to.join(entry.file_name());
-        if entry.file_type()?.is_dir() {
-            copy_dir(&entry.path(), &target)?;
-        } else {
-            std::fs::copy(entry.path(), &target)
-                .with_context(|| format!("cannot copy to {}", target.display()))?;
-        }
     }
     Ok(())
 }
@@ -767,6 +781,9 @@ fn seed_figures(seed: u64, metrics: &BTreeMap<Task, Metrics>, out: &Path) -> Res
     let clean_task = Task::clean(seed);
     let clean = &metrics[&clean_task];
     let mut fig = figures_of(seed, clean);
+    for task in metrics.keys().filter(|t| t.seed == seed) {
+        fig.files.extend(drawn_files(task, out)?);
+    }
     for (task, run) in metrics.iter().filter(|(t, _)| t.seed == seed && t.run.is_some()) {
         let name = task.run.clone().unwrap_or_default();
         let cmp = compare_runs(clean, run, &clean_task.dir(out), &task.dir(out))?;
@@ -781,6 +798,32 @@ fn seed_figures(seed: u64, metrics: &BTreeMap<Task, Metrics>, out: &Path) -> Res
         );
     }
     Ok(fig)
+}
+
+/// Files of a run's folder under `out` that the page draws from, each by its path in the
+/// report folder with its sha256 (a file the run did not write is left out).
+fn drawn_files(task: &Task, out: &Path) -> Result<BTreeMap<String, String>> {
+    let dir = task.dir(out);
+    let folder = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut files = BTreeMap::new();
+    for name in ["metrics.json", "rollouts.json"] {
+        let path = dir.join(name);
+        if path.is_file() {
+            let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            files.insert(format!("{folder}/{name}"), crate::files::sha256_hex(&bytes));
+        }
+    }
+    Ok(files)
+}
+
+/// The first file whose digest differs between what a check recorded and what is on disk
+/// now (or that is only on one side).
+fn changed_file<'a>(
+    recorded: &'a BTreeMap<String, String>,
+    disk: &'a BTreeMap<String, String>,
+) -> Option<&'a str> {
+    let names = recorded.keys().chain(disk.keys());
+    names.map(String::as_str).find(|n| recorded.get(*n) != disk.get(*n))
 }
 
 fn figures_of(seed: u64, m: &Metrics) -> SeedFigures {

@@ -226,9 +226,19 @@ pub fn can_record(
     chapter: &Chapter,
     tier: &str,
     base: &crate::config::RunConfig,
+    seeds: &[u64],
     registry: &crate::claims::Registry,
     registry_path: &Path,
 ) -> Result<()> {
+    // A row stands for the chapter's own check; one over other seeds printed "not ch5.8's
+    // own check" and then recorded its time anyway.
+    if seeds != chapter.seeds {
+        bail!(
+            "--record-wallclock records the chapter's own check, over its seeds {:?}; drop --seeds {}",
+            chapter.seeds,
+            seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",")
+        );
+    }
     let device = chapter.tier_device(tier);
     if base.device != device {
         bail!(

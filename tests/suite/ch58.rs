@@ -181,16 +181,40 @@ fn bad_flags_are_one_line_errors() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains(&format!("records this machine's tier ({here}), not --tier {other}")), "{err}");
     assert!(!fresh.path().join("cache").exists(), "fetched before refusing");
+    // One line, exit 2, and nothing fetched or written.
+    let refused_up_front = |args: &[&str], said: &str| {
+        let out = ch58(fresh.path(), args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(err.trim_end(), said);
+        assert!(!fresh.path().join("cache").exists() && !fresh.path().join("report").exists());
+    };
     // Other settings than the chapter's: refused before the check, not after it (before, the
     // whole check ran and wrote report.json first).
-    let out = ch58(fresh.path(), &["--epochs", "5", "--record-wallclock"]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert_eq!(
-        err.trim_end(),
-        "error: --record-wallclock records the chapter's default settings only; drop the config flags"
+    refused_up_front(
+        &["--epochs", "5", "--record-wallclock"],
+        "error: --record-wallclock records the chapter's default settings only; drop the config flags",
     );
-    assert!(!fresh.path().join("cache").exists() && !fresh.path().join("report").exists());
+    // Other seeds than the chapter's: the row would be a check the chapter never made (before,
+    // it printed "not ch5.8's own check" and then recorded its time).
+    refused_up_front(
+        &["--seeds", "3", "--record-wallclock"],
+        "error: --record-wallclock records the chapter's own check, over its seeds [0, 1, 2, 3, 4]; drop --seeds 3",
+    );
+    // Sizes past any lesson's are refused before anything runs, not an abort on an allocation
+    // or the OOM killer halfway.
+    refused_up_front(
+        &["--eval-episodes", "1000000000000"],
+        "error: --eval-episodes 1000000000000 is more than this checker runs (at most 100000)",
+    );
+    refused_up_front(
+        &["--hidden-dim", "100000000"],
+        "error: --hidden-dim 100000000 is more than this checker runs (at most 8192)",
+    );
+    refused_up_front(
+        &["--demos", "9000", "--steps", "9000"],
+        "error: --demos 9000 x --steps 9000 is 81000000 frames to record, more than this checker holds (at most 5000000)",
+    );
 }
 
 /// A GPU tier's row holds GPU time. On a machine whose nvidia-smi names a 4090 (a stand-in
@@ -276,7 +300,11 @@ fn without_timings(mut v: serde_json::Value) -> serde_json::Value {
     o.remove("seconds");
     o.remove("jobs");
     for s in o["per_seed"].as_array_mut().unwrap() {
-        s.as_object_mut().unwrap().remove("seconds");
+        let s = s.as_object_mut().unwrap();
+        s.remove("seconds");
+        // A metrics.json holds its run's seconds, so its digest is a timing too; the
+        // rollouts' digests stay.
+        s["files"].as_object_mut().unwrap().retain(|name, _| !name.ends_with("/metrics.json"));
     }
     v
 }
@@ -357,9 +385,19 @@ fn two_shards_merged_give_the_single_machine_report() {
         assert!(err.contains(needle), "{needle:?} not in: {err}");
         assert_eq!(err.lines().count(), 1, "{err}");
     };
+    // A check and a shard share the default folder: each names what the other left there.
+    refused(
+        check(&s1, &[]),
+        "shard-1 holds a shard of `check --shard` (shard.json); give this check another --out",
+    );
+    refused(
+        check(&dir.path().join("whole"), &["--shard", "1/2"]),
+        "whole holds a whole check's report (report.json)",
+    );
+    assert!(s1.join("shard.json").is_file() && dir.path().join("whole/report.json").is_file());
     refused(
         merge_with(&[&s1, &s2], "chapter", &["--seeds", "0,1,2"]),
-        "settings other than ch5.8's: demos 4, not 64",
+        "with any settings flags given to merge): demos 4, not 64",
     );
     // Shards of a check over fewer seeds than the chapter's are refused unless merge is told.
     refused(
@@ -398,6 +436,18 @@ fn two_shards_merged_give_the_single_machine_report() {
     std::fs::remove_dir_all(swapped.join("seed-0")).unwrap();
     common::copy_dir(&s2.join("seed-1"), &swapped.join("seed-0"));
     refused(merge(&[&swapped, &s2], "t2"), "is not the metrics of seed 0: seed 1, not 0");
+    // A file the figures do not hold but the page draws (the obs_swap run's loss curve).
+    let curve = dir.path().join("curve");
+    common::copy_dir(&s1, &curve);
+    let m = curve.join("seed-0-obs_swap/metrics.json");
+    let text = std::fs::read_to_string(&m).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    doc["epoch_loss"][0] = serde_json::json!(doc["epoch_loss"][0].as_f64().unwrap() * 50.0);
+    std::fs::write(&m, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    refused(
+        merge(&[&curve, &s2], "t3"),
+        "seed-0-obs_swap/metrics.json is not the file the shard's check wrote",
+    );
     for out in ["chapter", "seeds", "epochs", "t1", "t2"] {
         assert!(!dir.path().join(out).exists(), "{out} was written");
     }

@@ -418,6 +418,11 @@ fn a_report_changed_after_its_check_is_not_rendered() {
     type Json = serde_json::Value;
     let read = |p: &Path| -> Json { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
     let write = |p: &Path, v: &Json| std::fs::write(p, serde_json::to_string_pretty(v).unwrap()).unwrap();
+    let edit_json = |p: &Path, f: &dyn Fn(&mut Json)| {
+        let mut v = read(p);
+        f(&mut v);
+        write(p, &v);
+    };
     let edited = root.join("out/edited");
     let refused = |change: &dyn Fn(&Path), needle: &str| {
         let _ = std::fs::remove_dir_all(&edited);
@@ -481,15 +486,38 @@ fn a_report_changed_after_its_check_is_not_rendered() {
         },
         "a copy of that run's folder",
     );
-    // The replay's rollouts.json edited: it no longer ends where the run's metrics say.
+    // The replay's rollouts.json edited: not the file the check wrote.
     refused(
         &|d| {
-            let p = d.join("seed-0/rollouts.json");
-            let mut ro = read(&p);
-            ro["obs_swap"]["success"] = Json::from(!ro["obs_swap"]["success"].as_bool().unwrap());
-            write(&p, &ro);
+            edit_json(&d.join("seed-0/rollouts.json"), &|ro| {
+                ro["obs_swap"]["success"] = Json::from(!ro["obs_swap"]["success"].as_bool().unwrap());
+            })
         },
-        "out/edited/seed-0/rollouts.json: obs_swap: final distance",
+        "its seed-0/rollouts.json is not the file its check wrote",
+    );
+    // ... even where it still ends where the run's metrics say: the box moved and every tip
+    // but the last held still (the figures never held the path).
+    refused(
+        &|d| {
+            edit_json(&d.join("seed-0/rollouts.json"), &|ro| {
+                ro["box"][0] = Json::from(ro["box"][0].as_f64().unwrap() - 0.1);
+                let tip = ro["clone"]["tip"].as_array_mut().unwrap();
+                let (first, n) = (tip[0].clone(), tip.len());
+                tip[..n - 1].fill(first);
+            })
+        },
+        "its seed-0/rollouts.json is not the file its check wrote",
+    );
+    // The broken run's loss curve, which the page draws beside the clean one, edited.
+    refused(
+        &|d| {
+            edit_json(&d.join("seed-0-swapped/metrics.json"), &|m| {
+                for l in m["epoch_loss"].as_array_mut().unwrap() {
+                    *l = Json::from(l.as_f64().unwrap() * 50.0);
+                }
+            })
+        },
+        "its seed-0-swapped/metrics.json is not the file its check wrote",
     );
     // The chapter's registry changed since the check (or the check used `--registry`).
     let registry = root.join("checks/ch0.1.json");

@@ -137,6 +137,27 @@ fn small_run(dir: &std::path::Path, out: &str, extra: &[&str]) -> std::process::
         .unwrap()
 }
 
+/// `small_run`'s evaluation without its recording and training flags, which `--policy` refuses.
+fn deploy_run(
+    dir: &std::path::Path,
+    out: &str,
+    policy: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    std::process::Command::new(common::bin())
+        .args(["run", "--quiet", "--eval-episodes", "6", "--mirror"])
+        .arg(common::mirror())
+        .arg("--cache")
+        .arg(dir.join("cache"))
+        .arg("--out")
+        .arg(dir.join(out))
+        .arg("--policy")
+        .arg(policy)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 fn metrics_of(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap()
 }
@@ -151,7 +172,7 @@ fn a_run_exports_onnx_and_deploying_that_file_gives_the_same_rates() {
     let onnx = dir.path().join("trained/bc_policy.onnx");
     assert!(onnx.is_file());
 
-    let deployed = small_run(dir.path(), "deployed", &["--policy", onnx.to_str().unwrap()]);
+    let deployed = deploy_run(dir.path(), "deployed", &onnx, &[]);
     assert!(deployed.status.success(), "{}", String::from_utf8_lossy(&deployed.stderr));
     let (a, b) = (metrics_of(&dir.path().join("trained")), metrics_of(&dir.path().join("deployed")));
     assert_eq!(a["config"]["device"], "cpu", "where it trained: {}", a["config"]);
@@ -171,14 +192,20 @@ fn a_run_exports_onnx_and_deploying_that_file_gives_the_same_rates() {
     assert!(stdout.contains("nothing was recorded or trained"), "{stdout}");
 
     // A file that is not ONNX is named, in one line.
-    let bad = small_run(
-        dir.path(),
-        "bad",
-        &["--policy", dir.path().join("trained/metrics.json").to_str().unwrap()],
-    );
+    let bad = deploy_run(dir.path(), "bad", &dir.path().join("trained/metrics.json"), &[]);
     let err = String::from_utf8_lossy(&bad.stderr);
     assert_eq!(bad.status.code(), Some(2), "{err}");
     assert!(err.contains("metrics.json is not an ONNX model") && err.lines().count() == 1, "{err}");
+    // Recording and training flags do nothing with --policy: refused (before, metrics.json's
+    // config recorded them for a policy they never made).
+    let flags = deploy_run(dir.path(), "flags", &onnx, &["--epochs", "7", "--hidden-dim", "17"]);
+    let err = String::from_utf8_lossy(&flags.stderr);
+    assert_eq!(flags.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        "error: --policy deploys a trained policy, so --epochs, --hidden-dim (recording and training) would do nothing; drop them"
+    );
+    assert!(!dir.path().join("flags").exists());
 }
 
 #[test]
@@ -473,6 +500,18 @@ fn a_run_never_overwrites_its_own_inputs() {
     assert!(err.contains("--rerun notes.txt exists and is not a Rerun recording"), "{err}");
     assert_eq!(std::fs::read_to_string(dir.path().join("notes.txt")).unwrap(), "precious");
     assert!(!dir.path().join("elsewhere").exists());
+    // Someone else's Rerun recording (before: replaced, as any .rrd was).
+    let theirs = b"RRF2\0\0\0\0\x1a\x12\n\x10my_robot_session".to_vec();
+    std::fs::write(dir.path().join("theirs.rrd"), &theirs).unwrap();
+    let r = run(&["--rerun", "theirs.rrd", "--out", "elsewhere"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--rerun theirs.rrd is a Rerun recording of another application than course-check's (course_check_run)"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(dir.path().join("theirs.rrd")).unwrap(), theirs);
+    assert!(!dir.path().join("elsewhere").exists());
 
     // A policy or recording inside --out, inputs that are not there, a folder as --rerun.
     std::fs::write(dir.path().join("r/bc_policy.onnx"), "onnx").unwrap();
@@ -502,6 +541,13 @@ fn a_run_never_overwrites_its_own_inputs() {
     assert!(err.contains("is inside the src/ folder of the course at "), "{err}");
     assert!(err.contains(", which holds its sources"), "{err}");
     assert!(!dir.path().join("src").exists());
+    // Nor does the model's cache (before, `--cache src/x` was taken).
+    let r = run(&["--cache", "src/cachex", "--out", "elsewhere"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("src/cachex is inside the src/ folder of the course at "), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!dir.path().join("src").exists() && !dir.path().join("elsewhere").exists());
     // Nor among another course's, from outside any course.
     let outside = tempfile::tempdir().unwrap();
     let into = dir.path().join("chapters/runout");

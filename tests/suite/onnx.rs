@@ -172,6 +172,26 @@ fn load_names_the_file_and_what_is_wrong() {
     with_shape(&good, &five, true, [None, Some(5)]);
     assert!(load_error(&five).contains("output 'action' has shape [batch, 5], expected [N, 6]"));
 
+    // Names in another order than the environment's: refused (before, deployed silently); a
+    // file without names is taken as is.
+    let m = tract_onnx::pb::ModelProto::decode(std::fs::read(&good).unwrap().as_slice()).unwrap();
+    let names = |m: &tract_onnx::pb::ModelProto, key: &str| {
+        m.metadata_props.iter().find(|p| p.key == key).map(|p| p.value.clone()).unwrap()
+    };
+    let mut swapped = m.clone();
+    let obs = names(&m, "observation_names").replace("box_x,box_y", "box_y,box_x");
+    assert_ne!(obs, names(&m, "observation_names"));
+    swapped.metadata_props.iter_mut().find(|p| p.key == "observation_names").unwrap().value = obs;
+    let swapped_path = dir.path().join("swapped.onnx");
+    std::fs::write(&swapped_path, swapped.encode_to_vec()).unwrap();
+    let e = load_error(&swapped_path);
+    assert!(e.contains("its metadata names observation_names") && e.contains("box_y,box_x"), "{e}");
+    let mut nameless = m.clone();
+    nameless.metadata_props.clear();
+    let nameless_path = dir.path().join("nameless.onnx");
+    std::fs::write(&nameless_path, nameless.encode_to_vec()).unwrap();
+    onnx::load(&nameless_path).unwrap();
+
     // The good file still loads: the checks do not reject what export writes.
     onnx::load(&good).unwrap();
 }

@@ -182,6 +182,8 @@ fn a_second_recording_replaces_the_first_whole() {
     let eval = Evaluation { rate: 0.5, episodes: vec![outcome(0, true), outcome(1, false)] };
     let rrd = dir.path().join("run.rrd");
     rerun_log::write_run(&rrd, &[1.0, 0.5], &eval, &eval, 0.08).unwrap();
+    // `--rerun` replaces only a recording of ours: this one is.
+    assert!(rerun_log::is_ours(&rrd));
     let first = std::fs::metadata(&rrd).unwrap().len();
     let losses: Vec<f64> = (0..500).map(|i| 1.0 / (1.0 + i as f64)).collect();
     rerun_log::write_run(&rrd, &losses, &eval, &eval, 0.08).unwrap();
