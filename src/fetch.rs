@@ -153,8 +153,17 @@ impl Source {
     pub fn from_mirror(mirror: Option<&str>) -> Result<Source> {
         match mirror.map(str::trim).filter(|m| !m.is_empty()) {
             None => Ok(Source::Template(CDN_TEMPLATE.to_string())),
-            Some(m) if m.starts_with("http://") || m.starts_with("https://") => {
-                Ok(Source::HttpMirror(m.trim_end_matches('/').to_string()))
+            Some(m)
+                if ["http://", "https://"]
+                    .iter()
+                    .any(|s| m.get(..s.len()).is_some_and(|p| p.eq_ignore_ascii_case(s))) =>
+            {
+                // Like a folder, a mirror may be named at the Menagerie or at the model in it
+                // (before, the second doubled the model folder in every URL: HTTP 404).
+                let base = m.trim_end_matches('/');
+                Ok(Source::HttpMirror(
+                    base.strip_suffix(&format!("/{MODEL_DIR}")).unwrap_or(base).to_string(),
+                ))
             }
             Some(m) => {
                 let dir = PathBuf::from(m);
@@ -188,11 +197,17 @@ impl Source {
         }
     }
 
-    fn get(&self, menagerie_ref: &str, path: &str, retry: &Retry) -> Result<Vec<u8>> {
+    /// The file at `path`; over HTTP, at most `max_bytes` of it are read (the pinned size: a
+    /// server streaming without end once filled 3 GB of memory before the size check).
+    fn get(&self, menagerie_ref: &str, path: &str, max_bytes: u64, retry: &Retry) -> Result<Vec<u8>> {
         let loc = self.location(menagerie_ref, path);
         match self {
             Source::Dir(_) => fs::read(&loc).with_context(|| format!("cannot read {loc}")),
-            _ => http_get(&loc, retry),
+            // A mirror serves one copy whatever the ref; the CDN's path is keyed by it.
+            Source::HttpMirror(base) => {
+                http_get(&loc, max_bytes, retry, &format!("does {base} hold {MODEL_DIR}/{path}?"))
+            }
+            Source::Template(_) => http_get(&loc, max_bytes, retry, "is --menagerie-ref right?"),
         }
     }
 }
@@ -225,6 +240,7 @@ pub fn fetch_watched(
     retry: &Retry,
     on_file: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<FetchReport> {
+    check_ref(menagerie_ref)?;
     let root = cache.join(menagerie_ref);
     let model_dir = root.join(MODEL_DIR);
     fs::create_dir_all(model_dir.join("assets"))
@@ -248,7 +264,7 @@ pub fn fetch_watched(
             Some(false) => report.repaired.push(pin.path.to_string()),
             None => report.fetched.push(pin.path.to_string()),
         }
-        let bytes = source.get(menagerie_ref, pin.path, retry)?;
+        let bytes = source.get(menagerie_ref, pin.path, pin.size, retry)?;
         if let Err(why) = check(pin, &bytes) {
             bail!(
                 "{} from {} {why} (menagerie ref {menagerie_ref}){}",
@@ -259,7 +275,11 @@ pub fn fetch_watched(
         }
         write_atomic(&dest, &bytes)?;
     }
-    write_manifest(&root, source, menagerie_ref)?;
+    // A cache that verified whole keeps its manifest (and the source that filled it): a
+    // read-only cache still runs, and a mirror that served nothing is not named as the source.
+    if !report.fetched.is_empty() || !report.repaired.is_empty() || !root.join("manifest.json").is_file() {
+        write_manifest(&root, source, menagerie_ref)?;
+    }
     Ok(report)
 }
 // ANCHOR_END: fetch
@@ -338,6 +358,22 @@ pub struct ManifestEntry {
     pub sha256: String,
 }
 
+/// The ref names the cache's folder, so it must be one name: a commit, a tag or a branch
+/// without '/'. Before, `--menagerie-ref /tmp/x` fetched into /tmp/x, replacing a manifest.json
+/// there, and `../../src` wrote into the course's sources.
+fn check_ref(menagerie_ref: &str) -> Result<()> {
+    let ok = !menagerie_ref.is_empty()
+        && menagerie_ref.len() <= 100
+        && !menagerie_ref.starts_with(['.', '-'])
+        && menagerie_ref.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if !ok {
+        bail!(
+            "menagerie ref {menagerie_ref:?} is not one this checker fetches: give a commit hash, a tag or a branch name of letters, digits, '.', '_' and '-' (no '/', not starting with '.' or '-')"
+        );
+    }
+    Ok(())
+}
+
 fn write_manifest(root: &Path, source: &Source, menagerie_ref: &str) -> Result<()> {
     let manifest = Manifest {
         menagerie_ref: menagerie_ref.to_string(),
@@ -372,7 +408,7 @@ impl Default for Retry {
     }
 }
 
-fn http_get(url: &str, retry: &Retry) -> Result<Vec<u8>> {
+fn http_get(url: &str, max_bytes: u64, retry: &Retry, hint_on_4xx: &str) -> Result<Vec<u8>> {
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .timeout_connect(Some(retry.timeout))
         .timeout_recv_response(Some(retry.timeout))
@@ -388,14 +424,19 @@ fn http_get(url: &str, retry: &Retry) -> Result<Vec<u8>> {
                 let status = resp.status().as_u16();
                 if status == 200 {
                     let mut body = Vec::new();
-                    match resp.body_mut().as_reader().read_to_end(&mut body) {
+                    match resp.body_mut().as_reader().take(max_bytes + 1).read_to_end(&mut body) {
+                        Ok(_) if body.len() as u64 > max_bytes => {
+                            bail!(
+                                "GET {url} sent more than {max_bytes} bytes, the pinned file's size; stopped reading"
+                            )
+                        }
                         Ok(_) => return Ok(body),
                         Err(e) => last = format!("body cut off: {e}"),
                     }
                 } else if status == 429 || status >= 500 {
                     last = format!("HTTP {status}");
                 } else {
-                    bail!("GET {url} answered HTTP {status} (is --menagerie-ref right?)");
+                    bail!("GET {url} answered HTTP {status} ({hint_on_4xx})");
                 }
             }
             Err(ureq::Error::Timeout(what)) => {

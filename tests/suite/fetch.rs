@@ -34,6 +34,60 @@ fn fetches_from_a_directory_then_verifies_without_refetching() {
     assert_eq!(manifest["menagerie_ref"], "testref");
     assert_eq!(manifest["files"].as_array().unwrap().len(), 20);
     assert_eq!(manifest["files"][1]["sha256"], FILES[1].sha256);
+
+    // A cache that verifies whole keeps its manifest: a source that serves nothing (a dead
+    // port) is not recorded as where the files came from, and a read-only cache still works.
+    let before = fs::read_to_string(cache.path().join("testref/manifest.json")).unwrap();
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", dead.local_addr().unwrap());
+    drop(dead);
+    let third = fetch::fetch(cache.path(), &Source::HttpMirror(url), "testref", &quick_retry()).unwrap();
+    assert_eq!(third.verified.len(), 20);
+    assert_eq!(fs::read_to_string(cache.path().join("testref/manifest.json")).unwrap(), before);
+}
+
+#[test]
+fn a_ref_that_is_not_one_name_is_refused_and_nothing_written() {
+    let cache = tempfile::tempdir().unwrap();
+    let elsewhere = tempfile::tempdir().unwrap();
+    let outside = elsewhere.path().join("someones");
+    let source = Source::from_mirror(Some(common::mirror().to_str().unwrap())).unwrap();
+    // Before, the ref was joined onto the cache: an absolute path or '..' fetched anywhere.
+    for r in [outside.to_str().unwrap(), "../../src", "", "a/b", ".hidden", "-x", "main branch"] {
+        let err = fetch::fetch(cache.path(), &source, r, &quick_retry()).unwrap_err().to_string();
+        assert!(
+            err.contains("is not one this checker fetches: give a commit hash, a tag or a branch name"),
+            "{r:?}: {err}"
+        );
+    }
+    assert_eq!(fs::read_dir(cache.path()).unwrap().count(), 0, "nothing written in the cache");
+    assert!(!outside.exists(), "nothing written outside it");
+    for r in ["191a7ba5e6d5ca0af05303bf725a644bcceffb0c", "v1.2", "main", "release_3-x"] {
+        assert!(fetch::fetch(cache.path(), &source, r, &quick_retry()).is_ok(), "{r}");
+    }
+}
+
+#[test]
+fn a_server_sending_more_than_the_pinned_size_is_cut_off() {
+    // Before, the whole body was read into memory before the size check: an endless stream
+    // once filled 3 GB. Now the read stops one byte past the pinned size.
+    let root = tempfile::tempdir().unwrap();
+    common::copy_dir(&common::mirror().join("robotstudio_so101"), &root.path().join("robotstudio_so101"));
+    let mesh = root.path().join("robotstudio_so101/assets/base_so101_v2.stl");
+    let mut bytes = fs::read(&mesh).unwrap();
+    bytes.extend(std::iter::repeat_n(0u8, 4 << 20));
+    fs::write(&mesh, bytes).unwrap();
+    let server = common::serve(root.path().to_path_buf(), 0, 100);
+    let cache = tempfile::tempdir().unwrap();
+    let err =
+        fetch::fetch(cache.path(), &Source::HttpMirror(server.url.clone()), "r", &quick_retry()).unwrap_err();
+    let msg = format!("{err:#}");
+    let pinned = FILES.iter().find(|f| f.path == "assets/base_so101_v2.stl").unwrap().size;
+    assert!(
+        msg.contains(&format!("sent more than {pinned} bytes, the pinned file's size; stopped reading")),
+        "{msg}"
+    );
+    assert!(!msg.contains('\n'), "{msg}");
 }
 
 #[test]
@@ -48,6 +102,31 @@ fn fetches_over_loopback_http_with_retries() {
     assert_eq!(server.requests.load(Ordering::SeqCst), 22);
     let bytes = fs::read(report.model_dir.join("so101.xml")).unwrap();
     assert_eq!(course_check::files::sha256_hex(&bytes), FILES[1].sha256);
+}
+
+#[test]
+fn an_http_mirror_may_be_named_either_way_and_a_missing_file_says_where() {
+    let server = common::serve(common::mirror(), 0, 100);
+    // The scheme in capitals, and the URL at the model's folder rather than the Menagerie's.
+    let at_model = format!("{}/robotstudio_so101/", server.url.replacen("http://", "HTTP://", 1));
+    let source = Source::from_mirror(Some(&at_model)).unwrap();
+    assert!(
+        matches!(&source, Source::HttpMirror(base) if !base.ends_with("robotstudio_so101")),
+        "{source:?}"
+    );
+    let cache = tempfile::tempdir().unwrap();
+    assert_eq!(fetch::fetch(cache.path(), &source, "r", &quick_retry()).unwrap().fetched.len(), 20);
+    // A mirror that lacks the model: the hint is about the mirror, not the ref it ignores.
+    let empty = tempfile::tempdir().unwrap();
+    let server = common::serve(empty.path().to_path_buf(), 0, 100);
+    let cache = tempfile::tempdir().unwrap();
+    let err =
+        fetch::fetch(cache.path(), &Source::HttpMirror(server.url.clone()), "r", &quick_retry()).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains(&format!("answered HTTP 404 (does {} hold robotstudio_so101/", server.url)),
+        "{msg}"
+    );
 }
 
 #[test]
