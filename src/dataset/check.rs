@@ -96,14 +96,22 @@ fn check_into(root: &Path, out: &mut Out) {
         out.push(Severity::Error, ".", "meta-files", format!("{}: not a directory", root.display()));
         return;
     }
-    for (rel, what) in [
-        ("meta/info.json", "the dataset description"),
-        ("meta/tasks.parquet", "the task strings"),
-        ("meta/stats.json", "the normalisation stats training uses"),
-    ] {
+    for (rel, what) in
+        [("meta/info.json", "the dataset description"), ("meta/tasks.parquet", "the task strings")]
+    {
         if !root.join(rel).is_file() {
             out.push(Severity::Error, rel, "meta-files", format!("missing ({what})"));
         }
+    }
+    // lerobot loads a dataset without it (meta.stats is None) and course-check trains from the
+    // data's own range, so only lerobot's own policies miss it.
+    if !root.join("meta/stats.json").is_file() {
+        out.push(
+            Severity::Warning,
+            "meta/stats.json",
+            "meta-files",
+            "missing: lerobot loads the dataset without it, but its policies' normalisers read it",
+        );
     }
     for (rel, what) in [("meta/episodes", "episodes metadata"), ("data", "data")] {
         match parquet_files(&root.join(rel)) {

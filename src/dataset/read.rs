@@ -79,10 +79,17 @@ pub fn read_dataset(root: &Path) -> Result<LoadedDataset> {
     if stats_path.is_file() {
         let text = fs::read_to_string(&stats_path)
             .map_err(|e| anyhow!("{}: cannot read: {e}", stats_path.display()))?;
-        ds.stats = Some(
-            serde_json::from_str(&text)
-                .map_err(|e| anyhow!("{}: invalid JSON: {e}", stats_path.display()))?,
-        );
+        ds.stats = Some(serde_json::from_str(&text).map_err(|e| {
+            // Python's json writes a NaN stat as a bare NaN, which is not JSON.
+            let nan =
+                [" NaN", "[NaN", " Infinity", "[Infinity", "-Infinity"].iter().any(|t| text.contains(t));
+            let why = if nan {
+                ": a bare NaN or Infinity, as Python's json writes a stat that is not a number"
+            } else {
+                ""
+            };
+            anyhow!("{}: invalid JSON: {e}{why}", stats_path.display())
+        })?);
     }
     Ok(ds)
 }
@@ -117,7 +124,7 @@ fn vector_dim(info: &Info, key: &str, info_path: &Path) -> Result<usize> {
         info.features.get(key).ok_or_else(|| anyhow!("{}: features lacks '{key}'", info_path.display()))?;
     ensure!(
         spec.dtype == "float32",
-        "{}: feature '{key}' has dtype {:?}, only float32 is supported",
+        "{}: feature '{key}' has dtype {:?}: valid v3.0, but course-check reads float32 states and actions only",
         info_path.display(),
         spec.dtype
     );

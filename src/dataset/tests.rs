@@ -223,6 +223,54 @@ fn reads_so101_fixture() {
     assert!(ds.stats.is_some());
 }
 
+/// Every parquet file under `root` written again with `codec`, its schema and rows as they were.
+fn recompress(root: &Path, codec: Compression) {
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "parquet") {
+                let reader = ParquetRecordBatchReaderBuilder::try_new(File::open(&path).unwrap()).unwrap();
+                let schema = reader.schema().clone();
+                let batches: Vec<RecordBatch> = reader.build().unwrap().map(|b| b.unwrap()).collect();
+                let props =
+                    parquet::file::properties::WriterProperties::builder().set_compression(codec).build();
+                let mut w = ArrowWriter::try_new(File::create(&path).unwrap(), schema, Some(props)).unwrap();
+                for b in &batches {
+                    w.write(b).unwrap();
+                }
+                w.close().unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn reads_every_codec_pyarrow_writes() {
+    use parquet::basic::{BrotliLevel, GzipLevel, ZstdLevel};
+    let fixture = fixtures_root().join("so101_reach");
+    let want = read_dataset(&fixture).unwrap();
+    for codec in [
+        Compression::ZSTD(ZstdLevel::default()),
+        Compression::GZIP(GzipLevel::default()),
+        Compression::BROTLI(BrotliLevel::default()),
+        Compression::LZ4_RAW,
+        Compression::UNCOMPRESSED,
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("ds");
+        crate::files::copy_dir(&fixture, &root).unwrap();
+        recompress(&root, codec);
+        let got = read_dataset(&root).unwrap_or_else(|e| panic!("{codec:?}: {e:#}"));
+        assert_eq!(
+            (got.state, got.action, got.tasks),
+            (want.state.clone(), want.action.clone(), want.tasks.clone())
+        );
+    }
+}
+
 #[test]
 fn reads_chunked_fixture_in_order() {
     let root = fixtures_root().join("chunked_two_tasks");
@@ -715,6 +763,19 @@ fn assert_names(err: &str, file: &str, what: &str) {
     assert!(err.contains(file), "error should name {file}: {err}");
     assert!(err.contains(what), "error should say {what:?}: {err}");
     assert!(!err.contains('\n'), "one line: {err}");
+}
+
+#[test]
+fn error_bare_nan_in_stats_says_so() {
+    // What Python's json.dump writes for a NaN stat: not JSON, and the parser's own message
+    // ("expected value at line 3") does not say why.
+    let (err, _, _tmp) = broken(|r| {
+        let p = r.join("meta/stats.json");
+        let text = fs::read_to_string(&p).unwrap().replacen('[', "[NaN, ", 1);
+        fs::write(&p, text).unwrap();
+    });
+    assert_names(&err, "meta/stats.json", "invalid JSON");
+    assert!(err.contains("a bare NaN or Infinity, as Python's json writes"), "{err}");
 }
 
 #[test]

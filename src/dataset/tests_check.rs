@@ -85,9 +85,10 @@ fn edit_stats(root: &Path, f: impl Fn(&mut serde_json::Value)) {
 
 #[test]
 fn missing_meta_files_are_errors() {
+    // Only lerobot's policies need the stats: a warning, as lerobot loads the dataset.
     let f = checked(|r| fs::remove_file(r.join("meta/stats.json")).unwrap());
-    assert_finding(only(&f, "meta-files"), Severity::Error, "meta/stats.json", "missing");
-    assert!(has_errors(&f));
+    assert_finding(only(&f, "meta-files"), Severity::Warning, "meta/stats.json", "missing: lerobot loads");
+    assert!(!has_errors(&f));
 
     let f = checked(|r| fs::remove_file(r.join("meta/tasks.parquet")).unwrap());
     assert_finding(only(&f, "meta-files"), Severity::Error, "meta/tasks.parquet", "missing");

@@ -37,7 +37,10 @@ fn broken_dataset_exits_1_with_one_line_per_finding() {
     common::copy_dir(&fixture("chunked_two_tasks"), &root);
     std::fs::remove_file(root.join("meta/stats.json")).unwrap();
     let info = root.join("meta/info.json");
-    let text = std::fs::read_to_string(&info).unwrap().replace("\"0:5\"", "\"0:4\"");
+    let text = std::fs::read_to_string(&info)
+        .unwrap()
+        .replace("\"0:5\"", "\"0:4\"")
+        .replace("\"total_tasks\": 2", "\"total_tasks\": 3");
     std::fs::write(&info, text).unwrap();
     let (code, out, err) = run(&["dataset", "check", root.to_str().unwrap()]);
     assert_eq!(code, 1, "{out}{err}");
@@ -45,9 +48,11 @@ fn broken_dataset_exits_1_with_one_line_per_finding() {
     assert_eq!(
         lines,
         [
-            "error: meta/stats.json: [meta-files] missing (the normalisation stats training uses)",
+            "error: meta/info.json: [read] meta/info.json: total_tasks is 3 but meta/tasks.parquet has 2 tasks",
             "warning: meta/info.json: [info] splits.train is \"0:4\" but the dataset has 5 episodes (\"0:5\")",
-            &format!("{}: 1 errors, 1 warnings, 0 notes", root.display()),
+            // lerobot loads a dataset without stats.json; only its policies' normalisers miss it.
+            "warning: meta/stats.json: [meta-files] missing: lerobot loads the dataset without it, but its policies' normalisers read it",
+            &format!("{}: 1 errors, 2 warnings, 0 notes", root.display()),
         ]
     );
 }
@@ -57,4 +62,11 @@ fn usage_errors_exit_2() {
     let (code, _, err) = run(&["dataset", "check"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("<DIR>"), "{err}");
+    // A path that is not there is the command's mistake: one line, exit 2, no summary line.
+    let (code, out, err) = run(&["dataset", "check", "/nonexistent/dataset"]);
+    assert_eq!((code, out.as_str()), (2, ""), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        "error: /nonexistent/dataset: no such folder; give the dataset's root (the folder holding meta/ and data/)"
+    );
 }
