@@ -22,6 +22,10 @@ use anyhow::{Context as _, Result, bail};
 
 /// How long one call of the learner's function may take.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(10);
+/// CPU seconds the learner's process may use in all, over all its threads: an expert answers
+/// a whole check in well under one, but one that leaves a spinning thread behind on every call
+/// answers each call in time and stalls the machine (seen: a check stuck for minutes).
+pub const CPU_LIMIT_SECONDS: u64 = 20;
 
 const PREFIX: &str = "@@expert ";
 
@@ -203,14 +207,20 @@ impl Printed {
 /// A learner's expert stuck in a loop outlived a checker killed with SIGKILL (Ctrl-C kills
 /// the whole group, a kill -9 of the checker alone did not), spinning a core for good: on
 /// Linux the harness is told to die with the thread that starts it, which runs the check.
+/// And it gets [`CPU_LIMIT_SECONDS`] of CPU (SIGXCPU past it).
 #[cfg(target_os = "linux")]
-fn die_with_parent(command: &mut Command) {
+fn confine(command: &mut Command) {
     use std::os::unix::process::CommandExt;
     let checker = std::process::id();
-    // SAFETY: prctl and getppid are async-signal-safe and touch only the child's own state.
+    // SAFETY: prctl, setrlimit and getppid are async-signal-safe and touch only the child's
+    // own state.
     unsafe {
         command.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let cpu = libc::rlimit { rlim_cur: CPU_LIMIT_SECONDS, rlim_max: CPU_LIMIT_SECONDS + 5 };
+            if libc::setrlimit(libc::RLIMIT_CPU, &cpu) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             // The checker died between the fork and the prctl: nobody will ever read us.
@@ -223,13 +233,13 @@ fn die_with_parent(command: &mut Command) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn die_with_parent(_: &mut Command) {}
+fn confine(_: &mut Command) {}
 
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let mut command = Command::new(binary);
         command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        die_with_parent(&mut command);
+        confine(&mut command);
         let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
         let stdin = child.stdin.take();
         let stdout = child.stdout.take().context("the harness has no stdout")?;
@@ -251,7 +261,7 @@ impl Harness {
     pub fn query(&mut self, x: f64, y: f64) -> std::result::Result<Reply, Stopped> {
         let request = format!("q {:016x} {:016x}\n", x.to_bits(), y.to_bits());
         let sent = match self.stdin.as_mut() {
-            Some(stdin) => stdin.write_all(request.as_bytes()).and_then(|_| stdin.flush()).is_ok(),
+            Some(stdin) => write_without_sigpipe(stdin, request.as_bytes()).is_ok(),
             None => false,
         };
         if !sent {
@@ -349,18 +359,49 @@ fn shorten(text: String, max: usize) -> String {
     }
 }
 
+/// Writes to the learner's process, which may have died since the last reply. main() gives
+/// SIGPIPE its default action (so `course-check ... | head` stops quietly), and a write to that
+/// dead process's pipe then killed the checker itself, silently (exit 141, seen when an expert
+/// ran out of CPU mid-recording). The signal is blocked around the write, and the one the write
+/// raised taken off this thread before it is unblocked: the write just fails.
+fn write_without_sigpipe(w: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
+    #[cfg(unix)]
+    // SAFETY: sigset operations on local sets; pthread_sigmask and sigtimedwait act on this
+    // thread's own mask and pending signals.
+    unsafe {
+        let mut pipe: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut pipe);
+        libc::sigaddset(&mut pipe, libc::SIGPIPE);
+        let mut old: libc::sigset_t = std::mem::zeroed();
+        libc::pthread_sigmask(libc::SIG_BLOCK, &pipe, &mut old);
+        let wrote = w.write_all(bytes).and_then(|_| w.flush());
+        if wrote.as_ref().is_err_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) {
+            let now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+            libc::sigtimedwait(&pipe, std::ptr::null_mut(), &now);
+        }
+        libc::pthread_sigmask(libc::SIG_SETMASK, &old, std::ptr::null_mut());
+        wrote
+    }
+    #[cfg(not(unix))]
+    w.write_all(bytes).and_then(|_| w.flush())
+}
+
 fn describe_status(s: std::process::ExitStatus) -> String {
     #[cfg(unix)]
     {
         use std::os::unix::process::ExitStatusExt;
         if let Some(sig) = s.signal() {
             let name = match sig {
-                6 => " (SIGABRT: an abort, or a stack overflow)",
-                11 => " (SIGSEGV)",
-                9 => " (SIGKILL)",
-                _ => "",
+                6 => " (SIGABRT: an abort, or a stack overflow)".to_string(),
+                11 => " (SIGSEGV)".to_string(),
+                9 => " (SIGKILL)".to_string(),
+                // RLIMIT_CPU, set by `confine`.
+                24 => format!(
+                    " (SIGXCPU: it used its {CPU_LIMIT_SECONDS} s of CPU time; threads left spinning, or a loop that never ends?)"
+                ),
+                _ => String::new(),
             };
-            return format!("killed by signal {sig}{name}");
+            return format!("was killed by signal {sig}{name}");
         }
     }
     match s.code() {
@@ -408,6 +449,17 @@ fn unescape(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn a_process_past_its_cpu_budget_is_named_as_such() {
+        use std::os::unix::process::ExitStatusExt;
+        let said = describe_status(std::process::ExitStatus::from_raw(libc::SIGXCPU));
+        assert_eq!(
+            said,
+            "was killed by signal 24 (SIGXCPU: it used its 20 s of CPU time; threads left spinning, or a loop that never ends?)"
+        );
+    }
 
     #[test]
     fn replies_round_trip() {

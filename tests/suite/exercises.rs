@@ -256,6 +256,46 @@ fn ex3_planted_mistakes_each_fail_with_their_own_message() {
     assert!(!root.path().join(WORKSPACE).join("ex3_expert.rs").exists(), "--file makes no copy");
 }
 
+/// `ex3 --file` on the reference solution with its pan line replaced by `line`.
+fn ex3_with_pan_line(line: &str) -> Run {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let changed = solution.replace(PAN_LINE, line);
+    assert_ne!(changed, solution);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("changed_ex3_expert.rs");
+    std::fs::write(&file, changed).unwrap();
+    // `course_check` asserts the checker exited (not killed by a signal) and printed no panic.
+    course_check(root.path(), &["ex3", "--file", file.to_str().unwrap()])
+}
+
+/// A learner's process gets a CPU budget (RLIMIT_CPU): an expert that leaves a thread
+/// spinning behind every call answers each in time, and once stalled a check for minutes.
+/// The expert here reads its own limit and reports it through a panic.
+#[cfg(target_os = "linux")]
+#[test]
+fn ex3_experts_run_with_a_cpu_budget() {
+    let r = ex3_with_pan_line(
+        r#"let limits = std::fs::read_to_string("/proc/self/limits").unwrap(); let cpu = limits.lines().find(|l| l.starts_with("Max cpu time")).unwrap().split_whitespace().collect::<Vec<_>>().join(" "); panic!("limit: {cpu}"); let pan = -box_y.atan2(box_x) / PAN_GAIN;"#,
+    );
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("limit: Max cpu time 20 25 seconds"), "{}", r.stdout);
+}
+
+/// An expert whose process closes its end of the pipe the checker writes to: before, main()'s
+/// default SIGPIPE killed the checker itself on its next question (exit 141, no message).
+#[cfg(unix)]
+#[test]
+fn ex3_an_expert_closing_its_input_stops_the_check_not_the_checker() {
+    let r = ex3_with_pan_line(
+        "{ use std::os::fd::FromRawFd; drop(unsafe { std::fs::File::from_raw_fd(0) }); } let pan = -box_y.atan2(box_x) / PAN_GAIN;",
+    );
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("stopped the checker"), "{}", r.stdout);
+}
+
 #[test]
 fn ex3_hint_and_reset_keep_a_backup() {
     let root = project();
