@@ -437,7 +437,9 @@ pub fn shown(regions: &[Region], refs: &[String]) -> Vec<Region> {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Problem {
     /// Same name, different bytes: the page shows code that no longer exists.
-    Drifted { name: String, location: String, was: String, now: String, fix: String },
+    /// `crlf`: its lines now end in CRLF (a checkout that converts line endings drifts every
+    /// region, and the fingerprints alone do not say why).
+    Drifted { name: String, location: String, was: String, now: String, fix: String, crlf: bool },
     /// The page asks for a region that no source defines.
     UnknownReference { name: String, page: String },
     /// The lock pins a region the page no longer shows, or the sources no longer have.
@@ -464,11 +466,16 @@ fn short(sha: &str) -> &str {
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Problem::Drifted { name, location, was, now, fix } => write!(
+            Problem::Drifted { name, location, was, now, fix, crlf } => write!(
                 f,
-                "region '{name}' drifted: {location} fingerprint was {}..., now {}...; re-render with: {fix}",
+                "region '{name}' drifted: {location} fingerprint was {}..., now {}...{}; re-render with: {fix}",
                 short(was),
-                short(now)
+                short(now),
+                if *crlf {
+                    " (its lines end in CRLF: a checkout that converts line endings, git's core.autocrlf?)"
+                } else {
+                    ""
+                }
             ),
             Problem::UnknownReference { name, page } => {
                 write!(f, "region '{name}' is referenced by {page} but no source file defines it")
@@ -512,6 +519,7 @@ pub fn check_page(
                 was: e.sha256.clone(),
                 now: r.sha256.clone(),
                 fix: fix.to_string(),
+                crlf: r.text.contains("\r\n"),
             }),
             Some(_) => {}
             None => problems.push(Problem::New {

@@ -107,6 +107,22 @@ pub fn render(input: &PageInput) -> Result<String> {
         let lines = directives::error_lines(&errors, &path);
         bail!("{}", lines.join("\n"));
     }
+    // The loop figure says each stage links to its code: a stage naming a region the page
+    // does not show (a typo in chapter.toml) lost its link silently.
+    let has_loop = scanned.found.iter().any(|(_, l)| l.directive == Directive::Figure(FigureKind::Loop));
+    if let Some(st) = ch.stages.iter().find(|s| has_loop && !shown.iter().any(|r| r.name == s.region)) {
+        let why = if by_name.contains_key(st.region.as_str()) {
+            format!("which {path} does not show; add {{{{#region {}}}}} there", st.region)
+        } else {
+            "which no source file defines".to_string()
+        };
+        bail!(
+            "{}: loop stage '{}' links to region '{}', {why}",
+            ch.show(&ch.dir.join(crate::chapter::FILE)),
+            st.name,
+            st.region
+        );
+    }
     wallclock::check_rows(input.wallclock, &ch.tier_ids(), &ch.show(&ch.wallclock_path()))?;
 
     let shown_names: BTreeSet<String> = shown.iter().map(|r| r.name.clone()).collect();

@@ -829,7 +829,7 @@ fn other_chapter(stages: usize) -> course_check::chapter::Chapter {
         .map(|i| course_check::chapter::LoopStage {
             name: format!("Stage{i}"),
             what: format!("does <{i}>"),
-            region: if i == 0 { "train".into() } else { format!("nowhere{i}") },
+            region: "train".into(),
         })
         .collect();
     ch.tiers = vec![course_check::chapter::Tier {
@@ -853,8 +853,8 @@ fn the_loop_tiers_and_colophon_come_from_the_chapter() {
         let lp = inner_html(&html, by_id(&els, "loop").unwrap());
         assert_eq!(lp.matches("<li>").count(), n, "{lp}");
         assert!(lp.contains(&format!("aria-label=\"The loop in {n} stage")), "{lp}");
-        // Linked only where the page shows the region; text from chapter.toml is escaped.
-        assert_eq!(lp.matches("<a href=").count(), 1, "{lp}");
+        // Each stage links to its region; text from chapter.toml is escaped.
+        assert_eq!(lp.matches("<a href=\"#region-train\">").count(), n, "{lp}");
         assert!(lp.contains("<a href=\"#region-train\">Stage0</a>") && lp.contains("does &lt;0&gt;"));
         // The chapter's tiers, and only them: another chapter's tier is an error, not a row.
         let tiers: Vec<&str> =
@@ -874,6 +874,23 @@ fn the_loop_tiers_and_colophon_come_from_the_chapter() {
         );
         assert!(!html.replace("chapters/ch5.8_real_loop", "").contains("ch5.8"), "no other chapter's id");
     }
+    // A stage naming a region no source defines, or one the page does not show, is refused:
+    // the figure would lose that stage's link and still say each stage links to its code.
+    let csv = "tier,wall_seconds,date,commit,cpu,cores\n";
+    let mut ch = other_chapter(2);
+    ch.stages[1].region = "trian".into();
+    let e = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), csv).unwrap_err().to_string();
+    assert!(
+        e.ends_with(
+            "chapter.toml: loop stage 'Stage1' links to region 'trian', which no source file defines"
+        ),
+        "{e}"
+    );
+    let shown_elsewhere = fixture_regions().iter().map(|r| r.name.clone()).find(|n| n != "train").unwrap();
+    ch.stages[1].region = shown_elsewhere.clone();
+    let e = render_in(&ch, md, &fixture_regions(), &rep, &rollouts(), csv).unwrap_err().to_string();
+    assert!(e.contains(&format!("links to region '{shown_elsewhere}', which ")), "{e}");
+    assert!(e.ends_with(&format!("does not show; add {{{{#region {shown_elsewhere}}}}} there")), "{e}");
     // The replay's clock is the chapter's frame rate.
     let mut ch = other_chapter(1);
     ch.fps = 25;

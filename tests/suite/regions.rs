@@ -149,6 +149,11 @@ re-render with: course-check regions ch1 --write && course-check page ch1",
 
     p.write_lock();
     p.check(&["train"]).unwrap();
+    // The same file with CRLF line endings (a Windows checkout): drift, and the line says why.
+    let text = std::fs::read_to_string(p.root().join("src/train.rs")).unwrap();
+    std::fs::write(p.root().join("src/train.rs"), text.replace('\n', "\r\n")).unwrap();
+    let said = messages(&p.check(&["train"]).unwrap_err()).join("\n");
+    assert!(said.contains("(its lines end in CRLF: a checkout that converts line endings"), "{said}");
 }
 
 #[test]
