@@ -844,6 +844,15 @@ mod tests {
     use crate::sim::{ACT_DIM, OBS_DIM};
     use tch::nn::OptimizerConfig;
 
+    /// A [rows, cols] batch uniform in [-1, 1), from our own generator: libtorch's is one per
+    /// process, and tests on other threads drawing from it (or reseeding it) changed a test's
+    /// data from run to run, which once put the autograd comparison on data where an Adam
+    /// update near a zero gradient differed by 5e-4.
+    fn uniform(rng: &mut crate::rng::Rng, rows: i64, cols: usize) -> Tensor {
+        let v: Vec<f32> = (0..rows as usize * cols).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        Tensor::from_slice(&v).reshape([rows, cols as i64])
+    }
+
     /// Hidden widths 16 and 4 are shorter than the fused loops' register block, so they run
     /// the element-by-element tails; the default 256 runs whole blocks (the kernels' own
     /// tests cover both).
@@ -866,10 +875,9 @@ mod tests {
             let mut opt = tch::nn::Adam::default().build(&reference.vs, 1e-2).unwrap();
             let s = Tensor::from_slice(&scale);
             let sq = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
-            tch::manual_seed(7);
+            let mut rng = crate::rng::Rng::new(7);
             for rows in [32i64, 32, 11, 1, 32] {
-                let x = Tensor::rand([rows, OBS_DIM as i64], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
-                let y = Tensor::rand([rows, ACT_DIM as i64], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
+                let (x, y) = (uniform(&mut rng, rows, OBS_DIM), uniform(&mut rng, rows, ACT_DIM));
                 mlp.step(&x, &y, &sq);
                 let mut d = reference.forward(&x) - &y;
                 if loss == LossSpace::Raw {
@@ -902,7 +910,7 @@ mod tests {
         let lane = two.helper.as_ref().unwrap().shared.clone();
         let f32 = (Kind::Float, tch::Device::Cpu);
         let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
-        tch::manual_seed(3);
+        let mut rng = crate::rng::Rng::new(3);
         // Held for the first 30 steps. A step that waited on the lane would wait until the
         // watchdog lets it go, 20 s on, and the watchdog says so.
         lane.hold.store(true, Ordering::Release);
@@ -924,8 +932,7 @@ mod tests {
                     held_done.store(true, Ordering::Release);
                     lane.hold.store(false, Ordering::Release);
                 }
-                let x = Tensor::rand([32, OBS_DIM as i64], f32) * 2.0 - 1.0;
-                let y = Tensor::rand([32, ACT_DIM as i64], f32) * 2.0 - 1.0;
+                let (x, y) = (uniform(&mut rng, 32, OBS_DIM), uniform(&mut rng, 32, ACT_DIM));
                 one.step(&x, &y, &sa);
                 two.step(&x, &y, &sb);
                 assert_eq!(sa.double_value(&[]).to_bits(), sb.double_value(&[]).to_bits(), "step {i}");
@@ -948,14 +955,10 @@ mod tests {
             assert!(a.helper.is_none() && b.helper.is_some());
             let f32 = (Kind::Float, tch::Device::Cpu);
             let (sa, sb) = (Tensor::zeros([], f32), Tensor::zeros([], f32));
-            // Drawn once: other tests reseed libtorch's generator from their threads.
-            tch::manual_seed(11);
+            let mut rng = crate::rng::Rng::new(11);
             let batches: Vec<(Tensor, Tensor)> = [64i64, 64, 7, 64, 1, 7]
                 .into_iter()
-                .map(|rows| {
-                    let x = Tensor::rand([rows, OBS_DIM as i64], f32) * 2.0 - 1.0;
-                    (x, Tensor::rand([rows, ACT_DIM as i64], f32) * 2.0 - 1.0)
-                })
+                .map(|rows| (uniform(&mut rng, rows, OBS_DIM), uniform(&mut rng, rows, ACT_DIM)))
                 .collect();
             for (i, (x, y)) in batches.iter().enumerate() {
                 a.step(x, y, &sa);
@@ -1020,7 +1023,8 @@ mod tests {
     #[test]
     fn the_lane_timings_account_for_the_steps() {
         let f32 = (Kind::Float, tch::Device::Cpu);
-        let (x, y) = (Tensor::rand([64, OBS_DIM as i64], f32), Tensor::rand([64, ACT_DIM as i64], f32));
+        let mut rng = crate::rng::Rng::new(1);
+        let (x, y) = (uniform(&mut rng, 64, OBS_DIM), uniform(&mut rng, 64, ACT_DIM));
         let (sq, scale) = (Tensor::zeros([], f32), [1.0; ACT_DIM]);
         let timed = |m: &mut Mlp, n: usize| {
             let start = Instant::now();
