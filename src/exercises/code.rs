@@ -67,6 +67,9 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         if !path.is_file() {
             bail!("{} is missing: the reference solution of {name}", ctx.show(&path));
         }
+        // The solution builds in the same folder as the learner's copy: a watch on the stub
+        // in another terminal once ran this build's harness, and passed.
+        let _lock = lock_exercise(ctx, name)?;
         header(out, ex)?;
         writeln!(out, "Checking the reference solution: {}", ctx.show(&path))?;
         writeln!(out)?;
@@ -120,7 +123,7 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         if is_learners {
             let earned = ctx.earned(outcome, req, name, &command, out)?;
             state::update(&ctx.state_file(), name, |s| {
-                s.attempts += 1;
+                s.attempts = s.attempts.saturating_add(1);
                 s.passed |= earned;
                 s.last_result = Some(word);
             })?;
@@ -271,10 +274,8 @@ fn check_file(
     write!(out, "{name} step 3/3: closing the loop with your expert ({})...", describe(cfg))?;
     out.flush()?;
     let model = model.get()?;
+    // Staged and swapped in by the run: the previous one stays until this one is whole.
     let dir = run_dir(ctx, name);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir)?;
-    }
     let t = Instant::now();
     let mut stage_err = Ok(());
     let mut learner = |x: f64, y: f64| -> Result<[f64; 6]> {

@@ -47,9 +47,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     };
 
     let answer = spec::load_answer(&ctx.solutions, name, &|path| ctx.show(path))?;
-    state::update(&ctx.state_file(), name, |s| {
-        s.predictions.push(Prediction { letter, at: super::unix_time() });
-    })?;
+    let committed = commit(&ctx.state_file(), name, letter)?;
     writeln!(
         out,
         "Your prediction: {letter}) {} (recorded in {})",
@@ -67,18 +65,15 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let judged = evidence::gather(ctx, name, &p.evidence, &req.config, &mut model, out)?;
     let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
     writeln!(out)?;
+    // Counted before it is shown: see `count_reveal`.
+    let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, committed)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
-    // A prediction is one only before the first reveal: after it, the right letter is known
-    // (a run at small settings names the chapter's answer too), so a later one is not counted.
-    let earned = if outcome == Outcome::Pass && before.attempts > 0 && !before.passed {
+    let earned = if let (Outcome::Pass, Some(why), false) = (outcome, &not_counted, passed_before) {
         writeln!(out)?;
         wrapped(
             out,
             "",
-            &format!(
-                "Not counted: an earlier run of {name} already showed the answer, and a prediction counts only \
-                 before its first reveal. `course-check exercises` lists {name} as answer seen."
-            ),
+            &format!("Not counted: {why}. `course-check exercises` lists {name} as answer seen."),
         )?;
         false
     } else {
@@ -90,11 +85,53 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
         (_, Outcome::NotYet) => "wrong",
     };
     state::update(&ctx.state_file(), name, |s| {
-        s.attempts += 1;
         s.last_result = Some(result.to_string());
         s.passed |= earned;
     })?;
     Ok(outcome)
+}
+
+/// Records the prediction; returns how many the exercise holds with it, so its reveal can
+/// tell whether another was committed since.
+fn commit(state_file: &std::path::Path, name: &str, letter: char) -> Result<usize> {
+    let mut committed = 0;
+    state::update(state_file, name, |s| {
+        s.predictions.push(Prediction { letter, at: super::unix_time() });
+        committed = s.predictions.len();
+    })?;
+    Ok(committed)
+}
+
+/// Counts a reveal, under the state's lock, before it is shown: counted after it, a run
+/// killed while printing it (`| head`, whose exit SIGPIPE ends us) left the answer seen and
+/// unrecorded, and the next prediction counted. Returns why this prediction does not count,
+/// if it does not, and whether the exercise had passed before.
+///
+/// A prediction is one only before the first reveal: after it, the right letter is known (a
+/// run at small settings names the chapter's answer too). Nor is one while another was
+/// committed since `committed` (two at once, one per letter).
+fn count_reveal(
+    state_file: &std::path::Path,
+    name: &str,
+    committed: usize,
+) -> Result<(Option<String>, bool)> {
+    let mut seen = state::ExerciseState::default();
+    state::update(state_file, name, |s| {
+        seen = s.clone();
+        s.attempts = s.attempts.saturating_add(1);
+    })?;
+    let why = if seen.attempts > 0 {
+        Some(format!(
+            "an earlier run of {name} already showed the answer, and a prediction counts only before its first reveal"
+        ))
+    } else if seen.predictions.len() != committed {
+        Some(format!(
+            "another prediction of {name} was committed while this one ran, and only one made before any reveal counts"
+        ))
+    } else {
+        None
+    };
+    Ok((why, seen.passed))
 }
 
 fn ask(out: &mut dyn Write, p: &Predict) -> Result<()> {
@@ -188,6 +225,30 @@ mod tests {
         let mut out = Vec::new();
         let o = reveal(&mut out, &p, &answer(), letter, supported, &judged).unwrap();
         (o, String::from_utf8(out).unwrap())
+    }
+
+    #[test]
+    fn a_reveal_counts_before_it_is_shown_and_only_the_first_prediction_counts() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("state.json");
+        let attempts = || State::load(&file).exercises["ex1"].attempts;
+        let first = commit(&file, "ex1", 'A').unwrap();
+        assert_eq!(count_reveal(&file, "ex1", first).unwrap(), (None, false));
+        // Counted already: a run killed from here on, while it prints the reveal, has left
+        // the answer seen.
+        assert_eq!(attempts(), 1);
+        let second = commit(&file, "ex1", 'B').unwrap();
+        let (why, _) = count_reveal(&file, "ex1", second).unwrap();
+        assert!(why.unwrap().starts_with("an earlier run of ex1 already showed the answer"));
+
+        // Two committed at once: the one whose reveal comes while a later one is in is not
+        // counted, and the later one's reveal comes after a reveal.
+        let file = dir.path().join("other.json");
+        let (a, b) = (commit(&file, "ex2", 'A').unwrap(), commit(&file, "ex2", 'C').unwrap());
+        let (why, _) = count_reveal(&file, "ex2", a).unwrap();
+        assert!(why.unwrap().starts_with("another prediction of ex2 was committed while this one ran"));
+        let (why, _) = count_reveal(&file, "ex2", b).unwrap();
+        assert!(why.unwrap().starts_with("an earlier run of ex2 already showed"));
     }
 
     #[test]

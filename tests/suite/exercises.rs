@@ -1016,6 +1016,16 @@ fn ex3_while_another_check_runs_is_one_line_and_nothing_else() {
         "{}",
         r.stderr
     );
+    // The reference solution builds in the same folder (before, it took no lock, and a watch
+    // on the stub could run its harness and pass).
+    let r = course_check(root.path(), &["ex3", "--solution"]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert!(
+        r.stdout.is_empty() && r.stderr.contains("another check of ex3 is running"),
+        "{}{}",
+        r.stdout,
+        r.stderr
+    );
     drop(held);
     let r = course_check(root.path(), &["ex3"]);
     assert!(r.code == 1 && r.stdout.contains("not yet implemented"), "{}{}", r.stdout, r.stderr);
