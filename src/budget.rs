@@ -50,6 +50,8 @@ impl Pool {
 
 /// The variable that caps a process's cores.
 pub const VAR: &str = "COURSE_CHECK_CORES";
+/// The most `COURSE_CHECK_CORES` may give.
+const MAX_CORES: usize = 1024;
 
 /// This thread's budget: its pool's share, else what [`with`] set, else the process's.
 pub fn cores() -> usize {
@@ -67,6 +69,10 @@ pub fn process() -> anyhow::Result<Option<usize>> {
     match std::env::var(VAR) {
         Err(std::env::VarError::NotPresent) => Ok(None),
         Ok(s) => match s.trim().parse::<usize>() {
+            // Each core is a thread spawned up front: a hundred thousand failed to spawn.
+            Ok(n) if n > MAX_CORES => anyhow::bail!(
+                "{VAR}={n} is more cores than this checker spreads over (at most {MAX_CORES}); give fewer, or unset it"
+            ),
             Ok(n) if n >= 1 => Ok(Some(n)),
             _ => anyhow::bail!(
                 "{VAR}={s:?} is not a core count; give a whole number of at least 1, or unset it"

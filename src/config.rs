@@ -140,6 +140,9 @@ impl RunConfig {
             ("--hidden-dim", self.hidden_dim, 8192),
             ("--eval-episodes", self.eval_episodes, 100_000),
             ("--torch-threads", self.torch_threads, 256),
+            // Past every frame a recording may hold it is one batch anyway; far past it, the
+            // cast to libtorch's i64 went negative and training panicked.
+            ("--batch-size", self.batch_size, MAX_FRAMES),
         ];
         for (flag, v, max) in at_most {
             if v > max {
@@ -151,6 +154,15 @@ impl RunConfig {
             anyhow::bail!(
                 "--demos {} x --steps {} is {frames} frames to record, more than this checker holds (at most {MAX_FRAMES})",
                 self.demos,
+                self.steps
+            );
+        }
+        // Each held-out episode keeps its tip's path, for each of five policies.
+        let eval_frames = self.eval_episodes.saturating_mul(self.steps);
+        if eval_frames > MAX_FRAMES {
+            anyhow::bail!(
+                "--eval-episodes {} x --steps {} is {eval_frames} frames to evaluate per policy, more than this checker holds (at most {MAX_FRAMES})",
+                self.eval_episodes,
                 self.steps
             );
         }

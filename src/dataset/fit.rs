@@ -19,6 +19,10 @@ pub fn fits_env(ds: &LoadedDataset) -> Result<()> {
         |rel: &str| root.map(|r| r.join(rel).display().to_string()).unwrap_or_else(|| rel.to_string());
     let info = under("meta/info.json");
     same_rate_and_robot(ds, &info)?;
+    // Valid v3.0, but training on it ended in "training diverged ... lower --lr".
+    if ds.state.is_empty() {
+        bail!("{}: holds no frames, so there is nothing to train on", under("data"));
+    }
     fits(ds, STATE_KEY, ds.state_dim, &OBS_NAMES, &info)?;
     fits(ds, ACTION_KEY, ds.action_dim, &JOINTS, &info)?;
     let data = under("data");

@@ -339,6 +339,15 @@ fn mismatched_datasets_do_not_fit() {
     }
     let e = err_of(fits_env(&ds));
     assert!(e.contains("observation.state declares no component names"), "{e}");
+
+    // No frames at all (files of zero rows read as this).
+    let (mut ds, t) = loaded_with(crate::sim::OBS_NAMES.to_vec(), crate::sim::JOINTS.to_vec());
+    (ds.state, ds.action) = (Vec::new(), Vec::new());
+    let e = err_of(fits_env(&ds));
+    assert_eq!(
+        e,
+        format!("{}: holds no frames, so there is nothing to train on", t.path().join("ds/data").display())
+    );
 }
 
 /// A 30 fps recording or another arm's, with the environment's names and widths, trained and

@@ -207,9 +207,19 @@ fn bad_flags_are_one_line_errors() {
         &["--eval-episodes", "1000000000000"],
         "error: --eval-episodes 1000000000000 is more than this checker runs (at most 100000)",
     );
+    // Past 2^63 the batch turned negative on its way to libtorch, which panicked after the
+    // whole recording.
+    refused_up_front(
+        &["--batch-size", "18446744073709551615"],
+        "error: --batch-size 18446744073709551615 is more than this checker runs (at most 5000000)",
+    );
     refused_up_front(
         &["--hidden-dim", "100000000"],
         "error: --hidden-dim 100000000 is more than this checker runs (at most 8192)",
+    );
+    refused_up_front(
+        &["--eval-episodes", "100000", "--steps", "10000"],
+        "error: --eval-episodes 100000 x --steps 10000 is 1000000000 frames to evaluate per policy, more than this checker holds (at most 5000000)",
     );
     refused_up_front(
         &["--demos", "9000", "--steps", "9000"],
@@ -448,7 +458,16 @@ fn two_shards_merged_give_the_single_machine_report() {
         merge(&[&curve, &s2], "t3"),
         "seed-0-obs_swap/metrics.json is not the file the shard's check wrote",
     );
-    for out in ["chapter", "seeds", "epochs", "t1", "t2"] {
+    // A shard's run measured with another MuJoCo (a CI matrix machine set up otherwise).
+    let natives = dir.path().join("natives");
+    common::copy_dir(&s1, &natives);
+    let m = natives.join("seed-0-obs_swap/metrics.json");
+    let mut doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
+    doc["versions"]["mujoco"] = serde_json::json!("3.16.0");
+    std::fs::write(&m, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    refused(merge(&[&natives, &s2], "t4"), "MuJoCo 3.16.0");
+    refused(merge(&[&natives, &s2], "t4"), "one check's runs share one build and its libraries");
+    for out in ["chapter", "seeds", "epochs", "t1", "t2", "t3", "t4"] {
         assert!(!dir.path().join(out).exists(), "{out} was written");
     }
     // A check's seeds come from --seeds; a --seed it would ignore is refused.

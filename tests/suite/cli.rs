@@ -258,7 +258,14 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
 fn a_bad_core_count_is_one_line_and_a_good_one_changes_no_bits() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("course.toml"), "").unwrap();
-    for bad in ["0", "two", "-1", ""] {
+    // A hundred thousand: each a thread spawned up front, which failed to spawn (a panic).
+    for (bad, said) in [
+        ("0", "whole number"),
+        ("two", "whole number"),
+        ("-1", "whole number"),
+        ("", "whole number"),
+        ("100000", "more cores than this checker spreads over (at most 1024)"),
+    ] {
         let out = std::process::Command::new(common::bin())
             .env("COURSE_CHECK_ROOT", dir.path())
             .env("COURSE_CHECK_CORES", bad)
@@ -269,7 +276,7 @@ fn a_bad_core_count_is_one_line_and_a_good_one_changes_no_bits() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{bad:?}: {err}");
         assert_eq!(err.lines().count(), 1, "{bad:?}: {err}");
-        assert!(err.contains("COURSE_CHECK_CORES") && err.contains("whole number"), "{bad:?}: {err}");
+        assert!(err.contains("COURSE_CHECK_CORES") && err.contains(said), "{bad:?}: {err}");
     }
     assert!(!dir.path().join("cache").exists(), "a bad core count still started fetching");
     let run = |cores: &str, out: &str| {
