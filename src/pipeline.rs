@@ -391,7 +391,8 @@ pub fn run_from(
         crate::report::insert_lane_seconds(&mut seconds, lanes);
     }
 
-    let trained = Training { final_loss, frames, epoch_loss, step_loss, trained_on, policy_file: None };
+    let rerun = extras.rerun.map(|rrd| (rrd, step_loss));
+    let trained = Training { final_loss, frames, epoch_loss, trained_on, policy_file: None };
     let deployed = Deployed::of_policy(&policy);
     let (metrics, ev) = deploy_and_report(
         cfg,
@@ -406,6 +407,11 @@ pub fn run_from(
         progress,
     )?;
     staged.commit()?;
+    // After the run folder is in place: written before it, a run that failed later (or was
+    // killed) had replaced the last recording with one of a run that never landed.
+    if let Some((rrd, step_loss)) = rerun {
+        write_rerun(rrd, &step_loss, &ev.clean, &ev.obs_swap, cfg.success_tol)?;
+    }
     progress(Event::Stage(Stage::Done));
     let Evaluations { clone, noop, random, expert, obs_swap, taken, .. } = ev;
     Ok(RunOutput { metrics, policy, clone, noop, random, expert, obs_swap, taken, recording_taken })
@@ -458,7 +464,6 @@ struct Training {
     final_loss: f64,
     frames: usize,
     epoch_loss: Vec<f64>,
-    step_loss: Vec<f64>,
     /// What the run trained on or deployed when it did not record: the path and its sha256.
     trained_on: Option<(String, String)>,
     policy_file: Option<(String, String)>,
@@ -489,7 +494,6 @@ pub fn run_policy_file(
         final_loss: f64::NAN,
         frames: 0,
         epoch_loss: Vec::new(),
-        step_loss: Vec::new(),
         trained_on: None,
         policy_file: Some((policy_file.display().to_string(), sha)),
     };
@@ -548,9 +552,6 @@ fn deploy_and_report(
     final_distances.insert("expert".to_string(), finals(expert_eval));
     final_distances.insert("obs_swap_clone".to_string(), finals(obs_swap));
     write_rollouts(&paths.rollouts, tol, clean, obs_swap)?;
-    if let Some(rrd) = extras.rerun {
-        write_rerun(rrd, &training.step_loss, clean, obs_swap, tol)?;
-    }
     seconds.insert("report".to_string(), t.elapsed().as_secs_f64());
     seconds.insert("total".to_string(), started.elapsed().as_secs_f64());
     let rates = Rates {

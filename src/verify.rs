@@ -445,6 +445,7 @@ pub fn merge(
     }
     let staged = StagedDir::owning(out, "report folder", |d| d.join("report.json").is_file(), report_entry)?;
     let mut per_seed = BTreeMap::new();
+    let mut natives = None;
     for (dir, s) in &shards {
         for fig in &s.per_seed {
             anyhow::ensure!(
@@ -452,7 +453,7 @@ pub fn merge(
                 "seed {} was measured by more than one shard",
                 fig.seed
             );
-            let recomputed = figures_on_disk(dir, fig.seed, first.seeds[0], base, &registry)?;
+            let recomputed = figures_on_disk(dir, fig.seed, first.seeds[0], base, &registry, &mut natives)?;
             if let Some(file) = changed_file(&fig.files, &recomputed.files) {
                 bail!(
                     "{}/{file} is not the file the shard's check wrote; was the shard edited after its check? \
@@ -520,11 +521,13 @@ fn figures_on_disk(
     first: u64,
     base: &RunConfig,
     registry: &Registry,
+    natives: &mut Option<(PathBuf, crate::report::Versions)>,
 ) -> Result<SeedFigures> {
     let mut metrics = BTreeMap::new();
     for task in tasks_of(registry, seed, first) {
         let path = task.dir(dir).join("metrics.json");
         let m = read_metrics(&path).context("a shard's folder must hold every run of its seeds")?;
+        same_natives(natives, &path, &m.versions)?;
         let want = task.config(base, registry)?;
         let differ = crate::config::differences(&m.config, &want);
         anyhow::ensure!(
@@ -557,6 +560,34 @@ fn figures_on_disk(
         );
     }
     seed_figures(seed, &metrics, dir)
+}
+
+/// One check's runs are measured by one build on one set of native libraries: shards merged
+/// from machines with another MuJoCo or libtorch (whose float bits differ) are not one check.
+/// `seen` holds the first run's versions and where they were read.
+fn same_natives(
+    seen: &mut Option<(PathBuf, crate::report::Versions)>,
+    path: &Path,
+    v: &crate::report::Versions,
+) -> Result<()> {
+    match seen {
+        None => *seen = Some((path.to_path_buf(), v.clone())),
+        Some((first, w)) if w != v => bail!(
+            "{} was measured with course-check {}, MuJoCo {}, libtorch {} and menagerie ref {}, but {} with {}, {}, {} and {}: one check's runs share one build and its libraries",
+            path.display(),
+            v.course_check,
+            v.mujoco,
+            v.libtorch,
+            v.menagerie_ref,
+            first.display(),
+            w.course_check,
+            w.mujoco,
+            w.libtorch,
+            w.menagerie_ref
+        ),
+        Some(_) => {}
+    }
+    Ok(())
 }
 
 /// Each rate of a run's metrics.json is the share of its final distances under the success
@@ -604,8 +635,9 @@ pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name:
         report.seeds
     );
     let mut per_seed = Vec::new();
+    let mut natives = None;
     for fig in &report.per_seed {
-        let disk = figures_on_disk(dir, fig.seed, first, &report.config, &registry)?;
+        let disk = figures_on_disk(dir, fig.seed, first, &report.config, &registry, &mut natives)?;
         if let Some(file) = changed_file(&fig.files, &disk.files) {
             bail!("its {file} is not the file its check wrote (edited after its check?)");
         }

@@ -274,9 +274,28 @@ fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Repo
         runs: Some(&runs),
     })?;
     let path = out_dir.join(chapter.page_file());
+    // `page --out ~/Documents` would replace anyone's page of that name: only one of ours is.
+    if path.exists() && !is_our_page(&path) {
+        bail!(
+            "{} exists and is not a page course-check wrote; refusing to overwrite it (give another --out)",
+            path.display()
+        );
+    }
     crate::files::write_atomic(&path, html.as_bytes())?;
     Ok(path)
 }
+
+/// Whether `path` is a page `page` wrote: its head names course-check as its generator.
+fn is_our_page(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = Vec::new();
+    let read = std::fs::File::open(path).and_then(|f| f.take(4096).read_to_end(&mut head));
+    let marker: &[u8] = b"<meta name=\"generator\" content=\"course-check page\">";
+    read.is_ok() && head.windows(marker.len()).any(|w| w == marker)
+}
+
+/// How far from the arm's base a replay's points may be: the SO-101 reaches about 0.4 m.
+const SCENE_METRES: f64 = 2.0;
 
 /// The replay's rollouts are the run's own: held-out episode 0 of the clean clone and the
 /// obs_swap clone, ending at the final distances its metrics.json counted, judged by its
@@ -294,6 +313,14 @@ fn rollouts_follow_metrics(
             "episode {} (env seed {}, tolerance {})",
             ro.episode, ro.env_seed, ro.success_tol
         )));
+    }
+    // The replay is drawn to scale: a point metres away (or not a number) would make a grid
+    // of billions of lines.
+    let points = std::iter::once(&ro.box_pos).chain(&ro.clone.tip).chain(&ro.obs_swap.tip);
+    if let Some(p) = points.into_iter().find(|p| !p.iter().all(|v| v.abs() <= SCENE_METRES)) {
+        bail!(
+            "{origin}: a point at {p:?} lies beyond the scene's {SCENE_METRES} m (edited after its check?)"
+        );
     }
     for (key, rate) in [("clone", "clone"), ("obs_swap", "obs_swap_clone")] {
         let r = if key == "clone" { &ro.clone } else { &ro.obs_swap };

@@ -519,6 +519,19 @@ fn a_report_changed_after_its_check_is_not_rendered() {
         },
         "its seed-0-swapped/metrics.json is not the file its check wrote",
     );
+    // A replay point metres away, with report.json's digest made to match (a forger's
+    // edit): one line, not a grid of billions of lines (before: a capacity-overflow panic).
+    refused(
+        &|d| {
+            let ro = d.join("seed-0/rollouts.json");
+            edit_json(&ro, &|ro| ro["box"][0] = Json::from(1e19));
+            let sha = course_check::files::sha256_hex(&std::fs::read(&ro).unwrap());
+            edit_json(&d.join("report.json"), &|rep| {
+                rep["per_seed"][0]["files"]["seed-0/rollouts.json"] = Json::from(sha.clone());
+            });
+        },
+        "rollouts.json: a point at [1e19, ",
+    );
     // The chapter's registry changed since the check (or the check used `--registry`).
     let registry = root.join("checks/ch0.1.json");
     edit(&registry, "\"clone_min\": 0.8", "\"clone_min\": 0.5");

@@ -969,6 +969,15 @@ fn build_reads_the_report_folder_and_writes_the_page_whole() {
     let html = std::fs::read_to_string(&path).unwrap();
     assert!(html.contains("data-region=\"train\"") && html.contains("id=\"losses\""));
     assert!(html.contains("<title>Mini</title>"));
+    // Written again over its own page; never over somebody's file of that name (before:
+    // `page --out ~/Documents` replaced any ch0.1.html there).
+    assert_eq!(course_check::page::build(&ch, &site, &report_dir).unwrap(), path);
+    let theirs = root.path().join("theirs");
+    std::fs::create_dir_all(&theirs).unwrap();
+    std::fs::write(theirs.join("ch0.1.html"), "<html>my notes</html>").unwrap();
+    let e = course_check::page::build(&ch, &theirs, &report_dir).unwrap_err().to_string();
+    assert!(e.ends_with("ch0.1.html exists and is not a page course-check wrote; refusing to overwrite it (give another --out)"), "{e}");
+    assert_eq!(std::fs::read_to_string(theirs.join("ch0.1.html")).unwrap(), "<html>my notes</html>");
 
     // A broken report: one line naming the file (from the course root), line and column;
     // the page already there is kept.
