@@ -78,6 +78,7 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         return Ok(check_file(&check, &path, &mut model, out)?.0);
     }
     let (path, is_learners) = match &req.file {
+        Some(f) if f.is_dir() => bail!("--file {} is a folder; name the .rs file to check", f.display()),
         Some(f) if !f.is_file() => bail!("--file {}: no such file", f.display()),
         // Your own copy named with --file is still yours: its check counts.
         Some(f) => (f.clone(), same_file(f, &learner)),
@@ -228,6 +229,9 @@ fn check_file(
     if is_empty(path)? {
         return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
     }
+    if let Some(how) = pulls_in_code(path)? {
+        return fail(out, &Mistake::PullsInCode { how: how.to_string() }, &nothing);
+    }
     let build_dir = build_dir(ctx, name);
     let binary = match harness::build(path, &build_dir)? {
         Build::Built(b) => b,
@@ -236,6 +240,7 @@ fn check_file(
             let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
             return fail(out, &Mistake::DoesNotCompile { stderr, in_harness }, &nothing);
         }
+        Build::TimedOut => return fail(out, &Mistake::CompileTimedOut, &nothing),
     };
     writeln!(out, " ok")?;
 
@@ -376,6 +381,30 @@ fn is_empty(path: &Path) -> Result<bool> {
     Ok(bytes.iter().all(u8::is_ascii_whitespace))
 }
 
+/// How the file compiles code from another file into itself, if it does: a file of three
+/// lines that took the reference solution in with `#[path = ".../solutions/ex3_expert.rs"]`
+/// passed and was recorded as done. The exercise is the code in this one file. (Copying the
+/// solution's text in is not caught; nothing can tell it from the learner's own.)
+fn pulls_in_code(path: &Path) -> Result<Option<&'static str>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = String::from_utf8_lossy(&bytes);
+    let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
+    // `path = "..."` inside an attribute, `#[path]` itself or `#[cfg_attr(..., path = ...)]`.
+    let in_attribute = |i: usize| compact[..i].rfind("#[").is_some_and(|a| !compact[a..i].contains(']'));
+    if compact.match_indices("path=\"").any(|(i, _)| in_attribute(i)) {
+        return Ok(Some("a #[path] attribute"));
+    }
+    // The identifier `include` used as the macro or named by a path (`use std::include as
+    // i`); `include_str!` and `include_bytes!` bring in data, not code.
+    let is_ident = |c: char| c.is_alphanumeric() || c == '_';
+    let uses_include = text.match_indices("include").any(|(i, _)| {
+        let (before, after) = (&text[..i], &text[i + "include".len()..]);
+        let whole = !before.ends_with(is_ident) && !after.starts_with(is_ident);
+        whole && (after.trim_start().starts_with('!') || before.trim_end().ends_with("::"))
+    });
+    Ok(uses_include.then_some("include!"))
+}
+
 /// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.
 fn lock_exercise(ctx: &Context, name: &str) -> Result<std::fs::File> {
     // Beside the exercise's build folder, which is what it guards.
@@ -450,6 +479,25 @@ mod tests {
             settings: crate::config::RunConfig::default(),
             menagerie_ref: crate::fetch::DEFAULT_REF.to_string(),
         }
+    }
+
+    #[test]
+    fn a_file_taking_its_code_from_another_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let says = |text: &str| {
+            let p = dir.path().join("f.rs");
+            std::fs::write(&p, text).unwrap();
+            pulls_in_code(&p).unwrap()
+        };
+        let path = Some("a #[path] attribute");
+        assert_eq!(says("#[path = \"../../sol.rs\"]\nmod sol;"), path);
+        assert_eq!(says("#[cfg_attr(all(), path = \"x.rs\")] mod sol;"), path);
+        assert_eq!(says("include!(\"../sol.rs\");"), Some("include!"));
+        assert_eq!(says("std::include ! { \"x\" }"), Some("include!"));
+        assert_eq!(says("use std::include as inc;"), Some("include!"));
+        // What an answer may hold: a variable named path, data brought in, the word in prose.
+        assert_eq!(says("#[allow(unused)]\nfn f() { let path = \"x\"; }"), None);
+        assert_eq!(says("const T: &str = include_str!(\"t.txt\"); // include the pan"), None);
     }
 
     /// Two checks of one exercise never share its build folder at once (a stub once passed on

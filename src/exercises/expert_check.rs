@@ -64,6 +64,12 @@ pub enum Mistake {
         stderr: String,
         in_harness: bool,
     },
+    /// The file compiles another file's code into itself (`how`: the attribute or macro).
+    PullsInCode {
+        how: String,
+    },
+    /// rustc was still compiling after [`super::harness::COMPILE_TIMEOUT`], and was stopped.
+    CompileTimedOut,
     Panics {
         x: f64,
         y: f64,
@@ -141,6 +147,8 @@ impl Mistake {
             Mistake::EmptyFile { .. } => "your file is empty".into(),
             Mistake::NotImplemented { .. } => "not yet implemented".into(),
             Mistake::DoesNotCompile { .. } => "does not compile".into(),
+            Mistake::CompileTimedOut => "does not finish compiling".into(),
+            Mistake::PullsInCode { .. } => "takes its code from another file".into(),
             Mistake::Panics { .. } => "panics".into(),
             Mistake::Stopped { how: Stopped::TimedOut, .. } => "does not answer (an endless loop?)".into(),
             Mistake::Stopped { .. } => "stopped the checker".into(),
@@ -197,6 +205,13 @@ impl Mistake {
                 format!("Your expert still hits the todo!(): \"{}\".", first_line(message)),
                 "Replace the todo!() with the six joint targets: compute shoulder_pan from box_x and box_y, then return it followed by the five REACH_POSE values.".into(),
             ],
+            Mistake::PullsInCode { how } => vec![format!(
+                "Your file uses {how} to compile code from another file into it. The exercise is the code in this one file: write expert_target here."
+            )],
+            Mistake::CompileTimedOut => vec![format!(
+                "  rustc was still compiling your file after {} s, and was stopped. A constant evaluated at compile time that never ends (allowing `long_running_const_eval` lets it run on), or an include_str! of something that never ends (a pipe)?",
+                super::harness::COMPILE_TIMEOUT.as_secs()
+            )],
             Mistake::DoesNotCompile { stderr, in_harness } => {
                 let mut v = vec![format!("  rustc says:\n{}", indent(stderr, "    "))];
                 if *in_harness {
@@ -224,8 +239,9 @@ impl Mistake {
                 ),
             }],
             Mistake::WrongLength { x, y, len } => vec![format!(
-                "For {} your expert returned {len} values. The arm has six actuators, in this order: {}; return one target for each.",
+                "For {} your expert returned {len} value{}. The arm has six actuators, in this order: {}; return one target for each.",
                 at(*x, *y),
+                if *len == 1 { "" } else { "s" },
                 JOINTS.join(", ")
             )],
             Mistake::NotFinite { x, y, joint, value } => vec![
@@ -650,6 +666,8 @@ mod tests {
             Mistake::OffGrid { x: 0.3, y: 0.0, joint: 0, yours: 0.1, reference: 0.0, recorded: false },
             Mistake::NotImplemented { message: String::new() },
             Mistake::DoesNotCompile { stderr: String::new(), in_harness: false },
+            Mistake::CompileTimedOut,
+            Mistake::PullsInCode { how: "include!".into() },
             Mistake::Panics { x: 0.0, y: 0.0, message: String::new() },
             Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::TimedOut },
             Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::Exited("exited with code 3".into()) },

@@ -111,7 +111,14 @@ pub enum Build {
     Built(PathBuf),
     /// rustc's messages.
     CompileError(String),
+    /// rustc ran past [`COMPILE_TIMEOUT`] and was killed.
+    TimedOut,
 }
+
+/// How long rustc may take over the learner's file: an answer compiles in about two seconds,
+/// but a constant evaluated without end (with `long_running_const_eval` allowed, as rustc's
+/// own error suggests) hung the check, and a watch with it, for good.
+pub const COMPILE_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// Compiles the harness around `learner` into `build_dir` with `rustc --edition 2021 -O`.
 pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
@@ -125,23 +132,46 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
     let binary = build_dir.join(if cfg!(windows) { "expert-harness.exe" } else { "expert-harness" });
     let _ = std::fs::remove_file(&binary);
     let rustc = std::env::var_os("RUSTC").unwrap_or_else(|| "rustc".into());
-    let output = Command::new(&rustc)
+    // Its messages go to a file, not a pipe: a pipe nobody reads while we wait would fill.
+    let messages = build_dir.join("rustc-messages.txt");
+    let log =
+        std::fs::File::create(&messages).with_context(|| format!("cannot write {}", messages.display()))?;
+    let mut command = Command::new(&rustc);
+    command
         .args(["--edition", "2021", "-O", "--crate-name", "expert_harness", "--color", "never", "-o"])
         .arg(&binary)
         .arg(&source)
         .stdin(Stdio::null())
-        .output();
-    let output = match output {
-        Ok(o) => o,
+        .stdout(Stdio::null())
+        .stderr(log);
+    // Killed with the checker too, or a constant evaluated without end outlives it.
+    confine(&mut command, COMPILE_TIMEOUT.as_secs() + 5);
+    let child = command.spawn();
+    let mut child = match child {
+        Ok(c) => c,
         Err(e) => bail!(
             "the exercise compiles your file with rustc, and {} could not be started ({e}); install Rust or set RUSTC",
             rustc.to_string_lossy()
         ),
     };
-    if output.status.success() && binary.exists() {
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().context("cannot wait for rustc")? {
+            break status;
+        }
+        if started.elapsed() > COMPILE_TIMEOUT {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Ok(Build::TimedOut);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    if status.success() && binary.exists() {
         Ok(Build::Built(binary))
     } else {
-        Ok(Build::CompileError(String::from_utf8_lossy(&output.stderr).into_owned()))
+        let stderr =
+            std::fs::read(&messages).with_context(|| format!("cannot read {}", messages.display()))?;
+        Ok(Build::CompileError(String::from_utf8_lossy(&stderr).into_owned()))
     }
 }
 
@@ -209,7 +239,7 @@ impl Printed {
 /// Linux the harness is told to die with the thread that starts it, which runs the check.
 /// And it gets [`CPU_LIMIT_SECONDS`] of CPU (SIGXCPU past it).
 #[cfg(target_os = "linux")]
-fn confine(command: &mut Command) {
+fn confine(command: &mut Command, cpu_seconds: u64) {
     use std::os::unix::process::CommandExt;
     let checker = std::process::id();
     // SAFETY: prctl, setrlimit and getppid are async-signal-safe and touch only the child's
@@ -219,7 +249,7 @@ fn confine(command: &mut Command) {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
-            let cpu = libc::rlimit { rlim_cur: CPU_LIMIT_SECONDS, rlim_max: CPU_LIMIT_SECONDS + 5 };
+            let cpu = libc::rlimit { rlim_cur: cpu_seconds, rlim_max: cpu_seconds + 5 };
             if libc::setrlimit(libc::RLIMIT_CPU, &cpu) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
@@ -233,13 +263,13 @@ fn confine(command: &mut Command) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn confine(_: &mut Command) {}
+fn confine(_: &mut Command, _: u64) {}
 
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let mut command = Command::new(binary);
         command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        confine(&mut command);
+        confine(&mut command, CPU_LIMIT_SECONDS);
         let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
         let stdin = child.stdin.take();
         let stdout = child.stdout.take().context("the harness has no stdout")?;

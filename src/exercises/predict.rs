@@ -47,7 +47,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     };
 
     let answer = spec::load_answer(&ctx.solutions, name, &|path| ctx.show(path))?;
-    let committed = commit(&ctx.state_file(), name, letter)?;
+    commit(&ctx.state_file(), name, letter)?;
     writeln!(
         out,
         "Your prediction: {letter}) {} (recorded in {})",
@@ -66,7 +66,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
     writeln!(out)?;
     // Counted before it is shown: see `count_reveal`.
-    let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, committed)?;
+    let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, letter)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
     let earned = if let (Outcome::Pass, Some(why), false) = (outcome, &not_counted, passed_before) {
         writeln!(out)?;
@@ -91,15 +91,9 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     Ok(outcome)
 }
 
-/// Records the prediction; returns how many the exercise holds with it, so its reveal can
-/// tell whether another was committed since.
-fn commit(state_file: &std::path::Path, name: &str, letter: char) -> Result<usize> {
-    let mut committed = 0;
-    state::update(state_file, name, |s| {
-        s.predictions.push(Prediction { letter, at: super::unix_time() });
-        committed = s.predictions.len();
-    })?;
-    Ok(committed)
+/// Records the prediction.
+fn commit(state_file: &std::path::Path, name: &str, letter: char) -> Result<()> {
+    state::update(state_file, name, |s| s.predictions.push(Prediction { letter, at: super::unix_time() }))
 }
 
 /// Counts a reveal, under the state's lock, before it is shown: counted after it, a run
@@ -107,14 +101,11 @@ fn commit(state_file: &std::path::Path, name: &str, letter: char) -> Result<usiz
 /// unrecorded, and the next prediction counted. Returns why this prediction does not count,
 /// if it does not, and whether the exercise had passed before.
 ///
-/// A prediction is one only before the first reveal: after it, the right letter is known (a
-/// run at small settings names the chapter's answer too). Nor is one while another was
-/// committed since `committed` (two at once, one per letter).
-fn count_reveal(
-    state_file: &std::path::Path,
-    name: &str,
-    committed: usize,
-) -> Result<(Option<String>, bool)> {
+/// Only the first commitment is a prediction: a second letter, committed while the first
+/// still ran, once counted when its reveal came first (the same letter again, after a run
+/// that failed, is still the first). And none counts after a reveal: the right letter is
+/// known then (a run at small settings names the chapter's answer too).
+fn count_reveal(state_file: &std::path::Path, name: &str, letter: char) -> Result<(Option<String>, bool)> {
     let mut seen = state::ExerciseState::default();
     state::update(state_file, name, |s| {
         seen = s.clone();
@@ -124,12 +115,13 @@ fn count_reveal(
         Some(format!(
             "an earlier run of {name} already showed the answer, and a prediction counts only before its first reveal"
         ))
-    } else if seen.predictions.len() != committed {
-        Some(format!(
-            "another prediction of {name} was committed while this one ran, and only one made before any reveal counts"
-        ))
     } else {
-        None
+        seen.predictions.iter().find(|p| p.letter != letter).map(|other| {
+            format!(
+                "you also predicted {} for {name}, and a prediction counts only when it is the one letter committed",
+                other.letter
+            )
+        })
     };
     Ok((why, seen.passed))
 }
@@ -232,22 +224,28 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("state.json");
         let attempts = || State::load(&file).exercises["ex1"].attempts;
-        let first = commit(&file, "ex1", 'A').unwrap();
-        assert_eq!(count_reveal(&file, "ex1", first).unwrap(), (None, false));
+        // The same letter twice (a first run that failed before its reveal) is one commitment.
+        commit(&file, "ex1", 'A').unwrap();
+        commit(&file, "ex1", 'A').unwrap();
+        assert_eq!(count_reveal(&file, "ex1", 'A').unwrap(), (None, false));
         // Counted already: a run killed from here on, while it prints the reveal, has left
         // the answer seen.
         assert_eq!(attempts(), 1);
-        let second = commit(&file, "ex1", 'B').unwrap();
-        let (why, _) = count_reveal(&file, "ex1", second).unwrap();
+        commit(&file, "ex1", 'B').unwrap();
+        let (why, _) = count_reveal(&file, "ex1", 'B').unwrap();
         assert!(why.unwrap().starts_with("an earlier run of ex1 already showed the answer"));
 
-        // Two committed at once: the one whose reveal comes while a later one is in is not
-        // counted, and the later one's reveal comes after a reveal.
+        // Two letters committed at once, the second revealed first: neither counts (before,
+        // the second did).
         let file = dir.path().join("other.json");
-        let (a, b) = (commit(&file, "ex2", 'A').unwrap(), commit(&file, "ex2", 'C').unwrap());
-        let (why, _) = count_reveal(&file, "ex2", a).unwrap();
-        assert!(why.unwrap().starts_with("another prediction of ex2 was committed while this one ran"));
-        let (why, _) = count_reveal(&file, "ex2", b).unwrap();
+        commit(&file, "ex2", 'A').unwrap();
+        commit(&file, "ex2", 'C').unwrap();
+        let (why, _) = count_reveal(&file, "ex2", 'C').unwrap();
+        assert_eq!(
+            why.unwrap(),
+            "you also predicted A for ex2, and a prediction counts only when it is the one letter committed"
+        );
+        let (why, _) = count_reveal(&file, "ex2", 'A').unwrap();
         assert!(why.unwrap().starts_with("an earlier run of ex2 already showed"));
     }
 

@@ -283,6 +283,28 @@ fn ex3_experts_run_with_a_cpu_budget() {
     assert!(r.stdout.contains("limit: Max cpu time 20 25 seconds"), "{}", r.stdout);
 }
 
+/// A file whose compile never ends: before, the check (and a watch with it) hung for good
+/// in rustc. Here rustc waits on a FIFO nobody writes (a constant evaluated without end, with
+/// `long_running_const_eval` allowed, is the same but spins a core).
+#[cfg(unix)]
+#[test]
+fn ex3_a_compile_that_never_ends_is_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("never");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let started = std::time::Instant::now();
+    let r = ex3_with_pan_line(&format!(
+        "let _ = include_str!({:?}); let pan = -box_y.atan2(box_x) / PAN_GAIN;",
+        fifo.to_str().unwrap()
+    ));
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("does not finish compiling"), "{}", r.stdout);
+    assert!(flat.contains("rustc was still compiling your file after 60 s, and was stopped"), "{}", r.stdout);
+    assert!(started.elapsed() >= std::time::Duration::from_secs(60));
+}
+
 /// An expert whose process closes its end of the pipe the checker writes to: before, main()'s
 /// default SIGPIPE killed the checker itself on its next question (exit 141, no message).
 #[cfg(unix)]
@@ -652,6 +674,14 @@ fn ex3_reset_file_writes_only_over_a_file_in_the_workspace() {
     refused(&missing, &format!("--file {}: no such file", missing.display()));
     assert!(!missing.exists(), "nothing is made");
     assert!(!root.path().join(WORKSPACE).join("backup").exists(), "nothing to back up");
+    // A folder given to check is named as one (before: "no such file").
+    let folder = root.path().join("chapters");
+    let r = course_check(root.path(), &["ex3", "--file", folder.to_str().unwrap()]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert_eq!(
+        r.stderr.trim_end(),
+        format!("error: --file {} is a folder; name the .rs file to check", folder.display())
+    );
 
     // Inside the workspace: a second attempt file of the learner's is reset, with a backup;
     // the state file is not a Rust file of theirs.
