@@ -171,6 +171,13 @@ impl Registry {
             // Reading every threshold now turns a typo into an error before minutes of work.
             threshold_of(c).with_context(|| format!("{origin}: claim '{}'", c.id))?;
         }
+        // A check passes when every gating claim holds: with none, it passed having tested
+        // nothing, and the page said "Checks passed".
+        if !reg.claims.iter().any(|c| c.gate) {
+            bail!(
+                "{origin}: no claim has \"gate\": true, so a check would pass without testing anything; gate at least one"
+            );
+        }
         Ok(reg)
     }
 }
@@ -366,6 +373,31 @@ fn num(t: &serde_json::Value, key: &str) -> Result<f64> {
     t.get(key).and_then(|v| v.as_f64()).with_context(|| format!("threshold needs a number '{key}'"))
 }
 
+/// A lower bound on a rate (in 0..1), which must be able to fail and to hold: `clone_min: -1`
+/// held whatever was measured, and a check of such claims was green without testing anything.
+fn rate_bound(t: &serde_json::Value, key: &str) -> Result<f64> {
+    let v = num(t, key)?;
+    if !(v > 0.0 && v <= 1.0) {
+        bail!(
+            "threshold '{key}' = {v} is a lower bound on a rate (0 to 1) that {}; give one above 0 and at most 1",
+            if v > 1.0 { "nothing can meet" } else { "anything meets" }
+        );
+    }
+    Ok(v)
+}
+
+/// A lower bound on a difference of two rates (in -1..1), likewise.
+fn difference_bound(t: &serde_json::Value, key: &str) -> Result<f64> {
+    let v = num(t, key)?;
+    if !(v > -1.0 && v <= 1.0) {
+        bail!(
+            "threshold '{key}' = {v} is a lower bound on a difference of rates (-1 to 1) that {}; give one above -1 and at most 1",
+            if v > 1.0 { "nothing can meet" } else { "anything meets" }
+        );
+    }
+    Ok(v)
+}
+
 fn rate_name(t: &serde_json::Value, key: &str) -> Result<&'static str> {
     let name = t
         .get(key)
@@ -399,18 +431,21 @@ fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
         );
     }
     Ok(match c.test {
-        Test::BeatsBaselines => {
-            Threshold::BeatsBaselines { clone_min: num(t, "clone_min")?, margin_min: num(t, "margin_min")? }
-        }
-        Test::MinRate => Threshold::MinRate { rate: rate_name(t, "rate")?, min: num(t, "min")? },
+        Test::BeatsBaselines => Threshold::BeatsBaselines {
+            clone_min: rate_bound(t, "clone_min")?,
+            margin_min: difference_bound(t, "margin_min")?,
+        },
+        Test::MinRate => Threshold::MinRate { rate: rate_name(t, "rate")?, min: rate_bound(t, "min")? },
         Test::RateDrop => Threshold::RateDrop {
             from: rate_name(t, "from")?,
             to: rate_name(t, "to")?,
-            min_drop: num(t, "min_drop")?,
+            min_drop: difference_bound(t, "min_drop")?,
         },
         Test::SameLossBits => Threshold::SameLossBits,
         Test::IdenticalRuns => Threshold::IdenticalRuns,
-        Test::CloneAdvantage => Threshold::CloneAdvantage { min_advantage: num(t, "min_advantage")? },
+        Test::CloneAdvantage => {
+            Threshold::CloneAdvantage { min_advantage: difference_bound(t, "min_advantage")? }
+        }
     })
 }
 
@@ -756,12 +791,45 @@ mod tests {
         }
     }
 
+    /// A check is green when its gating claims hold: none, or thresholds anything meets,
+    /// made it green without testing anything.
+    #[test]
+    fn a_registry_that_cannot_fail_is_refused() {
+        let err = |c: &str| format!("{:#}", registry(c, "").unwrap_err());
+        let min = |gate: bool, v: &str| {
+            format!(
+                r#"{{"id": "k", "statement": "s", "experiment": "e", "gate": {gate}, "test": "min_rate", "threshold": {{"rate": "clone", "min": {v}}}}}"#
+            )
+        };
+        let none =
+            "no claim has \"gate\": true, so a check would pass without testing anything; gate at least one";
+        assert!(err("").ends_with(none), "{}", err(""));
+        assert!(err(&min(false, "0.9")).ends_with(none));
+        assert!(registry(&min(true, "0.9"), "").is_ok() && registry(&min(true, "1"), "").is_ok());
+        for (v, says) in [("0", "anything meets"), ("-1", "anything meets"), ("1.5", "nothing can meet")] {
+            assert!(
+                err(&min(true, v)).ends_with(&format!(
+                    "claim 'k': threshold 'min' = {v} is a lower bound on a rate (0 to 1) that {says}; give one above 0 and at most 1"
+                )),
+                "{}",
+                err(&min(true, v))
+            );
+        }
+        let beats = |margin: &str| {
+            format!(
+                r#"{{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "beats_baselines", "threshold": {{"clone_min": 0.9, "margin_min": {margin}}}}}"#
+            )
+        };
+        assert!(registry(&beats("-0.5"), "").is_ok() && registry(&beats("0"), "").is_ok());
+        assert!(err(&beats("-5")).contains("threshold 'margin_min' = -5 is a lower bound on a difference of rates (-1 to 1) that anything meets"));
+    }
+
     #[test]
     fn a_registry_in_checks_is_the_chapter_its_file_names() {
         let dir = tempfile::tempdir().unwrap();
         let checks = dir.path().join("checks");
         std::fs::create_dir(&checks).unwrap();
-        let text = r#"{"chapter": "ch5.8", "title": "t", "claims": []}"#;
+        let text = r#"{"chapter": "ch5.8", "title": "t", "claims": [{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "min_rate", "threshold": {"rate": "expert", "min": 0.9}}]}"#;
         std::fs::write(checks.join("ch5.9.json"), text).unwrap();
         let e = format!("{:#}", Registry::load(&checks.join("ch5.9.json")).unwrap_err());
         assert!(

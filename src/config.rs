@@ -149,22 +149,19 @@ impl RunConfig {
                 anyhow::bail!("{flag} {v} is more than this checker runs (at most {max})");
             }
         }
-        let frames = self.demos.saturating_mul(self.steps);
-        if frames > MAX_FRAMES {
-            anyhow::bail!(
-                "--demos {} x --steps {} is {frames} frames to record, more than this checker holds (at most {MAX_FRAMES})",
-                self.demos,
-                self.steps
-            );
-        }
-        // Each held-out episode keeps its tip's path, for each of five policies.
-        let eval_frames = self.eval_episodes.saturating_mul(self.steps);
-        if eval_frames > MAX_FRAMES {
-            anyhow::bail!(
-                "--eval-episodes {} x --steps {} is {eval_frames} frames to evaluate per policy, more than this checker holds (at most {MAX_FRAMES})",
-                self.eval_episodes,
-                self.steps
-            );
+        // The recording is held in memory, and each held-out episode keeps its tip's path,
+        // for each of five policies.
+        for (flag, n, what) in [
+            ("--demos", self.demos, "to record"),
+            ("--eval-episodes", self.eval_episodes, "to evaluate per policy"),
+        ] {
+            let frames = n.saturating_mul(self.steps);
+            if frames > MAX_FRAMES {
+                anyhow::bail!(
+                    "{flag} {n} x --steps {} is {frames} frames {what}, more than this checker holds (at most {MAX_FRAMES})",
+                    self.steps
+                );
+            }
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             anyhow::bail!("--lr must be a positive number, got {}", self.lr);

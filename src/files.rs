@@ -178,9 +178,10 @@ impl StagedDir {
         StagedDir::owning(dest, kind, is_ours, |_| true)
     }
 
-    /// [`StagedDir::new`] for an output whose top-level entries are its own by name (`owns`):
-    /// an earlier output holding anything else (a note, a run someone put there) is refused,
-    /// naming the entry, rather than deleted with the old output.
+    /// [`StagedDir::new`] for an output whose entries are its own by their path in it
+    /// (`owns`, given `seed-0/metrics.json`, folders with a final `/`): an earlier output
+    /// holding anything else (a note, a run someone put there, a file in one of its run
+    /// folders) is refused, naming the entry, rather than deleted with the old output.
     pub fn owning(
         dest: &Path,
         kind: &str,
@@ -200,18 +201,14 @@ impl StagedDir {
                 bail!("{} exists and is not a folder; refusing to replace it", dest.display())
             }
             Ok(_) => {
-                let names: Vec<String> = fs::read_dir(dest)
-                    .with_context(|| format!("cannot list {}", dest.display()))?
-                    .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
-                    .filter(|n| !is_browser_litter(n))
-                    .collect();
+                let names = entries(dest)?;
                 if !names.is_empty() && !is_ours(dest) {
                     bail!(
                         "{} exists and is not a course-check {kind}; refusing to replace it (choose another --out)",
                         dest.display()
                     );
                 }
-                if let Some(foreign) = names.iter().find(|n| !is_staging(n) && !owns(n)) {
+                if let Some(foreign) = foreign_entry(dest, "", &owns)? {
                     bail!(
                         "{} holds {foreign}, which a course-check {kind} never writes; refusing to replace it \
                          (move {foreign} out, or choose another --out)",
@@ -309,6 +306,36 @@ pub fn sweep_stale(dest: &Path) {
 
 /// Whether `name` is a hidden sibling this module makes (`.<name>.<tmp|part|old>-PID-N`): a
 /// leftover of a nested output, never a user's file. Any other name, hidden or not, is someone's.
+/// The names in `dir`, but for what a file browser leaves there.
+fn entries(dir: &Path) -> Result<Vec<String>> {
+    Ok(fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| !is_browser_litter(n))
+        .collect())
+}
+
+/// The first entry under `root/rel` that `owns` does not claim, by its path from `root`;
+/// folders it claims are looked into (before, only the top level was, and a note in a run
+/// folder went with the old output).
+fn foreign_entry(root: &Path, rel: &str, owns: &impl Fn(&str) -> bool) -> Result<Option<String>> {
+    for name in entries(&root.join(rel))? {
+        if is_staging(&name) {
+            continue;
+        }
+        let path = format!("{rel}{name}");
+        let is_dir = fs::symlink_metadata(root.join(&path)).is_ok_and(|m| m.is_dir());
+        let shown = if is_dir { format!("{path}/") } else { path };
+        if !owns(&shown) {
+            return Ok(Some(shown.trim_end_matches('/').to_string()));
+        }
+        if is_dir && let Some(f) = foreign_entry(root, &shown, owns)? {
+            return Ok(Some(f));
+        }
+    }
+    Ok(None)
+}
+
 fn is_staging(name: &str) -> bool {
     let Some(rest) = name.strip_prefix('.') else { return false };
     let Some((_, tagged)) = rest.rsplit_once('.') else { return false };
@@ -387,11 +414,25 @@ mod tests {
         // Ours, but holding an entry the output never writes: refused, naming it.
         fs::write(dest.join("NOTES.txt"), "mine").unwrap();
         let owns = |n: &str| n == "done.txt";
+        // (only files here: a folder would be claimed as "name/")
         let err = StagedDir::owning(&dest, "run folder", ours, owns).err().unwrap().to_string();
         assert!(err.contains("holds NOTES.txt, which a course-check run folder never writes"), "{err}");
         assert_eq!(fs::read_to_string(dest.join("NOTES.txt")).unwrap(), "mine");
         fs::remove_file(dest.join("NOTES.txt")).unwrap();
         StagedDir::owning(&dest, "run folder", ours, owns).unwrap();
+
+        // Inside a folder the output owns, too (before, only the top level was looked at).
+        fs::create_dir_all(dest.join("run/dataset")).unwrap();
+        fs::write(dest.join("run/dataset/notes.txt"), "mine").unwrap();
+        let nested = |n: &str| matches!(n, "done.txt" | "run/" | "run/dataset/");
+        let err = StagedDir::owning(&dest, "run folder", ours, nested).err().unwrap().to_string();
+        assert!(
+            err.contains("holds run/dataset/notes.txt, which a course-check run folder never writes"),
+            "{err}"
+        );
+        fs::remove_file(dest.join("run/dataset/notes.txt")).unwrap();
+        StagedDir::owning(&dest, "run folder", ours, nested).unwrap();
+        fs::remove_dir_all(dest.join("run")).unwrap();
 
         // A hidden note (or a `.git`) is someone's too; before, it went with the old output.
         // Only this module's own staging leftovers are passed over.

@@ -261,7 +261,7 @@ struct CheckArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Runs in parallel (default: one per core, as COURSE_CHECK_CORES caps them).
-    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    #[arg(long, value_parser = job_count)]
     jobs: Option<usize>,
     /// After the check, write this tier's row of the chapter's wallclock.csv.
     #[arg(long)]
@@ -907,6 +907,14 @@ fn not_the_chapters(chapter: &Chapter, report: &verify::Report, registry: &std::
         "note: this is not {}'s own check, and `page {}` will not render it: {why}",
         chapter.id, chapter.id
     );
+}
+
+/// `--jobs`: clap's own range message read "0 is not in 1..18446744073709551615".
+fn job_count(s: &str) -> std::result::Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err("give a whole number of runs at once, at least 1".to_string()),
+    }
 }
 
 fn verdict(report: &verify::Report) -> ExitCode {

@@ -233,10 +233,21 @@ pub fn is_run_dir(dir: &Path) -> bool {
     dir.join("metrics.json").is_file()
 }
 
-/// What a run writes at the top of its folder: the names of [`RunPaths`].
-fn run_entry(name: &str) -> bool {
+/// What a run writes in its folder, by its path there (folders with a final `/`): the
+/// files of [`RunPaths`], and the dataset's meta/ and data/ with their JSON and parquet files.
+pub fn run_entry(rel: &str) -> bool {
     let p = RunPaths::new(Path::new(""));
-    [&p.dataset, &p.policy, &p.metrics, &p.rollouts, &p.onnx].iter().any(|f| f.as_os_str() == name)
+    let files = [&p.policy, &p.metrics, &p.rollouts, &p.onnx];
+    match rel.split_once('/') {
+        None => files.iter().any(|f| f.as_os_str() == rel),
+        Some((top, rest)) => p.dataset.as_os_str() == top && dataset_entry(rest),
+    }
+}
+
+fn dataset_entry(rel: &str) -> bool {
+    let Some((top, rest)) = rel.split_once('/') else { return rel.is_empty() };
+    matches!(top, "meta" | "data")
+        && (rest.is_empty() || rest.ends_with('/') || rest.ends_with(".json") || rest.ends_with(".parquet"))
 }
 
 /// Where a run's training data comes from.

@@ -120,6 +120,9 @@ pub struct Report {
     /// The sources of the course-check that measured it (`crate::source::sha256`).
     #[serde(default)]
     pub source_sha256: String,
+    /// The Menagerie ref its runs fetched the model at (the chapter pins one).
+    #[serde(default)]
+    pub menagerie_ref: String,
     /// What this process's runs shared (`memo`); not kept in report.json (a merge has
     /// no such count).
     #[serde(skip)]
@@ -264,6 +267,7 @@ pub fn verify(model: &Arc<MjModel>, opts: &VerifyOptions) -> Result<Report> {
         seconds.insert("one_run_alone".to_string(), one_run);
     }
     let report = assemble(&registry, &opts.seeds, &opts.tier, &opts.base, per_seed, seconds, opts.jobs)?;
+    let report = Report { menagerie_ref: opts.menagerie_ref.clone(), ..report };
     write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
     Ok(Report { shared: Some(shared), ..report })
@@ -341,8 +345,15 @@ pub fn refuse_the_other_output(out: &Path, shard: bool) -> Result<()> {
 const SLOWEST_SHARD: &str = "slowest_shard";
 
 /// What a report or shard folder writes at its top: its JSON and one folder per run.
-fn report_entry(name: &str) -> bool {
-    matches!(name, "report.json" | "shard.json") || name.starts_with("seed-")
+/// What a check writes in its folder (see [`crate::pipeline::run_entry`]): its report or
+/// shard, and run folders `seed-N[-run]/` holding what runs write.
+fn report_entry(rel: &str) -> bool {
+    match rel.split_once('/') {
+        None => matches!(rel, "report.json" | "shard.json"),
+        Some((top, rest)) => {
+            top.starts_with("seed-") && (rest.is_empty() || crate::pipeline::run_entry(rest))
+        }
+    }
 }
 
 /// The chapter a shard folder was checked for and the tier it was measured on (its
@@ -489,6 +500,9 @@ pub fn merge(
     seconds.insert(SLOWEST_SHARD.to_string(), wall);
     let jobs = shards.iter().map(|(_, s)| s.jobs).sum();
     let report = assemble(&registry, &first.seeds, &first.tier, base, ordered, seconds, jobs)?;
+    // The shards' runs share one (`same_natives`).
+    let menagerie_ref = natives.map(|(_, v)| v.menagerie_ref).unwrap_or_default();
+    let report = Report { menagerie_ref, ..report };
     write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
     Ok(report)
@@ -648,6 +662,16 @@ pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name:
         );
         per_seed.push(disk);
     }
+    if let Some((path, v)) = &natives
+        && v.menagerie_ref != report.menagerie_ref
+    {
+        bail!(
+            "it says menagerie ref {:?}, but {} was measured at {:?} (edited after its check?)",
+            report.menagerie_ref,
+            path.display(),
+            v.menagerie_ref
+        );
+    }
     let again = assemble(
         &registry,
         &report.seeds,
@@ -670,15 +694,25 @@ pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name:
             Verdict::Failed => "failed",
             Verdict::NotReproduced => "not reproduced",
         };
+        let (w, g) = (serde_json::to_value(want)?, serde_json::to_value(got)?);
+        // A changed statement or gate reads the same in the verdicts and thresholds: name
+        // the fields.
+        let differ: std::collections::BTreeSet<&str> = match (w.as_object(), g.as_object()) {
+            (Some(w), Some(g)) => {
+                w.keys().chain(g.keys()).filter(|k| w.get(*k) != g.get(*k)).map(String::as_str).collect()
+            }
+            _ => Default::default(),
+        };
         anyhow::ensure!(
-            serde_json::to_value(want)? == serde_json::to_value(got)?,
+            w == g,
             "its claim '{}' ({}; threshold: {}) is not what {reg} decides from its figures ({}; threshold: \
-             {}): edited after its check, or judged by another registry",
+             {}): edited after its check, or judged by another registry (they differ in: {})",
             got.id,
             verdict(got),
             got.threshold,
             verdict(want),
-            want.threshold
+            want.threshold,
+            differ.into_iter().collect::<Vec<_>>().join(", ")
         );
     }
     anyhow::ensure!(
@@ -735,6 +769,7 @@ fn assemble(
         seconds,
         jobs,
         source_sha256: crate::source::sha256(),
+        menagerie_ref: String::new(),
         shared: None,
     })
 }
@@ -833,17 +868,17 @@ fn seed_figures(seed: u64, metrics: &BTreeMap<Task, Metrics>, out: &Path) -> Res
 }
 
 /// Files of a run's folder under `out` that the page draws from, each by its path in the
-/// report folder with its sha256 (a file the run did not write is left out).
+/// report folder with its sha256. Every run writes both: a shard missing one, with its entry
+/// taken out of shard.json, merged into a report without it.
 fn drawn_files(task: &Task, out: &Path) -> Result<BTreeMap<String, String>> {
     let dir = task.dir(out);
     let folder = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut files = BTreeMap::new();
     for name in ["metrics.json", "rollouts.json"] {
         let path = dir.join(name);
-        if path.is_file() {
-            let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-            files.insert(format!("{folder}/{name}"), crate::files::sha256_hex(&bytes));
-        }
+        let bytes = std::fs::read(&path)
+            .with_context(|| format!("cannot read {}, which every run writes", path.display()))?;
+        files.insert(format!("{folder}/{name}"), crate::files::sha256_hex(&bytes));
     }
     Ok(files)
 }

@@ -209,6 +209,13 @@ pub fn is_the_chapters_check(chapter: &Chapter, report: &Report) -> Result<()> {
     if report.seeds != chapter.seeds {
         bail!("it covers seeds {:?}, not the chapter's {:?}; {again}", report.seeds, chapter.seeds);
     }
+    if report.menagerie_ref != chapter.model.menagerie_ref {
+        bail!(
+            "it fetched the model at menagerie ref {:?}, not the chapter's {:?}; {again}",
+            report.menagerie_ref,
+            chapter.model.menagerie_ref
+        );
+    }
     if !chapter.tier_ids().contains(&report.tier.as_str()) {
         bail!(
             "it was measured on tier '{}', which is not one of the chapter's ({})",

@@ -137,18 +137,19 @@ fn the_default_check_passes_and_a_planted_threshold_fails_it() {
         insta::assert_json_snapshot!("ch58__report_shape", shape(&report));
     });
 
-    // The same measurements against a registry whose threshold cannot be met.
+    // The same measurements against a registry whose threshold they do not meet (one no rate
+    // can meet, such as 1.01, is refused with the registry): the no-op's rate held to 0.95.
     let registry = dir.path().join("planted.json");
     let text =
         std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("checks/ch5.8.json"))
             .unwrap()
-            .replace("\"min\": 0.95", "\"min\": 1.01");
+            .replace("\"rate\": \"expert\"", "\"rate\": \"noop\"");
     std::fs::write(&registry, text).unwrap();
     let out = ch58(dir.path(), &["--seeds", "0", "--registry", registry.to_str().unwrap(), "--epochs", "30"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
-        err.contains("claim 'expert-reaches' failed: seed 0: expert 1.000 < 1.01 (threshold: expert >= 1.01"),
+        err.contains("claim 'expert-reaches' failed: seed 0: noop 0.000 < 0.95 (threshold: noop >= 0.95"),
         "{err}"
     );
 }
@@ -206,6 +207,14 @@ fn bad_flags_are_one_line_errors() {
     refused_up_front(
         &["--eval-episodes", "1000000000000"],
         "error: --eval-episodes 1000000000000 is more than this checker runs (at most 100000)",
+    );
+    // clap's own range message for --jobs 0 named 18446744073709551615.
+    let out = ch58(fresh.path(), &["--jobs", "0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err.lines().next().unwrap(),
+        "error: invalid value '0' for '--jobs <JOBS>': give a whole number of runs at once, at least 1"
     );
     // Past 2^63 the batch turned negative on its way to libtorch, which panicked after the
     // whole recording.
@@ -376,6 +385,19 @@ fn two_shards_merged_give_the_single_machine_report() {
     assert!(dir.path().join("merged/seed-1/rollouts.json").is_file());
     assert!(dir.path().join("merged/seed-0-repeat/metrics.json").is_file());
 
+    // A note inside one of the report's run folders is someone's: refused, not deleted with
+    // the old report (before, only the folder's top level was looked at).
+    std::fs::write(dir.path().join("whole/seed-1/dataset/notes.txt"), "mine").unwrap();
+    let r = check(&dir.path().join("whole"), &[]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("holds seed-1/dataset/notes.txt, which a course-check report folder never writes"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(dir.path().join("whole/seed-1/dataset/notes.txt")).unwrap(), "mine");
+    std::fs::remove_file(dir.path().join("whole/seed-1/dataset/notes.txt")).unwrap();
+
     // A missing shard or one given twice is named, and no report is written.
     let r = merge(&[&s1], "partial");
     let err = String::from_utf8_lossy(&r.stderr);
@@ -458,6 +480,17 @@ fn two_shards_merged_give_the_single_machine_report() {
         merge(&[&curve, &s2], "t3"),
         "seed-0-obs_swap/metrics.json is not the file the shard's check wrote",
     );
+    // A replay taken out of a shard, its digest with it.
+    let dropped = dir.path().join("dropped");
+    common::copy_dir(&s2, &dropped);
+    std::fs::remove_file(dropped.join("seed-1/rollouts.json")).unwrap();
+    let shard = dropped.join("shard.json");
+    let mut doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&shard).unwrap()).unwrap();
+    for s in doc["per_seed"].as_array_mut().unwrap() {
+        s["files"].as_object_mut().unwrap().remove("seed-1/rollouts.json");
+    }
+    std::fs::write(&shard, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    refused(merge(&[&s1, &dropped], "t5"), "seed-1/rollouts.json, which every run writes");
     // A shard's run measured with another MuJoCo (a CI matrix machine set up otherwise).
     let natives = dir.path().join("natives");
     common::copy_dir(&s1, &natives);
@@ -467,7 +500,7 @@ fn two_shards_merged_give_the_single_machine_report() {
     std::fs::write(&m, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
     refused(merge(&[&natives, &s2], "t4"), "MuJoCo 3.16.0");
     refused(merge(&[&natives, &s2], "t4"), "one check's runs share one build and its libraries");
-    for out in ["chapter", "seeds", "epochs", "t1", "t2", "t3", "t4"] {
+    for out in ["chapter", "seeds", "epochs", "t1", "t2", "t3", "t4", "t5"] {
         assert!(!dir.path().join(out).exists(), "{out} was written");
     }
     // A check's seeds come from --seeds; a --seed it would ignore is refused.

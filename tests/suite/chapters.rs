@@ -132,12 +132,15 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
 
     // The chapter's id is a command too, and its thresholds are its own: a threshold of the
     // tiny chapter that its tiny clone cannot meet fails it, and only it.
-    edit(&root.join("checks/ch0.1.json"), "\"clone_min\": 0.8", "\"clone_min\": 1.5");
+    // (A bound no rate can meet, such as 1.5, is refused with the registry.)
+    let planted = r#""claims": [
+    { "id": "planted", "statement": "s", "experiment": "e", "test": "min_rate", "threshold": { "rate": "noop", "min": 0.5 }, "gate": true },"#;
+    edit(&root.join("checks/ch0.1.json"), "\"claims\": [", planted);
     let r = course_check(&root, &["ch0.1", "--seeds", "0", "--cache", cache, "--out", "out/planted"]);
     assert_eq!(r.code, Some(1), "{}", r.stderr);
-    assert!(r.stderr.contains("error: claim 'reaches' failed: seed 0: clone 1.000 < 1.5"), "{}", r.stderr);
+    assert!(r.stderr.contains("error: claim 'planted' failed: seed 0: noop 0.000 < 0.5"), "{}", r.stderr);
     // The page states the registry's claims: out/ch0.1 was judged by the one put back here.
-    edit(&root.join("checks/ch0.1.json"), "\"clone_min\": 1.5", "\"clone_min\": 0.8");
+    edit(&root.join("checks/ch0.1.json"), planted, "\"claims\": [");
 
     // Its one exercise, from its own catalog with its own letters.
     let r = course_check(&root, &["exercises", "ch0.1"]);
@@ -519,6 +522,11 @@ fn a_report_changed_after_its_check_is_not_rendered() {
         },
         "its seed-0-swapped/metrics.json is not the file its check wrote",
     );
+    // Another Menagerie ref than the chapter pins (`check --menagerie-ref ...`).
+    refused(
+        &|d| edit_json(&d.join("report.json"), &|rep| rep["menagerie_ref"] = Json::from("1111111")),
+        "it fetched the model at menagerie ref \"1111111\", not the chapter's",
+    );
     // A replay point metres away, with report.json's digest made to match (a forger's
     // edit): one line, not a grid of billions of lines (before: a capacity-overflow panic).
     refused(
@@ -541,6 +549,10 @@ fn a_report_changed_after_its_check_is_not_rendered() {
          seed) is not what checks/ch0.1.json decides from its figures (held; threshold: clone >= 0.5",
     );
     edit(&registry, "\"clone_min\": 0.5", "\"clone_min\": 0.8");
+    // Only a statement reworded: both sides read the same, so the line names the field.
+    edit(&registry, "Even at tiny settings", "At tiny settings");
+    refused(&|_| {}, "judged by another registry (they differ in: statement)");
+    edit(&registry, "At tiny settings", "Even at tiny settings");
     // The report as its check wrote it renders.
     let r = course_check(&root, &["page", "ch0.1", "--report", "out/ch0.1"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
