@@ -144,8 +144,10 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log);
-    // Killed with the checker too, or a constant evaluated without end outlives it.
-    confine(&mut command, COMPILE_TIMEOUT.as_secs() + 5);
+    // Killed with the checker too, or a constant evaluated without end outlives it. Its CPU
+    // limit is only a backstop: rustc's threads may use more CPU time than wall time, and the
+    // wall-clock limit below does the work.
+    confine(&mut command, 3600);
     let child = command.spawn();
     let mut child = match child {
         Ok(c) => c,
