@@ -373,29 +373,26 @@ fn num(t: &serde_json::Value, key: &str) -> Result<f64> {
     t.get(key).and_then(|v| v.as_f64()).with_context(|| format!("threshold needs a number '{key}'"))
 }
 
-/// A lower bound on a rate (in 0..1), which must be able to fail and to hold: `clone_min: -1`
-/// held whatever was measured, and a check of such claims was green without testing anything.
-fn rate_bound(t: &serde_json::Value, key: &str) -> Result<f64> {
+/// A lower bound on a quantity in `low..1` (`what` names it), which must be able to fail and
+/// to hold: `clone_min: -1` held whatever was measured, and a check of such claims was green
+/// without testing anything.
+fn bound(t: &serde_json::Value, key: &str, low: f64, what: &str) -> Result<f64> {
     let v = num(t, key)?;
-    if !(v > 0.0 && v <= 1.0) {
+    if !(v > low && v <= 1.0) {
         bail!(
-            "threshold '{key}' = {v} is a lower bound on a rate (0 to 1) that {}; give one above 0 and at most 1",
+            "threshold '{key}' = {v} is a lower bound on {what} ({low} to 1) that {}; give one above {low} and at most 1",
             if v > 1.0 { "nothing can meet" } else { "anything meets" }
         );
     }
     Ok(v)
 }
 
-/// A lower bound on a difference of two rates (in -1..1), likewise.
+fn rate_bound(t: &serde_json::Value, key: &str) -> Result<f64> {
+    bound(t, key, 0.0, "a rate")
+}
+
 fn difference_bound(t: &serde_json::Value, key: &str) -> Result<f64> {
-    let v = num(t, key)?;
-    if !(v > -1.0 && v <= 1.0) {
-        bail!(
-            "threshold '{key}' = {v} is a lower bound on a difference of rates (-1 to 1) that {}; give one above -1 and at most 1",
-            if v > 1.0 { "nothing can meet" } else { "anything meets" }
-        );
-    }
-    Ok(v)
+    bound(t, key, -1.0, "a difference of rates")
 }
 
 fn rate_name(t: &serde_json::Value, key: &str) -> Result<&'static str> {

@@ -150,6 +150,15 @@ pub fn starts_with(path: &Path, magic: &[u8]) -> bool {
     std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head == magic
 }
 
+/// Whether the first `max` bytes of the file at `path` hold `needle` (an unreadable file's
+/// do not): how an output recognises a file it wrote by a marker near its start.
+pub fn head_holds(path: &Path, max: u64, needle: &[u8]) -> bool {
+    use std::io::Read;
+    let mut head = Vec::new();
+    let read = fs::File::open(path).and_then(|f| f.take(max).read_to_end(&mut head));
+    read.is_ok() && head.windows(needle.len()).any(|w| w == needle)
+}
+
 /// `p` made absolute with its symlinks resolved, as far as it exists: a path not made yet is its
 /// nearest existing folder's real path with the rest appended (for comparing outputs with inputs).
 pub fn resolved(p: &Path) -> PathBuf {
@@ -304,8 +313,6 @@ pub fn sweep_stale(dest: &Path) {
     }
 }
 
-/// Whether `name` is a hidden sibling this module makes (`.<name>.<tmp|part|old>-PID-N`): a
-/// leftover of a nested output, never a user's file. Any other name, hidden or not, is someone's.
 /// The names in `dir`, but for what a file browser leaves there.
 fn entries(dir: &Path) -> Result<Vec<String>> {
     Ok(fs::read_dir(dir)
@@ -336,6 +343,8 @@ fn foreign_entry(root: &Path, rel: &str, owns: &impl Fn(&str) -> bool) -> Result
     Ok(None)
 }
 
+/// Whether `name` is a hidden sibling this module makes (`.<name>.<tmp|part|old>-PID-N`): a
+/// leftover of a nested output, never a user's file. Any other name, hidden or not, is someone's.
 fn is_staging(name: &str) -> bool {
     let Some(rest) = name.strip_prefix('.') else { return false };
     let Some((_, tagged)) = rest.rsplit_once('.') else { return false };

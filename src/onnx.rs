@@ -174,10 +174,7 @@ fn model_proto(policy: &Policy) -> Result<ModelProto> {
         producer_version: env!("CARGO_PKG_VERSION").to_string(),
         doc_string: "Behaviour-cloned SO-101 reach policy: raw observation in, raw joint targets out."
             .to_string(),
-        metadata_props: vec![
-            meta("observation_names", OBS_NAMES.join(",")),
-            meta("action_names", JOINTS.join(",")),
-        ],
+        metadata_props: io_names().into_iter().map(|(k, v)| meta(k, v)).collect(),
         graph: Some(GraphProto {
             name: "bc_policy".to_string(),
             node: nodes,
@@ -232,12 +229,16 @@ pub fn load(path: &Path) -> Result<OnnxPolicy> {
     Ok(OnnxPolicy { plan, path: path.to_path_buf() })
 }
 
+/// The names an exported policy's metadata gives its inputs and outputs, in order.
+fn io_names() -> [(&'static str, String); 2] {
+    [("observation_names", OBS_NAMES.join(",")), ("action_names", JOINTS.join(","))]
+}
+
 /// A policy that names its inputs and outputs (as ours do, in `metadata_props`) must name the
 /// environment's, in its order: one exported with box_y before box_x deployed silently, the
 /// way `--dataset` refuses columns in another order. A file without the names is taken as is.
 fn check_names(path: &Path, proto: &ModelProto) -> Result<()> {
-    let expected = [("observation_names", OBS_NAMES.join(",")), ("action_names", JOINTS.join(","))];
-    for (key, want) in expected {
+    for (key, want) in io_names() {
         if let Some(p) = proto.metadata_props.iter().find(|p| p.key == key)
             && p.value != want
         {

@@ -30,10 +30,7 @@ const BOX: u32 = 0xff7f0eff;
 /// store info at the file's start, uncompressed), so `--rerun` may replace it; a recording of
 /// someone else's application is theirs.
 pub fn is_ours(path: &Path) -> bool {
-    use std::io::Read;
-    let mut head = Vec::new();
-    let read = fs::File::open(path).and_then(|f| f.take(64 * 1024).read_to_end(&mut head));
-    read.is_ok() && head.starts_with(b"RRF2") && head.windows(APP_ID.len()).any(|w| w == APP_ID.as_bytes())
+    crate::files::starts_with(path, b"RRF2") && crate::files::head_holds(path, 64 * 1024, APP_ID.as_bytes())
 }
 
 /// Writes `path` whole or not at all: Rerun's file sink streams into a temp file in the same

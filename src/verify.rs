@@ -344,7 +344,6 @@ pub fn refuse_the_other_output(out: &Path, shard: bool) -> Result<()> {
 /// A merged report's one timing: its slowest shard's wall seconds (in place of `wall`).
 const SLOWEST_SHARD: &str = "slowest_shard";
 
-/// What a report or shard folder writes at its top: its JSON and one folder per run.
 /// What a check writes in its folder (see [`crate::pipeline::run_entry`]): its report or
 /// shard, and run folders `seed-N[-run]/` holding what runs write.
 fn report_entry(rel: &str) -> bool {

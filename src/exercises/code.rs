@@ -226,10 +226,11 @@ fn check_file(
     write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
     out.flush()?;
     let nothing = Printed::default();
-    if is_empty(path)? {
+    let source = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if source.iter().all(u8::is_ascii_whitespace) {
         return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
     }
-    if let Some(how) = pulls_in_code(path)? {
+    if let Some(how) = pulls_in_code(&source) {
         return fail(out, &Mistake::PullsInCode { how: how.to_string() }, &nothing);
     }
     let build_dir = build_dir(ctx, name);
@@ -376,23 +377,17 @@ fn tidy_mistake(m: Mistake, ctx: &Context, path: &Path) -> Mistake {
 
 /// Whether the file holds nothing but whitespace (rustc would compile it, to a module with no
 /// expert_target, and blame the signature).
-fn is_empty(path: &Path) -> Result<bool> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(bytes.iter().all(u8::is_ascii_whitespace))
-}
-
 /// How the file compiles code from another file into itself, if it does: a file of three
 /// lines that took the reference solution in with `#[path = ".../solutions/ex3_expert.rs"]`
 /// passed and was recorded as done. The exercise is the code in this one file. (Copying the
 /// solution's text in is not caught; nothing can tell it from the learner's own.)
-fn pulls_in_code(path: &Path) -> Result<Option<&'static str>> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let text = String::from_utf8_lossy(&bytes);
+fn pulls_in_code(source: &[u8]) -> Option<&'static str> {
+    let text = String::from_utf8_lossy(source);
     let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
     // `path = "..."` inside an attribute, `#[path]` itself or `#[cfg_attr(..., path = ...)]`.
     let in_attribute = |i: usize| compact[..i].rfind("#[").is_some_and(|a| !compact[a..i].contains(']'));
     if compact.match_indices("path=\"").any(|(i, _)| in_attribute(i)) {
-        return Ok(Some("a #[path] attribute"));
+        return Some("a #[path] attribute");
     }
     // The identifier `include` used as the macro or named by a path (`use std::include as
     // i`); `include_str!` and `include_bytes!` bring in data, not code.
@@ -402,7 +397,7 @@ fn pulls_in_code(path: &Path) -> Result<Option<&'static str>> {
         let whole = !before.ends_with(is_ident) && !after.starts_with(is_ident);
         whole && (after.trim_start().starts_with('!') || before.trim_end().ends_with("::"))
     });
-    Ok(uses_include.then_some("include!"))
+    uses_include.then_some("include!")
 }
 
 /// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.
@@ -483,12 +478,7 @@ mod tests {
 
     #[test]
     fn a_file_taking_its_code_from_another_is_named() {
-        let dir = tempfile::tempdir().unwrap();
-        let says = |text: &str| {
-            let p = dir.path().join("f.rs");
-            std::fs::write(&p, text).unwrap();
-            pulls_in_code(&p).unwrap()
-        };
+        let says = |text: &str| pulls_in_code(text.as_bytes());
         let path = Some("a #[path] attribute");
         assert_eq!(says("#[path = \"../../sol.rs\"]\nmod sol;"), path);
         assert_eq!(says("#[cfg_attr(all(), path = \"x.rs\")] mod sol;"), path);

@@ -294,11 +294,7 @@ fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Repo
 
 /// Whether `path` is a page `page` wrote: its head names course-check as its generator.
 fn is_our_page(path: &Path) -> bool {
-    use std::io::Read;
-    let mut head = Vec::new();
-    let read = std::fs::File::open(path).and_then(|f| f.take(4096).read_to_end(&mut head));
-    let marker: &[u8] = b"<meta name=\"generator\" content=\"course-check page\">";
-    read.is_ok() && head.windows(marker.len()).any(|w| w == marker)
+    crate::files::head_holds(path, 4096, b"<meta name=\"generator\" content=\"course-check page\">")
 }
 
 /// How far from the arm's base a replay's points may be: the SO-101 reaches about 0.4 m.
