@@ -246,6 +246,15 @@ impl Chapter {
     pub fn registry_path(&self) -> PathBuf {
         self.root.join("checks").join(format!("{}.json", self.id))
     }
+    /// Whether `path` is this chapter's registry, however it is spelt (`--registry
+    /// checks/ch5.8.json` from the root is the chapter's own).
+    pub fn is_own_registry(&self, path: &Path) -> bool {
+        let own = self.registry_path();
+        match (std::fs::canonicalize(path), std::fs::canonicalize(&own)) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => path == own,
+        }
+    }
     /// Where `check <id>` writes report.json and its runs by default.
     pub fn report_dir(&self) -> PathBuf {
         self.root.join("out").join(&self.id)

@@ -58,6 +58,11 @@ impl Test {
     fn compares_runs(self) -> bool {
         matches!(self, Test::SameLossBits | Test::IdenticalRuns | Test::CloneAdvantage)
     }
+
+    /// Tests whose other run is about a change of settings (identical_runs is about none).
+    fn needs_other_settings(self) -> bool {
+        matches!(self, Test::SameLossBits | Test::CloneAdvantage)
+    }
 }
 
 /// Which seeds a registry run is made on.
@@ -159,6 +164,16 @@ impl Registry {
                         reg.runs.keys().cloned().collect::<Vec<_>>().join(", ")
                     }
                 ),
+                // The loss of the clean run's settings is the clean run's own: compared with
+                // itself, the claim held with nothing broken (a card said the break left
+                // training untouched over a run that never broke anything).
+                (Some(run), true) if c.test.needs_other_settings() && reg.runs[run].settings.is_empty() => {
+                    bail!(
+                        "{origin}: claim '{}' ({}) compares the clean run with run '{run}', which has no \"settings\": it would compare a run with itself; give '{run}' the settings the claim is about",
+                        c.id,
+                        test_name(c.test)
+                    )
+                }
                 (Some(_), false) => {
                     bail!(
                         "{origin}: claim '{}' ({}) reads the clean runs only; drop \"against\"",
@@ -179,6 +194,25 @@ impl Registry {
             );
         }
         Ok(reg)
+    }
+}
+
+impl Registry {
+    /// Refuses a run a claim compares for a change of settings whose settings, over `base` (the
+    /// chapter's, which may already say what the run sets), change nothing.
+    pub fn refuse_unchanged_runs(&self, base: &crate::config::RunConfig, origin: &str) -> Result<()> {
+        for c in self.claims.iter().filter(|c| c.test.needs_other_settings()) {
+            let Some(name) = &c.against else { continue };
+            let run = base.with_overrides(&self.runs[name].settings)?;
+            if run == *base {
+                bail!(
+                    "{origin}: claim '{}' ({}) compares the clean run with run '{name}', whose settings are the chapter's own: it would compare a run with itself",
+                    c.id,
+                    test_name(c.test)
+                );
+            }
+        }
+        Ok(())
     }
 }
 
@@ -433,11 +467,14 @@ fn threshold_of(c: &ClaimSpec) -> Result<Threshold> {
             margin_min: difference_bound(t, "margin_min")?,
         },
         Test::MinRate => Threshold::MinRate { rate: rate_name(t, "rate")?, min: rate_bound(t, "min")? },
-        Test::RateDrop => Threshold::RateDrop {
-            from: rate_name(t, "from")?,
-            to: rate_name(t, "to")?,
-            min_drop: difference_bound(t, "min_drop")?,
-        },
+        Test::RateDrop => {
+            let (from, to) = (rate_name(t, "from")?, rate_name(t, "to")?);
+            // A rate's drop from itself is 0: held or failed whatever was measured.
+            if from == to {
+                bail!("\"from\" and \"to\" are both '{from}': a rate's drop from itself is always 0");
+            }
+            Threshold::RateDrop { from, to, min_drop: difference_bound(t, "min_drop")? }
+        }
         Test::SameLossBits => Threshold::SameLossBits,
         Test::IdenticalRuns => Threshold::IdenticalRuns,
         Test::CloneAdvantage => {
@@ -819,6 +856,43 @@ mod tests {
         };
         assert!(registry(&beats("-0.5"), "").is_ok() && registry(&beats("0"), "").is_ok());
         assert!(err(&beats("-5")).contains("threshold 'margin_min' = -5 is a lower bound on a difference of rates (-1 to 1) that anything meets"));
+    }
+
+    /// A claim about a change compared with a run that changes nothing held over a break
+    /// that never ran ("the break leaves training untouched" with `"settings": {}`).
+    #[test]
+    fn a_claim_about_a_change_needs_a_run_that_changes_something() {
+        let err = |c: &str, r: &str| format!("{:#}", registry(c, r).unwrap_err());
+        let bits = r#"{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "same_loss_bits", "against": "b", "threshold": {}}"#;
+        let e = err(bits, r#""b": {"on": "first_seed", "settings": {}}"#);
+        assert!(
+            e.contains(
+                "claim 'k' (same_loss_bits) compares the clean run with run 'b', which has no \"settings\""
+            ),
+            "{e}"
+        );
+        // Settings that are the chapter's own change nothing either, read over the chapter's.
+        let reg = registry(bits, r#""b": {"on": "first_seed", "settings": {"break": null, "epochs": 300}}"#)
+            .unwrap();
+        let base = crate::config::RunConfig::DEFAULT;
+        let e = format!("{:#}", reg.refuse_unchanged_runs(&base, "checks/x.json").unwrap_err());
+        assert!(e.ends_with("compares the clean run with run 'b', whose settings are the chapter's own: it would compare a run with itself"), "{e}");
+        let forty = base.with_overrides(&serde_json::from_str(r#"{"epochs": 40}"#).unwrap()).unwrap();
+        assert!(reg.refuse_unchanged_runs(&forty, "checks/x.json").is_ok());
+        let broken =
+            registry(bits, r#""b": {"on": "first_seed", "settings": {"break": "obs_swap"}}"#).unwrap();
+        assert!(broken.refuse_unchanged_runs(&base, "checks/x.json").is_ok());
+        // A repeat is about no change: identical_runs takes a run without settings.
+        let same = r#"{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "identical_runs", "against": "b", "threshold": {}}"#;
+        assert!(registry(same, r#""b": {"on": "first_seed", "settings": {}}"#).is_ok());
+        // A rate's drop from itself is 0 whatever was measured.
+        let drop = r#"{"id": "k", "statement": "s", "experiment": "e", "gate": true, "test": "rate_drop", "threshold": {"from": "clone", "to": "clone", "min_drop": -0.5}}"#;
+        assert!(
+            err(drop, "")
+                .ends_with("\"from\" and \"to\" are both 'clone': a rate's drop from itself is always 0"),
+            "{}",
+            err(drop, "")
+        );
     }
 
     #[test]

@@ -812,6 +812,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
     // A broken registry is reported before anything is printed or run.
     let claims = course_check::claims::Registry::load(&registry)?;
+    claims.refuse_unchanged_runs(&base, &chapter.show(&registry))?;
     // A tier's row is that hardware's time: a row measured here under another tier's name
     // would put this machine's seconds in that row of the page.
     if args.record_wallclock && !detected && tier != wallclock::detect_tier() {
@@ -820,8 +821,18 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
             wallclock::detect_tier()
         );
     }
+    let model = args.model.for_chapter(chapter);
     if args.record_wallclock {
-        wallclock::can_record(chapter, &tier, &base, &seeds, &claims, &registry)?;
+        let menagerie_ref = model.reference();
+        let asked = wallclock::Recording {
+            tier: &tier,
+            base: &base,
+            seeds: &seeds,
+            menagerie_ref: &menagerie_ref,
+            registry: &claims,
+            registry_path: &registry,
+        };
+        wallclock::can_record(chapter, &asked)?;
     }
     if args.config.device.is_none() && !base.device.available() {
         bail!(
@@ -844,7 +855,6 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
         chapter.title,
         if detected { " (detected; set with --tier)" } else { "" }
     );
-    let model = args.model.for_chapter(chapter);
     let (scene, _) = model.load(course)?;
     let opts = verify::VerifyOptions {
         seeds,
@@ -875,7 +885,13 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     print!("{}", report.table());
     println!("wrote {}", out.join("report.json").display());
     not_the_chapters(chapter, &report, &opts.registry);
-    if args.record_wallclock {
+    // A failed check's time is not the chapter's: the row it would replace stays.
+    if args.record_wallclock && !report.passed {
+        println!(
+            "not recorded: a check that failed times no row of {}",
+            chapter.show(&chapter.wallclock_path())
+        );
+    } else if args.record_wallclock {
         let row = wallclock::row_from_report(chapter, &report)?;
         let path = chapter.wallclock_path();
         let secs = row.wall_seconds;
@@ -894,7 +910,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
 fn not_the_chapters(chapter: &Chapter, report: &verify::Report, registry: &std::path::Path) {
     let why = match course_check::page::is_the_chapters_check(chapter, report) {
         Err(e) => format!("{e:#}"),
-        Ok(()) if registry != chapter.registry_path() => {
+        Ok(()) if !chapter.is_own_registry(registry) => {
             format!(
                 "its claims came from {}, not {}",
                 registry.display(),

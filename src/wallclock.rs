@@ -218,18 +218,22 @@ pub fn read(path: &Path, origin: &str, tiers: &[&str]) -> Result<Vec<Row>> {
     }
 }
 
-/// What would stop `--record-wallclock` at its end, asked before the check runs: settings that
-/// are not the chapter's, a registry (read from `registry_path`) with no run timed alone, or a
-/// wallclock.csv [`record`] would refuse to rewrite. Otherwise the whole check ran, wrote
-/// report.json, and only then said nothing could be recorded.
-pub fn can_record(
-    chapter: &Chapter,
-    tier: &str,
-    base: &crate::config::RunConfig,
-    seeds: &[u64],
-    registry: &crate::claims::Registry,
-    registry_path: &Path,
-) -> Result<()> {
+/// What `--record-wallclock` asks of a check, before it runs: the chapter's own (its seeds,
+/// its Menagerie ref, its registry, its settings), a registry with a run timed alone, and a
+/// wallclock.csv [`record`] can rewrite. Otherwise the whole check ran, wrote report.json,
+/// and only then said nothing could be recorded, or recorded a check that was not the
+/// chapter's.
+pub struct Recording<'a> {
+    pub tier: &'a str,
+    pub base: &'a crate::config::RunConfig,
+    pub seeds: &'a [u64],
+    pub menagerie_ref: &'a str,
+    pub registry: &'a crate::claims::Registry,
+    pub registry_path: &'a Path,
+}
+
+pub fn can_record(chapter: &Chapter, r: &Recording) -> Result<()> {
+    let Recording { tier, base, seeds, menagerie_ref, registry, registry_path } = *r;
     // A row stands for the chapter's own check; one over other seeds printed "not ch5.8's
     // own check" and then recorded its time anyway.
     if seeds != chapter.seeds {
@@ -237,6 +241,21 @@ pub fn can_record(
             "--record-wallclock records the chapter's own check, over its seeds {:?}; drop --seeds {}",
             chapter.seeds,
             seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",")
+        );
+    }
+    // A row at another ref or under other claims was printed "not ch5.8's own check" and then
+    // recorded over the measured row.
+    if menagerie_ref != chapter.model.menagerie_ref {
+        bail!(
+            "--record-wallclock records the chapter's own check, at its menagerie ref {}; drop --menagerie-ref {menagerie_ref}",
+            chapter.model.menagerie_ref
+        );
+    }
+    if !chapter.is_own_registry(registry_path) {
+        bail!(
+            "--record-wallclock records the chapter's own check, with the claims of {}; drop --registry {}",
+            chapter.show(&chapter.registry_path()),
+            registry_path.display()
         );
     }
     let device = chapter.tier_device(tier);

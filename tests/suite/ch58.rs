@@ -202,6 +202,12 @@ fn bad_flags_are_one_line_errors() {
         &["--seeds", "3", "--record-wallclock"],
         "error: --record-wallclock records the chapter's own check, over its seeds [0, 1, 2, 3, 4]; drop --seeds 3",
     );
+    // Another Menagerie ref than the chapter's: the row was recorded over the measured one
+    // after a note that this was not the chapter's own check.
+    refused_up_front(
+        &["--menagerie-ref", "deadbeef", "--record-wallclock"],
+        "error: --record-wallclock records the chapter's own check, at its menagerie ref 191a7ba5e6d5ca0af05303bf725a644bcceffb0c; drop --menagerie-ref deadbeef",
+    );
     // Sizes past any lesson's are refused before anything runs, not an abort on an allocation
     // or the OOM killer halfway.
     refused_up_front(
@@ -311,6 +317,44 @@ fn record_wallclock_refuses_a_stale_file_before_running() {
     assert_eq!(std::fs::read_to_string(&csv).unwrap(), text, "the file is untouched");
     let made: Vec<_> = std::fs::read_dir(course.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(made.len(), 4, "nothing but the copied course: {made:?}");
+}
+
+/// A check that failed records no row: before, the row was written and then the verdict said
+/// CHECK FAILED. (The chapter here is cut to one seed and small settings, its own settings.)
+#[test]
+fn a_failed_check_records_no_wallclock_row() {
+    let course = tempfile::tempdir().unwrap();
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for dir in ["src", "chapters", "checks"] {
+        common::copy_dir(&manifest.join(dir), &course.path().join(dir));
+    }
+    std::fs::copy(manifest.join("course.toml"), course.path().join("course.toml")).unwrap();
+    let toml = course.path().join("chapters/ch5.8_real_loop/chapter.toml");
+    let text = std::fs::read_to_string(&toml).unwrap().replace("seeds = [0, 1, 2, 3, 4]", "seeds = [0]");
+    std::fs::write(&toml, format!("{text}demos = 8\nepochs = 30\neval_episodes = 6\n")).unwrap();
+    let registry = course.path().join("checks/ch5.8.json");
+    let claims =
+        std::fs::read_to_string(&registry).unwrap().replace("\"rate\": \"expert\"", "\"rate\": \"noop\"");
+    std::fs::write(&registry, claims).unwrap();
+    let csv = course.path().join("chapters/ch5.8_real_loop/wallclock.csv");
+    let before = std::fs::read_to_string(&csv).unwrap();
+    let out = Command::new(common::bin())
+        .current_dir(course.path())
+        .env_remove("COURSE_CHECK_ROOT")
+        .args(["ch5.8", "--record-wallclock", "--mirror"])
+        .arg(common::mirror())
+        .output()
+        .unwrap();
+    let (stdout, err) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(1), "{stdout}{err}");
+    assert!(err.contains("expert-reaches"), "{err}");
+    assert!(
+        stdout.contains(
+            "not recorded: a check that failed times no row of chapters/ch5.8_real_loop/wallclock.csv"
+        ),
+        "{stdout}"
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), before, "the row stays");
 }
 
 /// report.json without what differs between machines and schedules: timings and job counts.
