@@ -16,26 +16,42 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-/// The sha256 of a folder's files, whatever their names: one line `path sha256` per file
-/// (paths relative to `dir`, '/'-separated, sorted), hashed. Any byte, name or file added or
-/// removed changes it.
-pub fn tree_sha256(dir: &Path) -> Result<String> {
+/// The sha256 of `files` under `root`: one line `path sha256` per file (paths relative to
+/// `root`, '/'-separated, sorted), hashed. Any byte or name of them, or a file added to or
+/// removed from the list, changes it. Each file is hashed as a stream, so a large one costs no
+/// memory.
+pub fn files_sha256(root: &Path, files: &[PathBuf]) -> Result<String> {
     let mut lines = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(at) = stack.pop() {
-        for entry in fs::read_dir(&at).with_context(|| format!("cannot list {}", at.display()))? {
-            let path = entry?.path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let bytes = fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-                let rel = path.strip_prefix(dir).unwrap_or(&path).to_string_lossy().replace('\\', "/");
-                lines.push(format!("{rel} {}\n", sha256_hex(&bytes)));
-            }
-        }
+    for path in files {
+        let mut file = fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut hasher = Sha256::new();
+        std::io::copy(&mut file, &mut hasher).with_context(|| format!("cannot read {}", path.display()))?;
+        let rel = path.strip_prefix(root).unwrap_or(path).to_string_lossy().replace('\\', "/");
+        lines.push(format!("{rel} {}\n", hex(&hasher.finalize())));
     }
     lines.sort();
     Ok(sha256_hex(lines.concat().as_bytes()))
+}
+
+/// A text input read whole, as `fs::read_to_string` does, but only from a regular file: a FIFO
+/// in a report's place blocked for good, and a link to /dev/zero read until memory ran out.
+pub fn read_text(path: &Path) -> std::io::Result<String> {
+    String::from_utf8(read_bytes(path)?).map_err(|_| {
+        std::io::Error::new(std::io::ErrorKind::InvalidData, "stream did not contain valid UTF-8")
+    })
+}
+
+/// A file's bytes, as `fs::read` gives them, from a regular file only (see [`read_text`]).
+pub fn read_bytes(path: &Path) -> std::io::Result<Vec<u8>> {
+    if !fs::metadata(path)?.is_file() {
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a regular file"));
+    }
+    fs::read(path)
+}
+
+/// Whether two paths name one existing file, however they are spelt.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b)
 }
 
 /// Copies the folder `from` to `to`, which must not exist yet, file by file.
@@ -56,7 +72,10 @@ pub fn copy_dir(from: &Path, to: &Path) -> Result<()> {
 
 /// Lowercase hex sha256.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    let digest = Sha256::digest(bytes);
+    hex(&Sha256::digest(bytes))
+}
+
+fn hex(digest: &[u8]) -> String {
     let mut out = String::with_capacity(64);
     for b in digest {
         let _ = write!(out, "{b:02x}");

@@ -380,8 +380,8 @@ pub fn run_from(
         }
         Data::Record(expert) => (record_dataset(model, cfg, &paths.dataset, expert)?, None),
         Data::Dataset(dir) => {
-            let sha = crate::files::tree_sha256(dir)?;
             let ds = dataset::read_dataset(dir)?;
+            let sha = dataset::sha256(dir)?;
             dataset::fits_env(&ds)?;
             (ds, Some((dir.display().to_string(), sha)))
         }

@@ -134,7 +134,7 @@ pub struct Metrics {
     /// Mean minibatch loss of every epoch, in the loss's own space (the page's loss curves).
     pub epoch_loss: Vec<f64>,
     /// The dataset trained on, when it was not recorded by this run (`--dataset DIR`), and
-    /// the sha256 of its files as read (`files::tree_sha256`): a path alone proves nothing.
+    /// the sha256 of the files it read (`dataset::sha256`): a path alone proves nothing.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trained_on: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -272,6 +272,6 @@ pub fn write_rollouts(path: &Path, tol: f64, clone: &Evaluation, swapped: &Evalu
 
 /// A run's metrics.json.
 pub fn read_metrics(path: &Path) -> Result<Metrics> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = crate::files::read_text(path).with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not a run's metrics", path.display()))
 }

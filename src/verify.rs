@@ -359,7 +359,7 @@ fn report_entry(rel: &str) -> bool {
 /// shard.json's `chapter` and `tier`).
 pub fn shard_origin(dir: &Path) -> Result<(String, String)> {
     let path = dir.join("shard.json");
-    let text = std::fs::read_to_string(&path).with_context(|| {
+    let text = crate::files::read_text(&path).with_context(|| {
         format!(
             "cannot read {} (run `course-check check <chapter> --shard I/N --out DIR` first)",
             path.display()
@@ -392,7 +392,7 @@ pub fn merge(
     let mut shards = Vec::new();
     for dir in shard_dirs {
         let path = dir.join("shard.json");
-        let text = std::fs::read_to_string(&path).with_context(|| {
+        let text = crate::files::read_text(&path).with_context(|| {
             format!(
                 "cannot read {} (run `course-check check {} --shard I/N --out DIR` first)",
                 path.display(),

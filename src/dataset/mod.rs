@@ -49,7 +49,7 @@ mod tests;
 mod tests_check;
 
 pub use fit::fits_env;
-pub use read::{read_dataset, read_info};
+pub use read::{files_read, read_dataset, read_info, sha256};
 pub use write::write_dataset;
 
 /// The version this writer declares; the reader accepts any major version 3.

@@ -94,6 +94,25 @@ pub fn read_dataset(root: &Path) -> Result<LoadedDataset> {
     Ok(ds)
 }
 
+/// The files [`read_dataset`] reads under `root`, so a run's record of its dataset covers
+/// exactly them (not videos it never opens, nor a FIFO or a link to /dev/zero beside them).
+pub fn files_read(root: &Path) -> Result<Vec<PathBuf>> {
+    let meta = root.join("meta");
+    let mut files = vec![meta.join("info.json"), meta.join("tasks.parquet")];
+    if meta.join("stats.json").is_file() {
+        files.push(meta.join("stats.json"));
+    }
+    files.extend(parquet_files(&meta.join("episodes"))?);
+    files.extend(parquet_files(&root.join("data"))?);
+    Ok(files)
+}
+
+/// The sha256 of the files [`read_dataset`] reads ([`files_read`]), by their paths in the
+/// dataset: what a run trained on says which data it was.
+pub fn sha256(root: &Path) -> Result<String> {
+    crate::files::files_sha256(root, &files_read(root)?)
+}
+
 /// Parses and version-checks `meta/info.json`.
 pub fn read_info(info_path: &Path) -> Result<Info> {
     if !info_path.is_file() {
@@ -163,6 +182,10 @@ pub(crate) fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+    // A FIFO would block the open for good, and a device has no end.
+    if path.exists() && !path.is_file() {
+        bail!("{}: not a regular file", path.display());
+    }
     let f = File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
     ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
         anyhow!("{}: not a readable parquet file (truncated or corrupt?): {}", path.display(), one_line(e))

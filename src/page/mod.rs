@@ -180,7 +180,7 @@ pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Re
     let seed_dir = report_dir.join(format!("seed-{}", report.seeds[0]));
     let (ro_path, m_path) = (seed_dir.join("rollouts.json"), seed_dir.join("metrics.json"));
     let read =
-        |p: &Path| std::fs::read_to_string(p).with_context(|| format!("cannot read {}", chapter.show(p)));
+        |p: &Path| crate::files::read_text(p).with_context(|| format!("cannot read {}", chapter.show(p)));
     let rollouts: Rollouts = inputs::parse_json(&read(&ro_path)?, &chapter.show(&ro_path))?;
     let metrics: crate::report::Metrics = inputs::parse_json(&read(&m_path)?, &chapter.show(&m_path))?;
     rollouts_follow_metrics(&rollouts, &metrics, &chapter.show(&ro_path), &chapter.show(&m_path))?;
@@ -191,7 +191,7 @@ pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Re
 fn read_report(chapter: &Chapter, report_dir: &Path) -> Result<Report> {
     let path = report_dir.join("report.json");
     let shown = chapter.show(&path);
-    let text = std::fs::read_to_string(&path)
+    let text = crate::files::read_text(&path)
         .with_context(|| format!("cannot read {shown}; run `course-check check {}` first", chapter.id))?;
     inputs::parse_json(&text, &shown)
 }
@@ -252,7 +252,7 @@ fn build_from(chapter: &Chapter, out_dir: &Path, report_dir: &Path, report: Repo
     let show = |p: &Path| chapter.show(p);
     let run_first = format!("; run `course-check check {}` first", chapter.id);
     let read = |p: &Path, hint: &str| -> Result<String> {
-        std::fs::read_to_string(p).with_context(|| format!("cannot read {}{hint}", show(p)))
+        crate::files::read_text(p).with_context(|| format!("cannot read {}{hint}", show(p)))
     };
     inputs::check_report(&report, &show(&report_dir.join("report.json")))?;
     let first = report.seeds[0];
@@ -361,7 +361,7 @@ fn first_seed_runs(
             return Ok(None);
         }
         let origin = chapter.show(&path);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {origin}"))?;
+        let text = crate::files::read_text(&path).with_context(|| format!("cannot read {origin}"))?;
         let metrics = inputs::parse_json::<crate::report::Metrics>(&text, &origin)?;
         Ok(Some((RunFigures::from_metrics(&metrics, &origin)?, metrics.config.break_.is_some())))
     };

@@ -222,11 +222,11 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
     let (a, b) = (metrics_of(&dir.path().join("recorded")), metrics_of(&dir.path().join("again")));
     assert_eq!(a["final_train_loss_bits"], b["final_train_loss_bits"]);
     assert_eq!(b["trained_on"], copy.to_str().unwrap());
-    // And by the sha256 of its files: the recorded folder and its copy hash alike, and one
-    // changed byte anywhere in it changes the hash.
-    let tree = course_check::files::tree_sha256(&copy).unwrap();
+    // And by the sha256 of the files it read: the recorded folder and its copy hash alike,
+    // and one changed byte in any of them changes the hash.
+    let tree = course_check::dataset::sha256(&copy).unwrap();
     assert_eq!(b["trained_on_sha256"], tree.as_str());
-    assert_eq!(course_check::files::tree_sha256(&ds).unwrap(), tree);
+    assert_eq!(course_check::dataset::sha256(&ds).unwrap(), tree);
     let tasks = copy.join("meta/tasks.parquet");
     let mut bytes = std::fs::read(&tasks).unwrap();
     let last = bytes.len() - 1;
@@ -234,7 +234,18 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
     let scratch = dir.path().join("scratch");
     common::copy_dir(&copy, &scratch);
     std::fs::write(scratch.join("meta/tasks.parquet"), &bytes).unwrap();
-    assert_ne!(course_check::files::tree_sha256(&scratch).unwrap(), tree);
+    assert_ne!(course_check::dataset::sha256(&scratch).unwrap(), tree);
+    // What the reader never opens is not read to hash it either: a FIFO blocked the run for
+    // good, and a link to /dev/zero read until memory ran out.
+    let beside = dir.path().join("beside");
+    common::copy_dir(&copy, &beside);
+    let fifo = std::ffi::CString::new(beside.join("notes.fifo").to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
+    std::os::unix::fs::symlink("/dev/zero", beside.join("meta/zero.bin")).unwrap();
+    std::os::unix::fs::symlink("/", beside.join("backup")).unwrap();
+    let third = small_run(dir.path(), "third", &["--dataset", beside.to_str().unwrap()]);
+    assert!(third.status.success(), "{}", String::from_utf8_lossy(&third.stderr));
+    assert_eq!(metrics_of(&dir.path().join("third"))["trained_on_sha256"], tree.as_str());
 
     // Columns in another order than the environment's: refused, naming the mismatch.
     let info = copy.join("meta/info.json");
