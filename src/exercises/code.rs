@@ -79,9 +79,12 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
     }
     let (path, is_learners) = match &req.file {
         Some(f) if f.is_dir() => bail!("--file {} is a folder; name the .rs file to check", f.display()),
-        Some(f) if !f.is_file() => bail!("--file {}: no such file", f.display()),
+        Some(f) if !f.exists() => bail!("--file {}: no such file", f.display()),
+        Some(f) if !f.is_file() => {
+            bail!("--file {}: not a regular file; name the .rs file to check", f.display())
+        }
         // Your own copy named with --file is still yours: its check counts.
-        Some(f) => (f.clone(), same_file(f, &learner)),
+        Some(f) => (f.clone(), crate::files::same_file(f, &learner)),
         None => {
             workspace::ensure(ctx, &stub, &learner, out)?;
             (learner.clone(), true)
@@ -153,14 +156,10 @@ fn reset(
     let _lock = lock_exercise(ctx, name)?;
     let target = file.unwrap_or(learner);
     let outcome = workspace::reset(ctx, stub, target, command, out)?;
-    if same_file(target, learner) {
+    if crate::files::same_file(target, learner) {
         forget_result(ctx, name, out)?;
     }
     Ok(outcome)
-}
-
-fn same_file(a: &Path, b: &Path) -> bool {
-    matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b)
 }
 
 /// Clears the learner's pass and last result of `name`, saying so when it had passed.
@@ -223,19 +222,24 @@ fn check_file(
         Ok((Outcome::NotYet, m.headline()))
     };
 
+    // Read before the progress line, so an error is a line of its own (a FIFO in the file's
+    // place blocked the check for good).
+    let source = crate::files::read_bytes(path).with_context(|| format!("cannot read {}", ctx.show(path)))?;
     write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
     out.flush()?;
     let nothing = Printed::default();
-    let source = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     if source.iter().all(u8::is_ascii_whitespace) {
         return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
     }
-    if let Some(how) = pulls_in_code(&source) {
-        return fail(out, &Mistake::PullsInCode { how: how.to_string() }, &nothing);
-    }
     let build_dir = build_dir(ctx, name);
     let binary = match harness::build(path, &build_dir)? {
-        Build::Built(b) => b,
+        // rustc's own list of what it read: a scan of the text for `#[path]` and `include!`
+        // was got round by raw strings, comments, macros and a linked module file.
+        Build::Built { read, .. } if read.iter().any(|f| !crate::files::same_file(f, path)) => {
+            let other = read.iter().find(|f| !crate::files::same_file(f, path)).cloned().unwrap_or_default();
+            return fail(out, &Mistake::PullsInCode { how: ctx.show(&other) }, &nothing);
+        }
+        Build::Built { binary, .. } => binary,
         Build::CompileError(stderr) => {
             let in_harness = stderr.contains("harness.rs");
             let stderr = tidy_compiler_output(&stderr, ctx, path, &build_dir);
@@ -377,29 +381,6 @@ fn tidy_mistake(m: Mistake, ctx: &Context, path: &Path) -> Mistake {
 
 /// Whether the file holds nothing but whitespace (rustc would compile it, to a module with no
 /// expert_target, and blame the signature).
-/// How the file compiles code from another file into itself, if it does: a file of three
-/// lines that took the reference solution in with `#[path = ".../solutions/ex3_expert.rs"]`
-/// passed and was recorded as done. The exercise is the code in this one file. (Copying the
-/// solution's text in is not caught; nothing can tell it from the learner's own.)
-fn pulls_in_code(source: &[u8]) -> Option<&'static str> {
-    let text = String::from_utf8_lossy(source);
-    let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
-    // `path = "..."` inside an attribute, `#[path]` itself or `#[cfg_attr(..., path = ...)]`.
-    let in_attribute = |i: usize| compact[..i].rfind("#[").is_some_and(|a| !compact[a..i].contains(']'));
-    if compact.match_indices("path=\"").any(|(i, _)| in_attribute(i)) {
-        return Some("a #[path] attribute");
-    }
-    // The identifier `include` used as the macro or named by a path (`use std::include as
-    // i`); `include_str!` and `include_bytes!` bring in data, not code.
-    let is_ident = |c: char| c.is_alphanumeric() || c == '_';
-    let uses_include = text.match_indices("include").any(|(i, _)| {
-        let (before, after) = (&text[..i], &text[i + "include".len()..]);
-        let whole = !before.ends_with(is_ident) && !after.starts_with(is_ident);
-        whole && (after.trim_start().starts_with('!') || before.trim_end().ends_with("::"))
-    });
-    uses_include.then_some("include!")
-}
-
 /// Holds `build/<name>.lock` exclusively until dropped, or says who holds it.
 fn lock_exercise(ctx: &Context, name: &str) -> Result<std::fs::File> {
     // Beside the exercise's build folder, which is what it guards.
@@ -474,20 +455,6 @@ mod tests {
             settings: crate::config::RunConfig::default(),
             menagerie_ref: crate::fetch::DEFAULT_REF.to_string(),
         }
-    }
-
-    #[test]
-    fn a_file_taking_its_code_from_another_is_named() {
-        let says = |text: &str| pulls_in_code(text.as_bytes());
-        let path = Some("a #[path] attribute");
-        assert_eq!(says("#[path = \"../../sol.rs\"]\nmod sol;"), path);
-        assert_eq!(says("#[cfg_attr(all(), path = \"x.rs\")] mod sol;"), path);
-        assert_eq!(says("include!(\"../sol.rs\");"), Some("include!"));
-        assert_eq!(says("std::include ! { \"x\" }"), Some("include!"));
-        assert_eq!(says("use std::include as inc;"), Some("include!"));
-        // What an answer may hold: a variable named path, data brought in, the word in prose.
-        assert_eq!(says("#[allow(unused)]\nfn f() { let path = \"x\"; }"), None);
-        assert_eq!(says("const T: &str = include_str!(\"t.txt\"); // include the pan"), None);
     }
 
     /// Two checks of one exercise never share its build folder at once (a stub once passed on

@@ -64,7 +64,7 @@ pub enum Mistake {
         stderr: String,
         in_harness: bool,
     },
-    /// The file compiles another file's code into itself (`how`: the attribute or macro).
+    /// The file took another file into its compile (`how`: that file, as rustc listed it).
     PullsInCode {
         how: String,
     },
@@ -151,6 +151,7 @@ impl Mistake {
             Mistake::PullsInCode { .. } => "takes its code from another file".into(),
             Mistake::Panics { .. } => "panics".into(),
             Mistake::Stopped { how: Stopped::TimedOut, .. } => "does not answer (an endless loop?)".into(),
+            Mistake::Stopped { how: Stopped::TooSlowInAll, .. } => "too slow".into(),
             Mistake::Stopped { .. } => "stopped the checker".into(),
             Mistake::WrongLength { len, .. } => format!("wrong length ({len} values, not 6)"),
             Mistake::NotFinite { value, .. } => format!("NaN or infinite ({value})"),
@@ -206,7 +207,7 @@ impl Mistake {
                 "Replace the todo!() with the six joint targets: compute shoulder_pan from box_x and box_y, then return it followed by the five REACH_POSE values.".into(),
             ],
             Mistake::PullsInCode { how } => vec![format!(
-                "Your file uses {how} to compile code from another file into it. The exercise is the code in this one file: write expert_target here."
+                "Your file takes another file into its compile ({how}): rustc read it beside yours. The exercise is the code in this one file: write expert_target here."
             )],
             Mistake::CompileTimedOut => vec![format!(
                 "  rustc was still compiling your file after {} s, and was stopped. A constant evaluated at compile time that never ends (allowing `long_running_const_eval` lets it run on), or an include_str! of something that never ends (a pipe)?",
@@ -232,6 +233,10 @@ impl Mistake {
                 Stopped::TimedOut => format!(
                     "expert_target({x}, {y}) did not return within {} s; look for a loop that never ends.",
                     harness::ANSWER_TIMEOUT.as_secs()
+                ),
+                Stopped::TooSlowInAll => format!(
+                    "Your expert's answers took {} s together, and expert_target({x}, {y}) was still running; it computes one joint target per box, which takes microseconds. Look for a sleep or a long loop.",
+                    harness::ANSWERS_TIMEOUT.as_secs()
                 ),
                 Stopped::Exited(status) => format!(
                     "The checker's process {status} while your expert computed {}. Look for std::process::exit, an abort or unbounded recursion.",
@@ -670,6 +675,7 @@ mod tests {
             Mistake::PullsInCode { how: "include!".into() },
             Mistake::Panics { x: 0.0, y: 0.0, message: String::new() },
             Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::TimedOut },
+            Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::TooSlowInAll },
             Mistake::Stopped { x: 0.0, y: 0.0, how: Stopped::Exited("exited with code 3".into()) },
             Mistake::WrongLength { x: 0.0, y: 0.0, len: 5 },
             Mistake::NotFinite { x: 0.0, y: 0.0, joint: 0, value: f64::NAN },

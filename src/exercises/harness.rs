@@ -22,6 +22,12 @@ use anyhow::{Context as _, Result, bail};
 
 /// How long one call of the learner's function may take.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long all calls of one check may take together: an expert answers them all in
+/// milliseconds, but one that slept 9.5 s a call kept a check going for 18 minutes.
+pub const ANSWERS_TIMEOUT: Duration = Duration::from_secs(30);
+/// Address space the learner's process may map: a harness needs a few megabytes, and a
+/// learner's 20 GB allocation should fail in its own process, not swap the machine.
+const MEMORY_LIMIT_BYTES: u64 = 4 << 30;
 /// CPU seconds the learner's process may use in all, over all its threads: an expert answers
 /// a whole check in well under one, but one that leaves a spinning thread behind on every call
 /// answers each call in time and stalls the machine (seen: a check stuck for minutes).
@@ -107,8 +113,9 @@ pub fn harness_source(learner: &Path) -> String {
 }
 
 pub enum Build {
-    /// The harness binary.
-    Built(PathBuf),
+    /// The harness binary, and every file rustc read besides the harness's own source (as its
+    /// dep-info lists them): the learner's file, and whatever it took in.
+    Built { binary: PathBuf, read: Vec<PathBuf> },
     /// rustc's messages.
     CompileError(String),
     /// rustc ran past [`COMPILE_TIMEOUT`] and was killed.
@@ -138,7 +145,9 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
         std::fs::File::create(&messages).with_context(|| format!("cannot write {}", messages.display()))?;
     let mut command = Command::new(&rustc);
     command
-        .args(["--edition", "2021", "-O", "--crate-name", "expert_harness", "--color", "never", "-o"])
+        // dep-info: the files the compile read, whatever syntax took them in.
+        .args(["--edition", "2021", "-O", "--crate-name", "expert_harness", "--color", "never"])
+        .args(["--emit=dep-info,link", "-o"])
         .arg(&binary)
         .arg(&source)
         .stdin(Stdio::null())
@@ -147,7 +156,7 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
     // Killed with the checker too, or a constant evaluated without end outlives it. Its CPU
     // limit is only a backstop: rustc's threads may use more CPU time than wall time, and the
     // wall-clock limit below does the work.
-    confine(&mut command, 3600);
+    confine(&mut command, 3600, None);
     let child = command.spawn();
     let mut child = match child {
         Ok(c) => c,
@@ -162,19 +171,34 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
             break status;
         }
         if started.elapsed() > COMPILE_TIMEOUT {
-            let _ = child.kill();
-            let _ = child.wait();
+            kill_group(&mut child);
             return Ok(Build::TimedOut);
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     if status.success() && binary.exists() {
-        Ok(Build::Built(binary))
+        let deps = binary.with_extension("d");
+        let text =
+            std::fs::read_to_string(&deps).with_context(|| format!("cannot read {}", deps.display()))?;
+        let read =
+            dep_info_files(&text).into_iter().filter(|f| !crate::files::same_file(f, &source)).collect();
+        Ok(Build::Built { binary, read })
     } else {
         let stderr =
             std::fs::read(&messages).with_context(|| format!("cannot read {}", messages.display()))?;
         Ok(Build::CompileError(String::from_utf8_lossy(&stderr).into_owned()))
     }
+}
+
+/// The files a Makefile-style dep-info lists, each once: its `path:` lines (spaces in a path
+/// escaped as `\ `).
+fn dep_info_files(text: &str) -> Vec<PathBuf> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| l.strip_suffix(':'))
+        .filter(|l| !l.is_empty())
+        .map(|l| PathBuf::from(l.replace("\\ ", " ")))
+        .collect()
 }
 
 /// What one call of the learner's function gave.
@@ -189,6 +213,8 @@ pub enum Reply {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Stopped {
     TimedOut,
+    /// The calls so far took [`ANSWERS_TIMEOUT`] together.
+    TooSlowInAll,
     Exited(String),
 }
 
@@ -200,6 +226,9 @@ pub struct Harness {
     pub printed: Printed,
     /// Every request answered so far.
     pub queries: usize,
+    /// Time spent waiting for replies, all calls together, and how much it may be.
+    waited: Duration,
+    answers_timeout: Duration,
 }
 
 /// The lines the learner's code printed: how many, and the first few for the report.
@@ -240,10 +269,13 @@ impl Printed {
 /// the whole group, a kill -9 of the checker alone did not), spinning a core for good: on
 /// Linux the harness is told to die with the thread that starts it, which runs the check.
 /// And it gets [`CPU_LIMIT_SECONDS`] of CPU (SIGXCPU past it).
+/// Each runs in a process group of its own, which [`kill_group`] ends whole, and the harness
+/// within `memory` bytes of address space.
 #[cfg(target_os = "linux")]
-fn confine(command: &mut Command, cpu_seconds: u64) {
+fn confine(command: &mut Command, cpu_seconds: u64, memory: Option<u64>) {
     use std::os::unix::process::CommandExt;
     let checker = std::process::id();
+    command.process_group(0);
     // SAFETY: prctl, setrlimit and getppid are async-signal-safe and touch only the child's
     // own state.
     unsafe {
@@ -255,6 +287,12 @@ fn confine(command: &mut Command, cpu_seconds: u64) {
             if libc::setrlimit(libc::RLIMIT_CPU, &cpu) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
+            if let Some(bytes) = memory {
+                let space = libc::rlimit { rlim_cur: bytes, rlim_max: bytes };
+                if libc::setrlimit(libc::RLIMIT_AS, &space) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
             // The checker died between the fork and the prctl: nobody will ever read us.
             if libc::getppid() as u32 != checker {
                 libc::_exit(1);
@@ -265,13 +303,13 @@ fn confine(command: &mut Command, cpu_seconds: u64) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn confine(_: &mut Command, _: u64) {}
+fn confine(_: &mut Command, _: u64, _: Option<u64>) {}
 
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let mut command = Command::new(binary);
         command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        confine(&mut command, CPU_LIMIT_SECONDS);
+        confine(&mut command, CPU_LIMIT_SECONDS, Some(MEMORY_LIMIT_BYTES));
         let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
         let stdin = child.stdin.take();
         let stdout = child.stdout.take().context("the harness has no stdout")?;
@@ -286,7 +324,15 @@ impl Harness {
                 }
             }
         });
-        Ok(Harness { child, stdin, lines, printed: Printed::default(), queries: 0 })
+        Ok(Harness {
+            child,
+            stdin,
+            lines,
+            printed: Printed::default(),
+            queries: 0,
+            waited: Duration::ZERO,
+            answers_timeout: ANSWERS_TIMEOUT,
+        })
     }
 
     /// Asks for `expert_target(x, y)`.
@@ -301,7 +347,11 @@ impl Harness {
         }
         let mut before = Vec::new();
         loop {
-            match self.lines.recv_timeout(ANSWER_TIMEOUT) {
+            let left = self.answers_timeout.saturating_sub(self.waited);
+            let asked = std::time::Instant::now();
+            let got = self.lines.recv_timeout(ANSWER_TIMEOUT.min(left));
+            self.waited += asked.elapsed();
+            match got {
                 Ok(line) => {
                     let Some(reply) = line.strip_prefix(PREFIX) else {
                         before.push(line);
@@ -315,9 +365,12 @@ impl Harness {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     self.printed.keep_before_reply(before);
-                    let _ = self.child.kill();
-                    let _ = self.child.wait();
-                    return Err(Stopped::TimedOut);
+                    self.stop();
+                    return Err(if left < ANSWER_TIMEOUT {
+                        Stopped::TooSlowInAll
+                    } else {
+                        Stopped::TimedOut
+                    });
                 }
                 Err(RecvTimeoutError::Disconnected) => {
                     self.printed.keep_before_reply(before);
@@ -338,8 +391,7 @@ impl Harness {
                     std::thread::sleep(Duration::from_millis(20))
                 }
                 Ok(None) => {
-                    let _ = self.child.kill();
-                    let _ = self.child.wait();
+                    self.stop();
                     return Stopped::Exited("closed its output and was stopped".into());
                 }
                 Err(e) => return Stopped::Exited(e.to_string()),
@@ -442,11 +494,29 @@ fn describe_status(s: std::process::ExitStatus) -> String {
     }
 }
 
+impl Harness {
+    /// Kills the harness and every process the learner's code started in its group (25
+    /// `sleep`s it spawned outlived the check and held the checker's output open).
+    fn stop(&mut self) {
+        kill_group(&mut self.child);
+    }
+}
+
+/// Kills `child` and its process group (see [`confine`]), and reaps it.
+fn kill_group(child: &mut Child) {
+    #[cfg(unix)]
+    // SAFETY: kill(2) on the group the child leads; it was made for it alone.
+    unsafe {
+        libc::kill(-(child.id() as libc::pid_t), libc::SIGKILL);
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
 impl Drop for Harness {
     fn drop(&mut self) {
         drop(self.stdin.take());
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.stop();
     }
 }
 
@@ -521,7 +591,7 @@ mod tests {
             }"#,
         )
         .unwrap();
-        let Build::Built(binary) = build(&learner, &dir.path().join("build")).unwrap() else {
+        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
             panic!("the test's learner file does not compile")
         };
         let mut h = Harness::start(&binary).unwrap();
@@ -536,6 +606,123 @@ mod tests {
             note.starts_with("Your expert printed 3 lines on stdout (the first: \"pan for 0.3,-0.1: \")"),
             "{note}"
         );
+    }
+
+    /// A text scan for `#[path = "` and `include!` was got round by a raw string, a comment
+    /// inside the attribute, a macro and a linked module file: all four passed with the
+    /// reference solution's code. rustc's own list of what it read sees them all.
+    #[test]
+    fn every_file_the_compile_reads_is_listed() {
+        let dir = tempfile::tempdir().unwrap();
+        let other = dir.path().join("other file.rs");
+        std::fs::write(&other, "pub fn expert_target(x: f64, y: f64) -> Vec<f64> { vec![x, y] }\n").unwrap();
+        let data = dir.path().join("data.txt");
+        std::fs::write(&data, "0.5").unwrap();
+        let o = other.to_string_lossy().into_owned();
+        let cases = [
+            format!("#[path = r\"{o}\"] mod sol; pub use sol::expert_target;"),
+            format!("#[path /* x */ = \"{o}\"] mod sol; pub use sol::expert_target;"),
+            format!(
+                "macro_rules! m {{ ($p:literal) => {{ #[path = $p] mod sol; pub use sol::expert_target; }} }} m!({o:?});"
+            ),
+            format!(
+                "pub fn expert_target(x: f64, _: f64) -> Vec<f64> {{ let _ = include_str!({:?}); vec![x] }}",
+                data
+            ),
+        ];
+        for (i, text) in cases.iter().enumerate() {
+            let learner = dir.path().join(format!("learner{i}.rs"));
+            std::fs::write(&learner, text).unwrap();
+            let Build::Built { read, .. } = build(&learner, &dir.path().join(format!("build{i}"))).unwrap()
+            else {
+                panic!("case {i} does not compile: {text}")
+            };
+            let taken = read.iter().filter(|f| !crate::files::same_file(f, &learner)).count();
+            assert_eq!(taken, 1, "case {i}: {read:?}");
+        }
+        // `mod sol;` beside a learner file whose sol.rs links to the other file.
+        let sub = dir.path().join("linked");
+        std::fs::create_dir(&sub).unwrap();
+        std::os::unix::fs::symlink(&other, sub.join("sol.rs")).unwrap();
+        let learner = sub.join("mine.rs");
+        std::fs::write(&learner, "#[allow(unused)] mod sol; pub use sol::expert_target;").unwrap();
+        let Build::Built { read, .. } = build(&learner, &dir.path().join("build-linked")).unwrap() else {
+            panic!("the linked module does not compile")
+        };
+        assert!(read.iter().any(|f| !crate::files::same_file(f, &learner)), "{read:?}");
+        // The words in a comment are the learner's own: nothing else is read.
+        let honest = dir.path().join("honest.rs");
+        std::fs::write(
+            &honest,
+            "// note: do not include! the solution, nor #[path = \"x\"]\npub fn expert_target(x: f64, y: f64) -> Vec<f64> { vec![x, y] }\n",
+        )
+        .unwrap();
+        let Build::Built { read, .. } = build(&honest, &dir.path().join("build-honest")).unwrap() else {
+            panic!("the honest file does not compile")
+        };
+        assert!(read.iter().all(|f| crate::files::same_file(f, &honest)), "{read:?}");
+        assert_eq!(read.len(), 1, "{read:?}");
+    }
+
+    /// Processes the learner's code starts end with the check: 25 `sleep`s outlived one and
+    /// held the checker's output open.
+    #[test]
+    fn what_the_learner_starts_ends_with_the_harness() {
+        let dir = tempfile::tempdir().unwrap();
+        let pids = dir.path().join("pids");
+        let learner = dir.path().join("learner.rs");
+        std::fs::write(
+            &learner,
+            format!(
+                r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> {{
+                    let c = std::process::Command::new("sleep").arg("60").spawn().unwrap();
+                    std::fs::write({pids:?}, c.id().to_string()).unwrap();
+                    vec![x, y]
+                }}"#
+            ),
+        )
+        .unwrap();
+        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
+            panic!("the test's learner file does not compile")
+        };
+        let mut h = Harness::start(&binary).unwrap();
+        assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
+        let pid: libc::pid_t = std::fs::read_to_string(&pids).unwrap().parse().unwrap();
+        let alive =
+            || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "));
+        assert!(alive());
+        drop(h);
+        let t = std::time::Instant::now();
+        while alive() && t.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(!alive(), "the learner's sleep outlived the harness");
+    }
+
+    /// Every call in time but all of them too slow together is named as such.
+    #[test]
+    fn calls_too_slow_together_stop_the_check() {
+        let dir = tempfile::tempdir().unwrap();
+        let learner = dir.path().join("learner.rs");
+        std::fs::write(
+            &learner,
+            "pub fn expert_target(x: f64, y: f64) -> Vec<f64> { std::thread::sleep(std::time::Duration::from_millis(300)); vec![x, y] }",
+        )
+        .unwrap();
+        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
+            panic!("the test's learner file does not compile")
+        };
+        let mut h = Harness::start(&binary).unwrap();
+        h.answers_timeout = Duration::from_millis(700);
+        assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
+        assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
+        assert_eq!(h.query(0.3, 0.2), Err(Stopped::TooSlowInAll));
+    }
+
+    #[test]
+    fn dep_info_paths_with_spaces_are_read_whole() {
+        let text = "/b/bin: h.rs /a/l\\ b.rs\n\nh.rs:\n/a/l\\ b.rs:\n# env-dep:X=1\n";
+        assert_eq!(dep_info_files(text), [PathBuf::from("h.rs"), PathBuf::from("/a/l b.rs")]);
     }
 
     #[test]
@@ -566,7 +753,7 @@ mod tests {
             }"#,
         )
         .unwrap();
-        let Build::Built(binary) = build(&learner, &dir.path().join("build")).unwrap() else {
+        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
             panic!("the test's learner file does not compile")
         };
         let (tx, rx) = channel();

@@ -305,6 +305,52 @@ fn ex3_a_compile_that_never_ends_is_stopped() {
     assert!(started.elapsed() >= std::time::Duration::from_secs(60));
 }
 
+/// The learner's copy taking the reference solution in: a scan of the text for `#[path = "`
+/// was got round with a raw string, and the exercise was listed done. rustc's list of the
+/// files it read names the solution.
+#[test]
+fn ex3_a_file_taking_in_the_solution_is_not_done() {
+    let root = project();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    let solution = root.path().join(CHAPTER).join("solutions/ex3_expert.rs");
+    std::fs::write(
+        &learner,
+        format!("#[path = r\"{}\"]\nmod sol;\npub use sol::expert_target;\n", solution.display()),
+    )
+    .unwrap();
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("takes its code from another file"), "{}", r.stdout);
+    assert!(flat.contains(&format!("({CHAPTER}/solutions/ex3_expert.rs)")), "{}", r.stdout);
+    let list = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert!(!list.stdout.contains("Every exercise"), "{}", list.stdout);
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
+    assert_eq!(state["exercises"]["ex3"]["passed"], false);
+}
+
+/// A FIFO in the learner's file's place blocked the check for good in its read.
+#[cfg(unix)]
+#[test]
+fn ex3_a_fifo_for_the_learners_file_is_one_line() {
+    let root = project();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    std::fs::remove_file(&learner).unwrap();
+    let c = std::ffi::CString::new(learner.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let r = course_check(root.path(), &["ex3"]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert_eq!(
+        r.stderr.trim_end(),
+        format!("error: cannot read {WORKSPACE}/ex3_expert.rs: not a regular file")
+    );
+    let r = course_check(root.path(), &["ex3", "--file", learner.to_str().unwrap()]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert!(r.stderr.contains("not a regular file; name the .rs file to check"), "{}", r.stderr);
+}
+
 /// An expert whose process closes its end of the pipe the checker writes to: before, main()'s
 /// default SIGPIPE killed the checker itself on its next question (exit 141, no message).
 #[cfg(unix)]
