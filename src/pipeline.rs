@@ -300,10 +300,39 @@ impl Inputs<'_> {
                 );
             }
         }
-        if let Some(d) = self.dataset
-            && !d.is_dir()
-        {
-            anyhow::bail!("--dataset {}: no such folder (give a LeRobotDataset v3.0 folder)", d.display());
+        if let Some(d) = self.dataset {
+            if !d.is_dir() {
+                anyhow::bail!(
+                    "--dataset {}: no such folder (give a LeRobotDataset v3.0 folder)",
+                    d.display()
+                );
+            }
+            if !d.join("meta").exists() && d.join("dataset/meta/info.json").is_file() {
+                anyhow::bail!(
+                    "--dataset {}: a run's folder, not a dataset; its dataset is {}",
+                    d.display(),
+                    d.join("dataset").display()
+                );
+            }
+            // What `dataset check` calls an error is not trained on: a video feature with no
+            // video path, a frame_index out of step, stats that are not the data's.
+            let findings = crate::dataset::check::check(d);
+            let errors: Vec<_> =
+                findings.iter().filter(|f| f.severity == crate::dataset::check::Severity::Error).collect();
+            if let Some(first) = errors.first() {
+                let more = match errors.len() - 1 {
+                    0 => String::new(),
+                    n => format!(" (and {n} more)"),
+                };
+                anyhow::bail!(
+                    "--dataset {}: {}: [{}] {}{more}; `course-check dataset check {}` lists every finding",
+                    d.display(),
+                    first.file,
+                    first.rule,
+                    first.message,
+                    d.display()
+                );
+            }
         }
         if let Some(p) = self.policy
             && !p.is_file()

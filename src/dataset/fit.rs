@@ -27,7 +27,32 @@ pub fn fits_env(ds: &LoadedDataset) -> Result<()> {
     fits(ds, ACTION_KEY, ds.action_dim, &JOINTS, &info)?;
     let data = under("data");
     in_radians(&ds.state, ds.state_dim, STATE_KEY, &data)?;
-    in_radians(&ds.action, ds.action_dim, ACTION_KEY, &data)
+    in_radians(&ds.action, ds.action_dim, ACTION_KEY, &data)?;
+    in_metres(&ds.state, ds.state_dim, &data)
+}
+
+/// The arm reaches about 0.4 m from its base, where the box starts (x 0.26 to 0.31 m, y within
+/// ±0.14 m): a box position past 20 m is not metres (in centimetres or millimetres it is 26 or
+/// 260). Loose on purpose, as for the joints: lerobot's noise-filled test recording reaches
+/// 7.5. A recording in millimetres trained without a word and its clone reached half as often.
+const BOX_REACH_M: f32 = 20.0;
+
+fn in_metres(state: &[f32], dim: usize, data: &str) -> Result<()> {
+    let first = JOINTS.len();
+    let worst = state
+        .chunks_exact(dim)
+        .flat_map(|row| row[first..].iter().enumerate())
+        .filter(|(_, v)| v.abs() > BOX_REACH_M)
+        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
+    if let Some((i, v)) = worst {
+        bail!(
+            "{data}: {STATE_KEY}[{}] '{}' reaches {v}, past {BOX_REACH_M} m from the arm's base: the environment's box position is in metres; \
+             was this recorded in millimetres? Convert it to metres first",
+            first + i,
+            OBS_NAMES[first + i]
+        );
+    }
+    Ok(())
 }
 
 /// The clone is deployed at the env's rate, one action a frame: demonstrations at 30 fps would

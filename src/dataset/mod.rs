@@ -215,6 +215,11 @@ impl<'de> Deserialize<'de> for Features {
             fn visit_map<A: MapAccess<'de>>(self, mut access: A) -> Result<Features, A::Error> {
                 let mut out = Vec::new();
                 while let Some((k, v)) = access.next_entry::<String, FeatureSpec>()? {
+                    // Python's json keeps the last of two, this list the first: lerobot and
+                    // course-check would read different names for one feature.
+                    if out.iter().any(|(seen, _): &(String, FeatureSpec)| *seen == k) {
+                        return Err(serde::de::Error::custom(format!("feature '{k}' is declared twice")));
+                    }
                     out.push((k, v));
                 }
                 Ok(Features(out))

@@ -219,6 +219,12 @@ pub(crate) fn read_columns(
     names: &[&str],
 ) -> Result<Vec<RecordBatch>> {
     let schema = builder.schema().clone();
+    // Arrow finds the first of two columns of one name; pandas and lerobot refuse the file.
+    for (i, f) in schema.fields().iter().enumerate() {
+        if schema.fields()[..i].iter().any(|g| g.name() == f.name()) {
+            bail!("{}: column '{}' appears twice", path.display(), f.name());
+        }
+    }
     let mut roots = Vec::with_capacity(names.len());
     for n in names {
         roots.push(schema.index_of(n).map_err(|_| anyhow!("{}: missing column '{n}'", path.display()))?);
@@ -608,6 +614,13 @@ fn validate(
     let mut expected_from = 0i64;
     for (e, ep) in ds.episodes.iter().enumerate() {
         let src = episode_files.get(e).map(|p| p.as_path()).unwrap_or(info_path);
+        // lerobot refuses such an episode (its loader found no rows and went to the Hub).
+        ensure!(
+            ep.length > 0,
+            "{}: episode {e} has length {}: an episode holds at least one frame",
+            src.display(),
+            ep.length
+        );
         ensure!(
             ep.dataset_from_index == expected_from
                 && ep.dataset_to_index >= ep.dataset_from_index

@@ -350,6 +350,65 @@ fn mismatched_datasets_do_not_fit() {
     );
 }
 
+/// A box position in millimetres (or a metre scale off by any power of ten up) trained without
+/// a word, and its clone reached half as often.
+#[test]
+fn a_box_position_not_in_metres_does_not_fit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _, _) = write_sample(tmp.path(), &[10, 10], &[REACH_TASK]);
+    fits_env(&read_dataset(&root).unwrap()).unwrap();
+    rewrite(&root.join(DATA0), |b| with_state_value(b, 3, 7, 140.0));
+    let e = err_of(fits_env(&read_dataset(&root).unwrap()));
+    assert!(
+        e.ends_with("observation.state[7] 'box_y' reaches 140, past 20 m from the arm's base: the environment's box position is in metres; was this recorded in millimetres? Convert it to metres first"),
+        "{e}"
+    );
+}
+
+/// lerobot refuses an episode of no frames, a feature declared twice (its json keeps the
+/// last, this reader the first) and a data file with two columns of one name; all three were
+/// read, and trained on.
+#[test]
+fn what_lerobot_refuses_is_refused() {
+    let f = checked(|r| {
+        let p = r.join("meta/info.json");
+        let text = fs::read_to_string(&p).unwrap();
+        let at = text.find("\"features\": {").unwrap() + "\"features\": {".len();
+        let dup = r#""action": {"dtype": "float32", "shape": [6], "names": null},"#;
+        fs::write(&p, format!("{}{dup}{}", &text[..at], &text[at..])).unwrap();
+    });
+    assert_finding(only(&f, "info"), Severity::Error, "meta/info.json", "feature 'action' is declared twice");
+
+    let f = checked(|r| {
+        rewrite(&r.join(DATA0), |b| {
+            let mut fields: Vec<Field> = b.schema().fields().iter().map(|f| f.as_ref().clone()).collect();
+            let mut cols = b.columns().to_vec();
+            let i = b.schema().index_of("index").unwrap();
+            fields.push(fields[i].clone());
+            cols.push(cols[i].clone());
+            arrow_array::RecordBatch::try_new(Arc::new(arrow_schema::Schema::new(fields)), cols).unwrap()
+        })
+    });
+    assert_finding(only(&f, "read"), Severity::Error, DATA0, "column 'index' appears twice");
+
+    let f = checked(|r| {
+        rewrite(&r.join(EPISODES0), |b| {
+            let len = b.column_by_name("length").unwrap().as_primitive::<Int64Type>();
+            let mut v = len.values().to_vec();
+            v[1] = 0;
+            let col: Int64Array = v.into();
+            replace_column(b, "length", Some((Field::new("length", DataType::Int64, true), Arc::new(col))))
+        })
+    });
+    let x = only(&f, "read");
+    assert_finding(
+        x,
+        Severity::Error,
+        EPISODES0,
+        "episode 1 has length 0: an episode holds at least one frame",
+    );
+}
+
 /// A 30 fps recording or another arm's, with the environment's names and widths, trained and
 /// deployed silently before: the clone replays at 10 fps, or on a body of other lengths.
 #[test]
@@ -441,8 +500,9 @@ fn a_dataset_in_degrees_does_not_fit() {
     assert!(e.contains("past two full turns (4π)") && e.contains("degrees"), "{e}");
     assert!(!e.contains('\n'), "{e}");
     ds.action = original;
-    // The box columns are metres and are not joints: only the six joints are checked.
-    ds.state[6] = -40.0;
+    // The box columns are metres, not joints: the turns rule reads only the six joints, and
+    // the box's own rule a position past 20 m.
+    ds.state[6] = -15.0;
     fits_env(&ds).unwrap();
     ds.state[ds.state_dim + 4] = 180.0;
     let e = err_of(fits_env(&ds));

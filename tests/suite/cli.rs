@@ -246,6 +246,28 @@ fn a_dataset_from_elsewhere_is_checked_then_trained_on() {
     let third = small_run(dir.path(), "third", &["--dataset", beside.to_str().unwrap()]);
     assert!(third.status.success(), "{}", String::from_utf8_lossy(&third.stderr));
     assert_eq!(metrics_of(&dir.path().join("third"))["trained_on_sha256"], tree.as_str());
+    // What `dataset check` calls an error is not trained on (stats that are not the data's,
+    // here none at all, trained silently before).
+    std::fs::write(beside.join("meta/stats.json"), "{}").unwrap();
+    let refused = small_run(dir.path(), "fourth", &["--dataset", beside.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        format!(
+            "error: --dataset {b}: meta/stats.json: [stats-global] no stats for feature 'observation.state' (and 1 more); `course-check dataset check {b}` lists every finding",
+            b = beside.display()
+        )
+    );
+    assert!(!dir.path().join("fourth").exists());
+    // A run's folder names its dataset.
+    let run_folder = dir.path().join("recorded");
+    let refused = small_run(dir.path(), "fifth", &["--dataset", run_folder.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains(&format!("a run's folder, not a dataset; its dataset is {}", ds.display())),
+        "{err}"
+    );
 
     // Columns in another order than the environment's: refused, naming the mismatch.
     let info = copy.join("meta/info.json");
