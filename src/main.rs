@@ -636,6 +636,13 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
 /// chapter with an ex3> ex3 ...`. Which words are aliases is read from the course's chapters,
 /// so a new chapter's id and exercises work the same way.
 fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
+    // `course-check ex3 --root DIR` said "no course.toml in ..., pass --root DIR": clap leaves
+    // an alias's words unparsed, the global flag among them.
+    let (words, root) = take_root(words)?;
+    let course = &match root {
+        Some(flag) => Course { flag: Some(flag), found: std::cell::OnceCell::new() },
+        None => Course { flag: course.flag.clone(), found: course.found.clone() },
+    };
     let name = words.first().map(|w| w.to_string_lossy().into_owned()).unwrap_or_default();
     let chapters = chapter::all(course.root()?)?;
     // The rest is parsed here, under the name typed, so usage and messages say what was typed.
@@ -659,6 +666,22 @@ fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
             owners.iter().map(|c| c.id.as_str()).collect::<Vec<_>>().join(", ")
         ),
     }
+}
+
+/// `--root DIR` (or `--root=DIR`) taken out of an alias's words, the last one given.
+fn take_root(words: Vec<OsString>) -> Result<(Vec<OsString>, Option<PathBuf>)> {
+    let (mut rest, mut root) = (Vec::new(), None);
+    let mut it = words.into_iter();
+    while let Some(w) = it.next() {
+        if w == "--root" {
+            root = Some(PathBuf::from(it.next().context("--root needs a folder: --root DIR")?));
+        } else if let Some(dir) = w.to_str().and_then(|s| s.strip_prefix("--root=")) {
+            root = Some(PathBuf::from(dir));
+        } else {
+            rest.push(w);
+        }
+    }
+    Ok((rest, root))
 }
 
 /// Clap's own usage error (or help) and exit, as for any other command.

@@ -285,7 +285,7 @@ pub fn list(chapter: &Chapter, out: &mut dyn Write) -> Result<()> {
     } else {
         writeln!(
             out,
-            "Nothing left to do in {}: the other answers were seen before they were predicted.",
+            "Nothing left to do in {}: the other answers have been shown without a prediction that counted.",
             chapter.id
         )?;
     }
@@ -300,9 +300,12 @@ enum Status {
     /// A code exercise that passed once, and whose file failed its latest check: the learner
     /// broke it since, and the list should not call it done.
     Failing,
-    /// A predict-then-run exercise whose answer a run showed before the learner predicted it:
-    /// it can no longer be done, and the list says so rather than "pending".
+    /// A predict-then-run exercise whose answer a run showed before the learner predicted it
+    /// right: it can no longer be done, and the list says so rather than "pending".
     Seen,
+    /// The same after a prediction that did not count (wrong, or at practice settings): the
+    /// learner did predict (the list said "not predicted").
+    Shown,
 }
 
 impl Status {
@@ -310,7 +313,11 @@ impl Status {
         let Some(s) = s else { return Status::Pending };
         if !s.passed {
             let revealed = matches!(ex.kind, Kind::Predict(_)) && s.attempts > 0;
-            return if revealed { Status::Seen } else { Status::Pending };
+            return match (revealed, s.predictions.is_empty()) {
+                (false, _) => Status::Pending,
+                (true, true) => Status::Seen,
+                (true, false) => Status::Shown,
+            };
         }
         let failing =
             matches!(ex.kind, Kind::Code(_)) && s.last_result.as_deref().is_some_and(|r| r != code::PASSED);
@@ -323,6 +330,7 @@ impl Status {
             Status::Done => "done",
             Status::Failing => "done earlier, now failing",
             Status::Seen => "answer seen, not predicted",
+            Status::Shown => "answer shown, not counted",
         }
     }
 }
@@ -582,10 +590,20 @@ mod tests {
             list(&chapter, &mut out).unwrap();
             String::from_utf8(out).unwrap()
         };
-        state::update(&ctx.state_file(), "ex1", |s| (s.attempts, s.last_result) = (1, Some("wrong".into())))
-            .unwrap();
+        state::update(&ctx.state_file(), "ex1", |s| {
+            (s.attempts, s.last_result) = (1, Some("unclear".into()))
+        })
+        .unwrap();
         let text = listed();
         assert!(text.contains("ex1       predict-then-run  answer seen, not predicted  "), "{text}");
+        // A wrong first prediction was a prediction: the list said "not predicted".
+        state::update(&ctx.state_file(), "ex1", |s| {
+            s.predictions.push(state::Prediction { letter: 'A', at: 1 });
+            s.last_result = Some("wrong".into());
+        })
+        .unwrap();
+        let text = listed();
+        assert!(text.contains("ex1       predict-then-run  answer shown, not counted  "), "{text}");
         assert!(text.contains("0 of 3 exercises done") && text.contains("Next: ex2 ("), "{text}");
         state::update(&ctx.state_file(), "ex2", |s| s.passed = true).unwrap();
         state::update(&ctx.state_file(), "ex3", |s| {
@@ -596,7 +614,7 @@ mod tests {
         assert!(
             text.contains("2 of 3 exercises done")
                 && text.contains(
-                    "Nothing left to do in ch5.8: the other answers were seen before they were predicted."
+                    "Nothing left to do in ch5.8: the other answers have been shown without a prediction that counted."
                 ),
             "{text}"
         );

@@ -163,7 +163,7 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     );
     let listed = course_check(&root, &["exercises", "ch0.1"]).stdout;
     assert!(
-        listed.contains("0 of 1 exercises done") && listed.contains("answer seen, not predicted"),
+        listed.contains("0 of 1 exercises done") && listed.contains("answer shown, not counted"),
         "{listed}"
     );
     // Right before any reveal, it counts.

@@ -330,6 +330,23 @@ fn ex3_a_file_taking_in_the_solution_is_not_done() {
     assert_eq!(state["exercises"]["ex3"]["passed"], false);
 }
 
+/// `--root` after an exercise's short form: clap left it among the alias's words, and the
+/// command said "no course.toml ... pass --root DIR" with --root given.
+#[test]
+fn an_alias_takes_root_after_its_name() {
+    let root = project();
+    let elsewhere = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_course-check"))
+        .current_dir(elsewhere.path())
+        .env_remove("COURSE_CHECK_ROOT")
+        .args(["ex3", "--root", root.path().to_str().unwrap(), "--hint"])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "{stdout}{stderr}");
+    assert!(stdout.starts_with("ex3 · Write the scripted expert"), "{stdout}");
+}
+
 /// A FIFO in the learner's file's place blocked the check for good in its read.
 #[cfg(unix)]
 #[test]
