@@ -122,7 +122,8 @@ enum Command {
         #[command(flatten)]
         config: ConfigArgs,
         /// The seeds the shards were given [default: the chapter's `seeds`].
-        #[arg(long, value_delimiter = ',')]
+        // Set, not appended: `--seeds 0,1 --seeds 0,1,2` read as [0, 1, 0, 1, 2].
+        #[arg(long, value_delimiter = ',', action = clap::ArgAction::Set)]
         seeds: Vec<u64>,
         #[arg(long, hide = true)]
         registry: Option<PathBuf>,
@@ -252,7 +253,7 @@ struct CheckArgs {
     #[command(flatten)]
     config: ConfigArgs,
     /// Seeds to verify the claims on, comma separated [default: the chapter's `seeds`].
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', action = clap::ArgAction::Set)]
     seeds: Vec<u64>,
     /// Hardware tier for wallclock.csv (default: detected).
     #[arg(long)]
@@ -597,6 +598,13 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
         Command::Page { chapter, out, report } => {
             let chapter = course.chapter(&chapter)?;
             let out = course.out_or(out, || chapter.root.join("site"))?;
+            if out.exists() && !out.is_dir() {
+                bail!(
+                    "--out {} is not a folder; give the folder to write {} into",
+                    out.display(),
+                    chapter.page_file()
+                );
+            }
             let report = report.unwrap_or_else(|| chapter.report_dir());
             if let Some(code) = regions_drifted(&chapter, "page")? {
                 return Ok(code);
@@ -901,7 +909,10 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
             part.seconds["wall"],
             out.join("shard.json").display()
         );
-        println!("join every shard's folder with: course-check merge DIR...");
+        // Exit 0 says the shard measured its seeds, not that claims held: none is judged here.
+        println!(
+            "no claim is judged in a shard: join every shard's folder with `course-check merge DIR...`, which judges them over every seed"
+        );
         return Ok(ExitCode::SUCCESS);
     }
     let report = verify::verify(&scene, &opts)?;

@@ -189,6 +189,15 @@ pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Re
 
 /// report.json, read with the writer's type (its ranges are checked by [`build_from`]).
 fn read_report(chapter: &Chapter, report_dir: &Path) -> Result<Report> {
+    if report_dir.is_file() {
+        bail!("--report {} is a file; give the folder that holds report.json", chapter.show(report_dir));
+    }
+    if !report_dir.join("report.json").exists() && report_dir.join("shard.json").is_file() {
+        bail!(
+            "{} is a shard's folder (shard.json): join every shard with `course-check merge DIR...`, then render the merged report",
+            chapter.show(report_dir)
+        );
+    }
     let path = report_dir.join("report.json");
     let shown = chapter.show(&path);
     let text = crate::files::read_text(&path)

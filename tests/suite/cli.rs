@@ -616,3 +616,39 @@ fn a_run_never_overwrites_its_own_inputs() {
     assert!(err.contains("holds NOTES.txt, which a course-check run folder never writes"), "{err}");
     assert_eq!(std::fs::read_to_string(dir.path().join("mine/NOTES.txt")).unwrap(), "mine");
 }
+
+/// Mistakes in what `page`, `check` and `merge` are pointed at: one line saying what the path
+/// is (before: "cannot create /dev/null: File exists", "cannot read .../report.json; run
+/// check first" for a shard's folder, and two `--seeds` read as one list of both).
+#[test]
+fn pointing_page_and_check_at_the_wrong_thing_is_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(common::bin()).current_dir(root).args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).trim_end().to_string())
+    };
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let f = file.to_str().unwrap();
+    let (code, err) = run(&["page", "ch5.8", "--report", f]);
+    assert_eq!(
+        (code, err),
+        (Some(2), format!("error: --report {f} is a file; give the folder that holds report.json"))
+    );
+    let (code, err) = run(&["page", "ch5.8", "--out", f]);
+    assert_eq!(
+        (code, err),
+        (Some(2), format!("error: --out {f} is not a folder; give the folder to write ch5.8.html into"))
+    );
+    let shard = dir.path().join("shard");
+    std::fs::create_dir(&shard).unwrap();
+    std::fs::write(shard.join("shard.json"), "{}").unwrap();
+    let (code, err) = run(&["page", "ch5.8", "--report", shard.to_str().unwrap()]);
+    assert_eq!(code, Some(2));
+    assert!(err.ends_with("is a shard's folder (shard.json): join every shard with `course-check merge DIR...`, then render the merged report"), "{err}");
+    let (code, err) = run(&["check", "ch5.8", "--seeds", "0,1", "--seeds", "0,1,2"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("'--seeds <SEEDS>' cannot be used multiple times"), "{err}");
+    assert!(!file.with_extension("html").exists() && std::fs::read_to_string(&file).unwrap() == "x");
+}
