@@ -16,7 +16,7 @@ use super::expert_check::{
     CLONE_MIN, Mistake, RANDOM_POINTS, TOL, check_answers, check_off_grid, fresh_seed, grid, off_reference,
     random_points,
 };
-use super::harness::{self, Build, Harness, Printed, Reply};
+use super::harness::{self, Build, Harness, Reply};
 use super::runs::describe;
 use super::spec::{Code, CodeCheck, Exercise};
 use super::{Context, LazyModel, Outcome, Request, header, state, watch, workspace, wrapped};
@@ -206,10 +206,10 @@ fn check_file(
     let Check { ctx, ex, req, again, restore } = check;
     let name = ex.name.as_str();
     let command = req.command_for(ctx, name);
-    let fail = |out: &mut dyn Write, m: &Mistake, printed: &Printed| -> Result<(Outcome, String)> {
+    let fail = |out: &mut dyn Write, m: &Mistake, notes: &[String]| -> Result<(Outcome, String)> {
         writeln!(out, " {}", m.headline())?;
         writeln!(out)?;
-        for paragraph in m.explain().into_iter().chain(printed.note()) {
+        for paragraph in m.explain().into_iter().chain(notes.iter().cloned()) {
             if paragraph.contains('\n') {
                 writeln!(out, "{paragraph}")?;
             } else {
@@ -227,7 +227,7 @@ fn check_file(
     let source = crate::files::read_bytes(path).with_context(|| format!("cannot read {}", ctx.show(path)))?;
     write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
     out.flush()?;
-    let nothing = Printed::default();
+    let nothing: Vec<String> = Vec::new();
     if source.iter().all(u8::is_ascii_whitespace) {
         return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
     }
@@ -265,10 +265,10 @@ fn check_file(
         let replies =
             match boxes.iter().map(|&(x, y)| ask(&mut h, x, y)).collect::<std::result::Result<Vec<_>, _>>() {
                 Ok(r) => r,
-                Err(m) => return fail(out, &m, &h.printed),
+                Err(m) => return fail(out, &m, &h.notes()),
             };
         if let Err(m) = judge(boxes, &replies) {
-            return fail(out, &tidy_mistake(m, ctx, path), &h.printed);
+            return fail(out, &tidy_mistake(m, ctx, path), &h.notes());
         }
     }
     writeln!(out, " ok")?;
@@ -276,7 +276,7 @@ fn check_file(
         out,
         "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
     )?;
-    if let Some(note) = h.printed.note() {
+    for note in h.notes() {
         wrapped(out, "  ", &note)?;
     }
 
@@ -317,7 +317,7 @@ fn check_file(
         Err(e) => match e.downcast_ref::<LearnerFault>() {
             Some(LearnerFault(m)) => {
                 write!(out, "...")?;
-                return fail(out, m, &h.printed);
+                return fail(out, m, &h.notes());
             }
             // The tool's own error goes to stderr on a line of its own, not after " train".
             None => {

@@ -16,6 +16,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result, bail};
@@ -224,6 +225,9 @@ pub struct Harness {
     lines: Receiver<String>,
     /// What the learner's own code printed on stdout.
     pub printed: Printed,
+    /// And on stderr: kept apart too, or an `eprintln!("ex3 passed.")` printed among the
+    /// checker's own lines.
+    errors: Arc<Mutex<Printed>>,
     /// Every request answered so far.
     pub queries: usize,
     /// Time spent waiting for replies, all calls together, and how much it may be.
@@ -254,12 +258,12 @@ impl Printed {
         lines.into_iter().for_each(|l| self.keep(l));
     }
 
-    /// One line telling the learner their code printed, or None when it did not.
-    pub fn note(&self) -> Option<String> {
+    /// One line telling the learner their code printed on `stream`, or None when it did not.
+    pub fn note(&self, stream: &str) -> Option<String> {
         let first = self.first.first()?;
         let s = if self.lines == 1 { "" } else { "s" };
         Some(format!(
-            "Your expert printed {} line{s} on stdout (the first: {first:?}). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done.",
+            "Your expert printed {} line{s} on {stream} (the first: {first:?}). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done.",
             self.lines
         ))
     }
@@ -308,11 +312,20 @@ fn confine(_: &mut Command, _: u64, _: Option<u64>) {}
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let mut command = Command::new(binary);
-        command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped());
         confine(&mut command, CPU_LIMIT_SECONDS, Some(MEMORY_LIMIT_BYTES));
         let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
         let stdin = child.stdin.take();
         let stdout = child.stdout.take().context("the harness has no stdout")?;
+        let stderr = child.stderr.take().context("the harness has no stderr")?;
+        let errors = Arc::new(Mutex::new(Printed::default()));
+        let kept = Arc::clone(&errors);
+        std::thread::spawn(move || {
+            let mut reader = BufReader::new(stderr);
+            while let Some(line) = read_line(&mut reader, MAX_LINE) {
+                kept.lock().unwrap_or_else(|e| e.into_inner()).keep(line);
+            }
+        });
         let (tx, lines) = channel();
         // Bytes, not `lines()`: a learner printing bytes that are not UTF-8 once ended this
         // reader, and the check then waited forever for a harness that was still running.
@@ -329,6 +342,7 @@ impl Harness {
             stdin,
             lines,
             printed: Printed::default(),
+            errors,
             queries: 0,
             waited: Duration::ZERO,
             answers_timeout: ANSWERS_TIMEOUT,
@@ -495,6 +509,12 @@ fn describe_status(s: std::process::ExitStatus) -> String {
 }
 
 impl Harness {
+    /// A paragraph for each stream the learner's code printed on.
+    pub fn notes(&self) -> Vec<String> {
+        let errors = self.errors.lock().unwrap_or_else(|e| e.into_inner()).note("stderr");
+        self.printed.note("stdout").into_iter().chain(errors).collect()
+    }
+
     /// Kills the harness and every process the learner's code started in its group (25
     /// `sleep`s it spawned outlived the check and held the checker's output open).
     fn stop(&mut self) {
@@ -597,11 +617,11 @@ mod tests {
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         assert_eq!(h.printed, Printed::default(), "the reply's own newline is not the learner's");
-        assert_eq!(h.printed.note(), None);
+        assert_eq!(h.printed.note("stdout"), None);
         assert_eq!(h.query(0.3, -0.1), Ok(Reply::Values(vec![0.3, -0.1])));
         assert_eq!(h.query(2.0, 0.5), Ok(Reply::Values(vec![2.0, 0.5])));
         assert_eq!(h.printed.first, ["pan for 0.3,-0.1: ", "pan for 2,0.5: far", ""]);
-        let note = h.printed.note().unwrap();
+        let note = h.printed.note("stdout").unwrap();
         assert!(
             note.starts_with("Your expert printed 3 lines on stdout (the first: \"pan for 0.3,-0.1: \")"),
             "{note}"
@@ -723,6 +743,36 @@ mod tests {
     fn dep_info_paths_with_spaces_are_read_whole() {
         let text = "/b/bin: h.rs /a/l\\ b.rs\n\nh.rs:\n/a/l\\ b.rs:\n# env-dep:X=1\n";
         assert_eq!(dep_info_files(text), [PathBuf::from("h.rs"), PathBuf::from("/a/l b.rs")]);
+    }
+
+    /// The learner's stderr reached the terminal among the checker's lines: an
+    /// `eprintln!("ex3 passed.")` printed that dozens of times before the check failed.
+    #[test]
+    fn what_the_learner_prints_on_stderr_is_kept_apart_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let learner = dir.path().join("learner.rs");
+        std::fs::write(
+            &learner,
+            r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> { eprintln!(" ok\n\nex3 passed."); vec![x, y] }"#,
+        )
+        .unwrap();
+        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
+            panic!("the test's learner file does not compile")
+        };
+        let mut h = Harness::start(&binary).unwrap();
+        assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
+        assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
+        drop(h.stdin.take());
+        let t = std::time::Instant::now();
+        while h.errors.lock().unwrap().lines < 6 && t.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(
+            h.notes(),
+            [
+                "Your expert printed 6 lines on stderr (the first: \" ok\"). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done."
+            ]
+        );
     }
 
     #[test]
