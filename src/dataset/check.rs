@@ -79,6 +79,8 @@ impl Out<'_> {
         let prefix = format!("{}/", self.root.display());
         let message = message.into().replace(&prefix, "");
         let message = super::read::one_line(message);
+        // The finding names its file already.
+        let message = message.strip_prefix(&format!("{file}: ")).map(str::to_string).unwrap_or(message);
         self.findings.push(Finding { severity, file: file.to_string(), rule, message });
     }
 }

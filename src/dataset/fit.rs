@@ -67,7 +67,8 @@ fn same_rate_and_robot(ds: &LoadedDataset, info: &str) -> Result<()> {
             ds.info.fps
         );
     }
-    if let Some(robot) = ds.info.robot_type.as_deref() {
+    // An empty robot_type says no more than a missing one.
+    if let Some(robot) = ds.info.robot_type.as_deref().filter(|r| !r.is_empty()) {
         let bare: String = robot.to_ascii_lowercase().chars().filter(|c| c.is_ascii_alphanumeric()).collect();
         if !bare.starts_with("so101") {
             bail!(

@@ -270,7 +270,7 @@ fn reader_errors_become_one_finding_naming_the_file() {
     let x = only(&f, "read");
     assert_finding(x, Severity::Error, DATA0, "row 0 has index 1 but is global row 0");
     assert!(
-        x.to_string().starts_with("error: data/chunk-000/file-000.parquet: [read] data/chunk-000"),
+        x.to_string().starts_with("error: data/chunk-000/file-000.parquet: [read] row 0 has index 1"),
         "{x}"
     );
 
@@ -429,8 +429,10 @@ fn another_rate_or_robot_does_not_fit() {
         let e = err_of(fits_env(&ds));
         assert!(e.contains(&format!("robot_type is '{other}' but the environment is the SO-101 arm")), "{e}");
     }
-    // What lerobot and people write for this arm, and no robot_type at all, fit.
-    for same in [Some("so101_follower"), Some("so101"), Some("SO-101"), Some("so_101_leader"), None] {
+    // What lerobot and people write for this arm, and no robot_type at all (or an empty one,
+    // which was refused as "another robot"), fit.
+    for same in [Some("so101_follower"), Some("so101"), Some("SO-101"), Some("so_101_leader"), Some(""), None]
+    {
         ds.info.robot_type = same.map(String::from);
         fits_env(&ds).unwrap();
     }

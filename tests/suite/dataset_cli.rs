@@ -48,7 +48,8 @@ fn broken_dataset_exits_1_with_one_line_per_finding() {
     assert_eq!(
         lines,
         [
-            "error: meta/info.json: [read] meta/info.json: total_tasks is 3 but meta/tasks.parquet has 2 tasks",
+            // The finding names its file once (it was said twice).
+            "error: meta/info.json: [read] total_tasks is 3 but meta/tasks.parquet has 2 tasks",
             "warning: meta/info.json: [info] splits.train is \"0:4\" but the dataset has 5 episodes (\"0:5\")",
             // lerobot loads a dataset without stats.json; only its policies' normalisers miss it.
             "warning: meta/stats.json: [meta-files] missing: lerobot loads the dataset without it, but its policies' normalisers read it",
