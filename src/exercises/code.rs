@@ -235,9 +235,10 @@ fn check_file(
     let binary = match harness::build(path, &build_dir)? {
         // rustc's own list of what it read: a scan of the text for `#[path]` and `include!`
         // was got round by raw strings, comments, macros and a linked module file.
-        Build::Built { read, .. } if read.iter().any(|f| !crate::files::same_file(f, path)) => {
-            let other = read.iter().find(|f| !crate::files::same_file(f, path)).cloned().unwrap_or_default();
-            return fail(out, &Mistake::PullsInCode { how: ctx.show(&other) }, &nothing);
+        Build::Built { others, .. } if !others.is_empty() => {
+            let other = Path::new(&others[0]);
+            let how = if other.exists() { ctx.show(other) } else { format!("{:?}", others[0]) };
+            return fail(out, &Mistake::PullsInCode { how }, &nothing);
         }
         Build::Built { binary, .. } => binary,
         Build::CompileError(stderr) => {

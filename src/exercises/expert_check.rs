@@ -148,7 +148,7 @@ impl Mistake {
             Mistake::NotImplemented { .. } => "not yet implemented".into(),
             Mistake::DoesNotCompile { .. } => "does not compile".into(),
             Mistake::CompileTimedOut => "does not finish compiling".into(),
-            Mistake::PullsInCode { .. } => "takes its code from another file".into(),
+            Mistake::PullsInCode { .. } => "takes another file into its compile".into(),
             Mistake::Panics { .. } => "panics".into(),
             Mistake::Stopped { how: Stopped::TimedOut, .. } => "does not answer (an endless loop?)".into(),
             Mistake::Stopped { how: Stopped::TooSlowInAll, .. } => "too slow".into(),

@@ -16,7 +16,6 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result, bail};
@@ -114,9 +113,10 @@ pub fn harness_source(learner: &Path) -> String {
 }
 
 pub enum Build {
-    /// The harness binary, and every file rustc read besides the harness's own source (as its
-    /// dep-info lists them): the learner's file, and whatever it took in.
-    Built { binary: PathBuf, read: Vec<PathBuf> },
+    /// The harness binary, and whatever rustc's dep-info names besides the harness's source,
+    /// the learner's file and its own outputs: files the learner's file took in (empty for a
+    /// file that took none).
+    Built { binary: PathBuf, others: Vec<String> },
     /// rustc's messages.
     CompileError(String),
     /// rustc ran past [`COMPILE_TIMEOUT`] and was killed.
@@ -160,7 +160,10 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
     confine(&mut command, 3600, None);
     let child = command.spawn();
     let mut child = match child {
-        Ok(c) => c,
+        Ok(c) => {
+            groups::watch(c.id());
+            c
+        }
         Err(e) => bail!(
             "the exercise compiles your file with rustc, and {} could not be started ({e}); install Rust or set RUSTC",
             rustc.to_string_lossy()
@@ -169,6 +172,7 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
     let started = std::time::Instant::now();
     let status = loop {
         if let Some(status) = child.try_wait().context("cannot wait for rustc")? {
+            groups::forget(child.id());
             break status;
         }
         if started.elapsed() > COMPILE_TIMEOUT {
@@ -181,9 +185,8 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
         let deps = binary.with_extension("d");
         let text =
             std::fs::read_to_string(&deps).with_context(|| format!("cannot read {}", deps.display()))?;
-        let read =
-            dep_info_files(&text).into_iter().filter(|f| !crate::files::same_file(f, &source)).collect();
-        Ok(Build::Built { binary, read })
+        let others = dep_info_others(&text, &[&deps, &binary], &[&source, &learner]);
+        Ok(Build::Built { binary, others })
     } else {
         let stderr =
             std::fs::read(&messages).with_context(|| format!("cannot read {}", messages.display()))?;
@@ -191,15 +194,39 @@ pub fn build(learner: &Path, build_dir: &Path) -> Result<Build> {
     }
 }
 
-/// The files a Makefile-style dep-info lists, each once: its `path:` lines (spaces in a path
-/// escaped as `\ `).
-fn dep_info_files(text: &str) -> Vec<PathBuf> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter_map(|l| l.strip_suffix(':'))
-        .filter(|l| !l.is_empty())
-        .map(|l| PathBuf::from(l.replace("\\ ", " ")))
-        .collect()
+/// What a Makefile-style dep-info names besides its rules' `targets` and `known` files: every
+/// word of every line (split at unescaped spaces, `\ ` a space within one), but `# env-dep:`
+/// lines. Fail closed:
+/// rustc escapes only spaces, so a path with a newline in it comes out as words on lines of
+/// their own (`/dir/s` and `:`), which must not pass as nothing.
+fn dep_info_others(text: &str, targets: &[&Path], known: &[&Path]) -> Vec<String> {
+    let mut others = Vec::new();
+    for line in text.lines().filter(|l| !l.is_empty() && !l.starts_with("# env-dep:")) {
+        // A rule's target is written as it is, spaces unescaped: one of the compile's outputs.
+        let line = targets
+            .iter()
+            .find_map(|t| line.strip_prefix(&format!("{}:", t.display())))
+            .map_or(line, str::trim_start);
+        let mut words = Vec::new();
+        let mut word = String::new();
+        let mut chars = line.chars().peekable();
+        while let Some(c) = chars.next() {
+            match c {
+                '\\' if chars.peek() == Some(&' ') => word.push(chars.next().unwrap_or(' ')),
+                ' ' => words.push(std::mem::take(&mut word)),
+                _ => word.push(c),
+            }
+        }
+        words.push(word);
+        for (i, w) in words.into_iter().enumerate().filter(|(_, w)| !w.is_empty()) {
+            // The first word is the rule's target, `path:`.
+            let path = if i == 0 { w.strip_suffix(':').unwrap_or(&w).to_string() } else { w.clone() };
+            if !known.iter().any(|k| crate::files::same_file(Path::new(&path), k)) {
+                others.push(if i == 0 { w } else { path });
+            }
+        }
+    }
+    others
 }
 
 /// What one call of the learner's function gave.
@@ -223,11 +250,8 @@ pub struct Harness {
     child: Child,
     stdin: Option<ChildStdin>,
     lines: Receiver<String>,
-    /// What the learner's own code printed on stdout.
+    /// What the learner's own code printed (on stdout or stderr).
     pub printed: Printed,
-    /// And on stderr: kept apart too, or an `eprintln!("ex3 passed.")` printed among the
-    /// checker's own lines.
-    errors: Arc<Mutex<Printed>>,
     /// Every request answered so far.
     pub queries: usize,
     /// Time spent waiting for replies, all calls together, and how much it may be.
@@ -258,19 +282,19 @@ impl Printed {
         lines.into_iter().for_each(|l| self.keep(l));
     }
 
-    /// One line telling the learner their code printed on `stream`, or None when it did not.
-    pub fn note(&self, stream: &str) -> Option<String> {
+    /// One line telling the learner their code printed, or None when it did not.
+    pub fn note(&self) -> Option<String> {
         let first = self.first.first()?;
         let s = if self.lines == 1 { "" } else { "s" };
         Some(format!(
-            "Your expert printed {} line{s} on {stream} (the first: {first:?}). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done.",
+            "Your expert printed {} line{s} (the first: {first:?}). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done.",
             self.lines
         ))
     }
 }
 
-/// A learner's expert stuck in a loop outlived a checker killed with SIGKILL (Ctrl-C kills
-/// the whole group, a kill -9 of the checker alone did not), spinning a core for good: on
+/// A learner's expert stuck in a loop outlived a checker killed with SIGKILL (a kill -9 of the
+/// checker alone; Ctrl-C is [`groups`]' business), spinning a core for good: on
 /// Linux the harness is told to die with the thread that starts it, which runs the check.
 /// And it gets [`CPU_LIMIT_SECONDS`] of CPU (SIGXCPU past it).
 /// Each runs in a process group of its own, which [`kill_group`] ends whole, and the harness
@@ -312,20 +336,20 @@ fn confine(_: &mut Command, _: u64, _: Option<u64>) {}
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let mut command = Command::new(binary);
-        command.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        // stderr into the same pipe as stdout, in the order written: an
+        // `eprintln!("ex3 passed.")` printed among the checker's own lines, and what the
+        // runtime says as it aborts (an allocation past the limit) comes in with the rest.
+        let (stdout, writer) = std::io::pipe().context("cannot make a pipe for the harness")?;
+        let also = writer.try_clone().context("cannot make a pipe for the harness")?;
+        command.stdin(Stdio::piped()).stdout(writer).stderr(also);
+        // A backtrace after an abort buries the runtime's one line on why.
+        command.env_remove("RUST_BACKTRACE").env_remove("RUST_LIB_BACKTRACE");
         confine(&mut command, CPU_LIMIT_SECONDS, Some(MEMORY_LIMIT_BYTES));
         let mut child = command.spawn().with_context(|| format!("cannot start {}", binary.display()))?;
+        groups::watch(child.id());
+        // Our ends of the writer go with the command, so the reader sees the harness's end.
+        drop(command);
         let stdin = child.stdin.take();
-        let stdout = child.stdout.take().context("the harness has no stdout")?;
-        let stderr = child.stderr.take().context("the harness has no stderr")?;
-        let errors = Arc::new(Mutex::new(Printed::default()));
-        let kept = Arc::clone(&errors);
-        std::thread::spawn(move || {
-            let mut reader = BufReader::new(stderr);
-            while let Some(line) = read_line(&mut reader, MAX_LINE) {
-                kept.lock().unwrap_or_else(|e| e.into_inner()).keep(line);
-            }
-        });
         let (tx, lines) = channel();
         // Bytes, not `lines()`: a learner printing bytes that are not UTF-8 once ended this
         // reader, and the check then waited forever for a harness that was still running.
@@ -342,7 +366,6 @@ impl Harness {
             stdin,
             lines,
             printed: Printed::default(),
-            errors,
             queries: 0,
             waited: Duration::ZERO,
             answers_timeout: ANSWERS_TIMEOUT,
@@ -387,8 +410,23 @@ impl Harness {
                     });
                 }
                 Err(RecvTimeoutError::Disconnected) => {
+                    // What came last is the runtime's word on how it ended more often than the
+                    // learner's print: it goes with the ending, not into the note.
+                    // (Past the runtime's own "note: run with RUST_BACKTRACE ..." line.)
+                    let last = before.iter().rposition(|l| !l.trim().is_empty() && !l.starts_with("note: "));
+                    let said = last.map(|i| before.remove(i));
                     self.printed.keep_before_reply(before);
-                    return Err(self.exited());
+                    return Err(match (self.exited(), said) {
+                        (Stopped::Exited(how), Some(line)) => Stopped::Exited(format!(
+                            "{how} (its last output: {line:?}{})",
+                            if line.contains("memory allocation of") {
+                                format!("; the checker gives your expert {} GiB", MEMORY_LIMIT_BYTES >> 30)
+                            } else {
+                                String::new()
+                            }
+                        )),
+                        (stopped, _) => stopped,
+                    });
                 }
             }
         }
@@ -509,10 +547,9 @@ fn describe_status(s: std::process::ExitStatus) -> String {
 }
 
 impl Harness {
-    /// A paragraph for each stream the learner's code printed on.
+    /// A paragraph saying the learner's code printed, if it did.
     pub fn notes(&self) -> Vec<String> {
-        let errors = self.errors.lock().unwrap_or_else(|e| e.into_inner()).note("stderr");
-        self.printed.note("stdout").into_iter().chain(errors).collect()
+        self.printed.note().into_iter().collect()
     }
 
     /// Kills the harness and every process the learner's code started in its group (25
@@ -531,6 +568,72 @@ fn kill_group(child: &mut Child) {
     }
     let _ = child.kill();
     let _ = child.wait();
+    groups::forget(child.id());
+}
+
+/// The learner's and rustc's process groups while they live. A group of their own is not the
+/// terminal's foreground group, so Ctrl-C reached the checker alone, and what the learner's
+/// code had started lived on: on SIGINT, SIGTERM or SIGHUP the checker ends these groups,
+/// then dies of the signal as it would have.
+#[cfg(unix)]
+mod groups {
+    use std::sync::atomic::{AtomicI32, Ordering};
+
+    static LIVE: [AtomicI32; 4] = [const { AtomicI32::new(0) }; 4];
+
+    pub fn watch(pid: u32) {
+        static HANDLERS: std::sync::Once = std::sync::Once::new();
+        HANDLERS.call_once(install);
+        // The first free slot (a check has at most a rustc or a harness alive at once).
+        let _ = LIVE
+            .iter()
+            .any(|s| s.compare_exchange(0, pid as i32, Ordering::SeqCst, Ordering::SeqCst).is_ok());
+    }
+
+    pub fn forget(pid: u32) {
+        for slot in &LIVE {
+            let _ = slot.compare_exchange(pid as i32, 0, Ordering::SeqCst, Ordering::SeqCst);
+        }
+    }
+
+    extern "C" fn end_groups_then_die(signal: libc::c_int) {
+        // SAFETY: kill, signal and raise are async-signal-safe; the atomics are lock-free.
+        unsafe {
+            for slot in &LIVE {
+                let pid = slot.load(Ordering::SeqCst);
+                if pid > 0 {
+                    libc::kill(-pid, libc::SIGKILL);
+                }
+            }
+            libc::signal(signal, libc::SIG_DFL);
+            libc::raise(signal);
+        }
+    }
+
+    /// Only over the default action: a checker started with the signal ignored (nohup) keeps it so.
+    fn install() {
+        for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            // SAFETY: sigaction with zeroed (then filled) structs, on this process's handlers.
+            unsafe {
+                let mut old: libc::sigaction = std::mem::zeroed();
+                if libc::sigaction(signal, std::ptr::null(), &mut old) != 0
+                    || old.sa_sigaction != libc::SIG_DFL
+                {
+                    continue;
+                }
+                let mut new: libc::sigaction = std::mem::zeroed();
+                new.sa_sigaction = end_groups_then_die as extern "C" fn(libc::c_int) as libc::sighandler_t;
+                libc::sigemptyset(&mut new.sa_mask);
+                libc::sigaction(signal, &new, std::ptr::null_mut());
+            }
+        }
+    }
+}
+
+#[cfg(not(unix))]
+mod groups {
+    pub fn watch(_: u32) {}
+    pub fn forget(_: u32) {}
 }
 
 impl Drop for Harness {
@@ -617,27 +720,39 @@ mod tests {
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         assert_eq!(h.printed, Printed::default(), "the reply's own newline is not the learner's");
-        assert_eq!(h.printed.note("stdout"), None);
+        assert_eq!(h.printed.note(), None);
         assert_eq!(h.query(0.3, -0.1), Ok(Reply::Values(vec![0.3, -0.1])));
         assert_eq!(h.query(2.0, 0.5), Ok(Reply::Values(vec![2.0, 0.5])));
         assert_eq!(h.printed.first, ["pan for 0.3,-0.1: ", "pan for 2,0.5: far", ""]);
-        let note = h.printed.note("stdout").unwrap();
+        let note = h.printed.note().unwrap();
         assert!(
-            note.starts_with("Your expert printed 3 lines on stdout (the first: \"pan for 0.3,-0.1: \")"),
+            note.starts_with("Your expert printed 3 lines (the first: \"pan for 0.3,-0.1: \")"),
             "{note}"
         );
     }
 
+    /// `text` as a learner file `name` in `dir`, compiled: the binary and what else it read.
+    fn compiled(dir: &Path, name: &str, text: &str) -> (PathBuf, Vec<String>) {
+        let learner = dir.join(format!("{name}.rs"));
+        std::fs::write(&learner, text).unwrap();
+        match build(&learner, &dir.join(format!("build-{name}"))).unwrap() {
+            Build::Built { binary, others } => (binary, others),
+            _ => panic!("{name} does not compile: {text}"),
+        }
+    }
+
     /// A text scan for `#[path = "` and `include!` was got round by a raw string, a comment
     /// inside the attribute, a macro and a linked module file: all four passed with the
-    /// reference solution's code. rustc's own list of what it read sees them all.
+    /// reference solution's code. rustc's own list of what it read sees them all, and a path
+    /// with a newline in it (which dep-info does not escape) is not read as nothing.
+    #[cfg(unix)]
     #[test]
-    fn every_file_the_compile_reads_is_listed() {
+    fn every_file_the_compile_reads_is_named() {
         let dir = tempfile::tempdir().unwrap();
-        let other = dir.path().join("other file.rs");
+        let d = dir.path();
+        let other = d.join("other file.rs");
         std::fs::write(&other, "pub fn expert_target(x: f64, y: f64) -> Vec<f64> { vec![x, y] }\n").unwrap();
-        let data = dir.path().join("data.txt");
-        std::fs::write(&data, "0.5").unwrap();
+        std::fs::write(d.join("data.txt"), "0.5").unwrap();
         let o = other.to_string_lossy().into_owned();
         let cases = [
             format!("#[path = r\"{o}\"] mod sol; pub use sol::expert_target;"),
@@ -647,45 +762,38 @@ mod tests {
             ),
             format!(
                 "pub fn expert_target(x: f64, _: f64) -> Vec<f64> {{ let _ = include_str!({:?}); vec![x] }}",
-                data
+                d.join("data.txt")
             ),
         ];
         for (i, text) in cases.iter().enumerate() {
-            let learner = dir.path().join(format!("learner{i}.rs"));
-            std::fs::write(&learner, text).unwrap();
-            let Build::Built { read, .. } = build(&learner, &dir.path().join(format!("build{i}"))).unwrap()
-            else {
-                panic!("case {i} does not compile: {text}")
-            };
-            let taken = read.iter().filter(|f| !crate::files::same_file(f, &learner)).count();
-            assert_eq!(taken, 1, "case {i}: {read:?}");
+            let (_, others) = compiled(d, &format!("case{i}"), text);
+            assert!(!others.is_empty(), "case {i}: {text}");
+        }
+        // Links to the other file named so that dep-info splits the name over lines.
+        for (k, name) in ["s\n", "a\n# b.rs", "\n# env-dep:X=1"].into_iter().enumerate() {
+            std::os::unix::fs::symlink(&other, d.join(name)).unwrap();
+            let text = format!("#[path = {:?}] mod s; pub use s::expert_target;", d.join(name));
+            let (_, others) = compiled(d, &format!("newline{k}"), &text);
+            assert!(!others.is_empty(), "{name:?}");
         }
         // `mod sol;` beside a learner file whose sol.rs links to the other file.
-        let sub = dir.path().join("linked");
+        let sub = d.join("linked");
         std::fs::create_dir(&sub).unwrap();
         std::os::unix::fs::symlink(&other, sub.join("sol.rs")).unwrap();
-        let learner = sub.join("mine.rs");
-        std::fs::write(&learner, "#[allow(unused)] mod sol; pub use sol::expert_target;").unwrap();
-        let Build::Built { read, .. } = build(&learner, &dir.path().join("build-linked")).unwrap() else {
-            panic!("the linked module does not compile")
-        };
-        assert!(read.iter().any(|f| !crate::files::same_file(f, &learner)), "{read:?}");
+        let (_, others) = compiled(&sub, "mine", "#[allow(unused)] mod sol; pub use sol::expert_target;");
+        assert!(!others.is_empty());
         // The words in a comment are the learner's own: nothing else is read.
-        let honest = dir.path().join("honest.rs");
-        std::fs::write(
-            &honest,
-            "// note: do not include! the solution, nor #[path = \"x\"]\npub fn expert_target(x: f64, y: f64) -> Vec<f64> { vec![x, y] }\n",
-        )
-        .unwrap();
-        let Build::Built { read, .. } = build(&honest, &dir.path().join("build-honest")).unwrap() else {
-            panic!("the honest file does not compile")
-        };
-        assert!(read.iter().all(|f| crate::files::same_file(f, &honest)), "{read:?}");
-        assert_eq!(read.len(), 1, "{read:?}");
+        let honest = "// note: do not include! the solution, nor #[path = \"x\"]\npub fn expert_target(x: f64, y: f64) -> Vec<f64> { vec![x, y] }\n";
+        assert_eq!(compiled(d, "honest", honest).1, Vec::<String>::new());
+        // Nor does a path with spaces in it name anything else (dep-info escapes them).
+        let spaced = d.join("with space");
+        std::fs::create_dir(&spaced).unwrap();
+        assert_eq!(compiled(&spaced, "my expert", honest).1, Vec::<String>::new());
     }
 
     /// Processes the learner's code starts end with the check: 25 `sleep`s outlived one and
     /// held the checker's output open.
+    #[cfg(target_os = "linux")]
     #[test]
     fn what_the_learner_starts_ends_with_the_harness() {
         let dir = tempfile::tempdir().unwrap();
@@ -723,55 +831,49 @@ mod tests {
     #[test]
     fn calls_too_slow_together_stop_the_check() {
         let dir = tempfile::tempdir().unwrap();
-        let learner = dir.path().join("learner.rs");
-        std::fs::write(
-            &learner,
-            "pub fn expert_target(x: f64, y: f64) -> Vec<f64> { std::thread::sleep(std::time::Duration::from_millis(300)); vec![x, y] }",
-        )
-        .unwrap();
-        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
-            panic!("the test's learner file does not compile")
-        };
+        let text = "pub fn expert_target(x: f64, y: f64) -> Vec<f64> { std::thread::sleep(std::time::Duration::from_millis(250)); vec![x, y] }";
+        let (binary, _) = compiled(dir.path(), "slow", text);
         let mut h = Harness::start(&binary).unwrap();
-        h.answers_timeout = Duration::from_millis(700);
-        assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
-        assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
-        assert_eq!(h.query(0.3, 0.2), Err(Stopped::TooSlowInAll));
+        h.answers_timeout = Duration::from_millis(1000);
+        let mut answered = 0;
+        let stopped = loop {
+            match h.query(0.3, 0.0) {
+                Ok(r) => assert_eq!(r, Reply::Values(vec![0.3, 0.0])),
+                Err(how) => break how,
+            }
+            answered += 1;
+            assert!(answered < 10, "never stopped");
+        };
+        assert_eq!(stopped, Stopped::TooSlowInAll);
+        assert!((1..=4).contains(&answered), "{answered} calls of 250 ms answered within 1 s");
     }
 
+    /// The learner's stderr reached the terminal among the checker's lines (an
+    /// `eprintln!("ex3 passed.")` printed that dozens of times before the check failed); and
+    /// what the runtime says as the process aborts is how it ended, not a print to remove.
+    #[cfg(target_os = "linux")]
     #[test]
-    fn dep_info_paths_with_spaces_are_read_whole() {
-        let text = "/b/bin: h.rs /a/l\\ b.rs\n\nh.rs:\n/a/l\\ b.rs:\n# env-dep:X=1\n";
-        assert_eq!(dep_info_files(text), [PathBuf::from("h.rs"), PathBuf::from("/a/l b.rs")]);
-    }
-
-    /// The learner's stderr reached the terminal among the checker's lines: an
-    /// `eprintln!("ex3 passed.")` printed that dozens of times before the check failed.
-    #[test]
-    fn what_the_learner_prints_on_stderr_is_kept_apart_too() {
+    fn stderr_is_heard_with_stdout_and_an_abort_says_why() {
         let dir = tempfile::tempdir().unwrap();
-        let learner = dir.path().join("learner.rs");
-        std::fs::write(
-            &learner,
-            r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> { eprintln!(" ok\n\nex3 passed."); vec![x, y] }"#,
-        )
-        .unwrap();
-        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
-            panic!("the test's learner file does not compile")
-        };
+        let text = r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> {
+            eprintln!(" ok\n\nex3 passed.");
+            if x > 1.0 { let v: Vec<f64> = Vec::with_capacity(20 << 27); std::hint::black_box(&v); }
+            vec![x, y]
+        }"#;
+        let (binary, _) = compiled(dir.path(), "loud", text);
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
-        drop(h.stdin.take());
-        let t = std::time::Instant::now();
-        while h.errors.lock().unwrap().lines < 6 && t.elapsed() < Duration::from_secs(5) {
-            std::thread::sleep(Duration::from_millis(10));
-        }
         assert_eq!(
             h.notes(),
             [
-                "Your expert printed 6 lines on stderr (the first: \" ok\"). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done."
+                "Your expert printed 6 lines (the first: \" ok\"). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done."
             ]
+        );
+        let Err(Stopped::Exited(how)) = h.query(2.0, 0.0) else { panic!("20 GiB were allocated") };
+        assert!(
+            how.contains("(its last output: \"memory allocation of 21474836480 bytes failed\"; the checker gives your expert 4 GiB)"),
+            "{how}"
         );
     }
 

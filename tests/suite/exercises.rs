@@ -322,7 +322,7 @@ fn ex3_a_file_taking_in_the_solution_is_not_done() {
     let r = course_check(root.path(), &["ex3"]);
     assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
     let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
-    assert!(flat.contains("takes its code from another file"), "{}", r.stdout);
+    assert!(flat.contains("takes another file into its compile"), "{}", r.stdout);
     assert!(flat.contains(&format!("({CHAPTER}/solutions/ex3_expert.rs)")), "{}", r.stdout);
     let list = course_check(root.path(), &["exercises", "ch5.8"]);
     assert!(!list.stdout.contains("Every exercise"), "{}", list.stdout);
@@ -655,7 +655,7 @@ fn ex3_an_expert_that_prints_is_still_heard_and_told_it_printed() {
     let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
     assert!(flat.contains("random box positions against the reference... ok"), "{}", r.stdout);
     assert!(
-        flat.contains("Your expert printed 50 lines on stdout (the first: \"pan for 0.26,-0.14: \")"),
+        flat.contains("Your expert printed 50 lines (the first: \"pan for 0.26,-0.14: \")"),
         "{}",
         r.stdout
     );
@@ -1090,6 +1090,54 @@ fn ex3_a_checker_killed_midway_leaves_no_expert_running() {
         unsafe { libc::kill(harness as i32, libc::SIGKILL) };
     }
     assert!(!still, "the expert harness {harness} outlived its checker");
+}
+
+/// Ctrl-C (SIGINT) of a checker whose learner's code had started a process: that process lived
+/// on once the learner's code ran in a process group of its own, which the terminal's Ctrl-C
+/// does not reach. The checker now ends the group, then dies of the signal.
+#[cfg(target_os = "linux")]
+#[test]
+fn ex3_ctrl_c_ends_what_the_learners_code_started() {
+    let root = project();
+    let solution =
+        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let file = root.path().join("spawn_ex3_expert.rs");
+    let pids = root.path().join("pids");
+    let spawn = format!(
+        "if !std::path::Path::new({p:?}).exists() {{ let c = std::process::Command::new(\"sleep\").arg(\"60\").spawn().unwrap(); std::fs::write({p:?}, c.id().to_string()).unwrap(); }} std::thread::sleep(std::time::Duration::from_millis(200)); {PAN_LINE}",
+        p = pids.to_str().unwrap()
+    );
+    std::fs::write(&file, solution.replace(PAN_LINE, &spawn)).unwrap();
+    let mut checker = Command::new(env!("CARGO_BIN_EXE_course-check"))
+        .args(["ex3", "--file", file.to_str().unwrap()])
+        .env("COURSE_CHECK_ROOT", root.path())
+        .current_dir(root.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    let sleep: u32 = loop {
+        if let Some(pid) = std::fs::read_to_string(&pids).ok().and_then(|t| t.parse().ok()) {
+            break pid;
+        }
+        assert!(started.elapsed().as_secs() < 60, "the learner's code started nothing");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert!(alive(sleep));
+    unsafe { libc::kill(checker.id() as i32, libc::SIGINT) };
+    let status = checker.wait().unwrap();
+    use std::os::unix::process::ExitStatusExt;
+    assert_eq!(status.signal(), Some(libc::SIGINT), "it dies of the signal, as before");
+    let t = std::time::Instant::now();
+    while alive(sleep) && t.elapsed().as_secs() < 5 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let still = alive(sleep);
+    if still {
+        unsafe { libc::kill(sleep as i32, libc::SIGKILL) };
+    }
+    assert!(!still, "the learner's sleep {sleep} outlived Ctrl-C of its checker");
 }
 
 /// A check refused because another check of the exercise runs says so in one line, before
