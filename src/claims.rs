@@ -102,9 +102,17 @@ pub struct Registry {
 pub const RATES: [&str; 5] = ["clone", "noop", "random", "expert", "obs_swap_clone"];
 
 impl Registry {
+    /// [`Registry::load`], then its runs read over `base`, the settings of the check it
+    /// judges ([`Registry::refuse_unchanged_runs`]).
+    pub fn load_over(path: &Path, base: &crate::config::RunConfig) -> Result<Registry> {
+        let reg = Registry::load(path)?;
+        reg.refuse_unchanged_runs(base, &path.display().to_string())?;
+        Ok(reg)
+    }
+
     pub fn load(path: &Path) -> Result<Registry> {
         let text =
-            std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            crate::files::read_text(path).with_context(|| format!("cannot read {}", path.display()))?;
         let reg = Registry::parse(&text, &path.display().to_string())?;
         // checks/<id>.json is chapter <id>'s: a registry copied for a new chapter that still
         // names the old one would write the old chapter's report from the new one's runs.

@@ -842,8 +842,7 @@ fn check(course: &Course, chapter: &Chapter, args: CheckArgs) -> Result<ExitCode
     verify::check_seeds(&base, &seeds)?;
     let registry = args.registry.clone().unwrap_or_else(|| chapter.registry_path());
     // A broken registry is reported before anything is printed or run.
-    let claims = course_check::claims::Registry::load(&registry)?;
-    claims.refuse_unchanged_runs(&base, &chapter.show(&registry))?;
+    let claims = course_check::claims::Registry::load_over(&registry, &base)?;
     // A tier's row is that hardware's time: a row measured here under another tier's name
     // would put this machine's seconds in that row of the page.
     if args.record_wallclock && !detected && tier != wallclock::detect_tier() {

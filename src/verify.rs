@@ -233,7 +233,7 @@ pub struct ShardReport {
 }
 
 fn check_inputs(opts: &VerifyOptions) -> Result<Registry> {
-    let registry = Registry::load(&opts.registry)?;
+    let registry = Registry::load_over(&opts.registry, &opts.base)?;
     check_seeds(&opts.base, &opts.seeds)?;
     Ok(registry)
 }
@@ -387,7 +387,7 @@ pub fn merge(
     out: &Path,
 ) -> Result<Report> {
     anyhow::ensure!(!shard_dirs.is_empty(), "merge needs at least one shard folder");
-    let registry = Registry::load(registry_path)?;
+    let registry = Registry::load_over(registry_path, base)?;
     let sha = registry_sha256(registry_path)?;
     let mut shards = Vec::new();
     for dir in shard_dirs {
@@ -632,7 +632,7 @@ fn rates_follow_distances(m: &Metrics) -> Result<()> {
 /// the chapter's is named, so it is never rendered as the chapter's check.
 /// `registry_name` names the registry in messages.
 pub fn recheck(report: &Report, dir: &Path, registry_path: &Path, registry_name: &str) -> Result<()> {
-    let registry = Registry::load(registry_path)?;
+    let registry = Registry::load_over(registry_path, &report.config)?;
     let reg = registry_name;
     anyhow::ensure!(
         registry.chapter == report.chapter,

@@ -220,7 +220,12 @@ fn check_info(info: &Info, out: &mut Out) {
             );
             continue;
         }
-        if !matches!(dtype, "float32" | "float64" | "int64" | "int32" | "bool" | "string") {
+        // lerobot takes any numpy dtype; only a name numpy lacks is wrong.
+        const NUMPY: [&str; 14] = [
+            "float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
+            "uint64", "bool", "string", "str",
+        ];
+        if !NUMPY.contains(&dtype) {
             out.push(Severity::Error, F, "features", format!("feature '{key}' has unknown dtype {dtype:?}"));
         }
         if spec.shape.is_empty() || spec.shape.contains(&0) {

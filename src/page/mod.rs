@@ -190,7 +190,10 @@ pub fn build_checked(chapter: &Chapter, out_dir: &Path, report_dir: &Path) -> Re
 /// report.json, read with the writer's type (its ranges are checked by [`build_from`]).
 fn read_report(chapter: &Chapter, report_dir: &Path) -> Result<Report> {
     if report_dir.is_file() {
-        bail!("--report {} is a file; give the folder that holds report.json", chapter.show(report_dir));
+        bail!(
+            "{} is a file, not a report folder; give the folder that holds report.json",
+            chapter.show(report_dir)
+        );
     }
     if !report_dir.join("report.json").exists() && report_dir.join("shard.json").is_file() {
         bail!(

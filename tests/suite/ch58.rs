@@ -283,29 +283,40 @@ fn a_gpu_tier_records_only_time_trained_on_its_gpu() {
     );
 }
 
-/// A wallclock.csv that `--record-wallclock` could not rewrite (a row of a tier the chapter no
-/// longer has) is said before the check runs: before, the check ran whole, wrote report.json,
-/// and only then refused to record.
-#[test]
-fn record_wallclock_refuses_a_stale_file_before_running() {
+/// A copy of the course's sources, chapters and registries, to edit.
+fn course_copy() -> tempfile::TempDir {
     let course = tempfile::tempdir().unwrap();
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     for dir in ["src", "chapters", "checks"] {
         common::copy_dir(&manifest.join(dir), &course.path().join(dir));
     }
     std::fs::copy(manifest.join("course.toml"), course.path().join("course.toml")).unwrap();
+    course
+}
+
+/// `course-check ch5.8 --record-wallclock` in the course at `root`.
+fn record_wallclock(root: &std::path::Path) -> std::process::Output {
+    Command::new(common::bin())
+        .current_dir(root)
+        .env_remove("COURSE_CHECK_ROOT")
+        .args(["ch5.8", "--record-wallclock", "--mirror"])
+        .arg(common::mirror())
+        .output()
+        .unwrap()
+}
+
+/// A wallclock.csv that `--record-wallclock` could not rewrite (a row of a tier the chapter no
+/// longer has) is said before the check runs: before, the check ran whole, wrote report.json,
+/// and only then refused to record.
+#[test]
+fn record_wallclock_refuses_a_stale_file_before_running() {
+    let course = course_copy();
     let csv = course.path().join("chapters/ch5.8_real_loop/wallclock.csv");
     let mut text = std::fs::read_to_string(&csv).unwrap();
     text.push_str("a100,1.50,2026-12-01,abc1234,Some GPU,8\n");
     let stale_line = text.lines().count();
     std::fs::write(&csv, &text).unwrap();
-    let out = Command::new(common::bin())
-        .current_dir(course.path())
-        .env_remove("COURSE_CHECK_ROOT")
-        .args(["ch5.8", "--record-wallclock", "--mirror"])
-        .arg(common::mirror())
-        .output()
-        .unwrap();
+    let out = record_wallclock(course.path());
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
@@ -323,12 +334,7 @@ fn record_wallclock_refuses_a_stale_file_before_running() {
 /// CHECK FAILED. (The chapter here is cut to one seed and small settings, its own settings.)
 #[test]
 fn a_failed_check_records_no_wallclock_row() {
-    let course = tempfile::tempdir().unwrap();
-    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    for dir in ["src", "chapters", "checks"] {
-        common::copy_dir(&manifest.join(dir), &course.path().join(dir));
-    }
-    std::fs::copy(manifest.join("course.toml"), course.path().join("course.toml")).unwrap();
+    let course = course_copy();
     let toml = course.path().join("chapters/ch5.8_real_loop/chapter.toml");
     let text = std::fs::read_to_string(&toml).unwrap().replace("seeds = [0, 1, 2, 3, 4]", "seeds = [0]");
     std::fs::write(&toml, format!("{text}demos = 8\nepochs = 30\neval_episodes = 6\n")).unwrap();
@@ -338,13 +344,7 @@ fn a_failed_check_records_no_wallclock_row() {
     std::fs::write(&registry, claims).unwrap();
     let csv = course.path().join("chapters/ch5.8_real_loop/wallclock.csv");
     let before = std::fs::read_to_string(&csv).unwrap();
-    let out = Command::new(common::bin())
-        .current_dir(course.path())
-        .env_remove("COURSE_CHECK_ROOT")
-        .args(["ch5.8", "--record-wallclock", "--mirror"])
-        .arg(common::mirror())
-        .output()
-        .unwrap();
+    let out = record_wallclock(course.path());
     let (stdout, err) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert_eq!(out.status.code(), Some(1), "{stdout}{err}");
     assert!(err.contains("expert-reaches"), "{err}");

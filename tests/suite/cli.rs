@@ -634,7 +634,10 @@ fn pointing_page_and_check_at_the_wrong_thing_is_one_line() {
     let (code, err) = run(&["page", "ch5.8", "--report", f]);
     assert_eq!(
         (code, err),
-        (Some(2), format!("error: --report {f} is a file; give the folder that holds report.json"))
+        (
+            Some(2),
+            format!("error: {f} is a file, not a report folder; give the folder that holds report.json")
+        )
     );
     let (code, err) = run(&["page", "ch5.8", "--out", f]);
     assert_eq!(
