@@ -1048,25 +1048,31 @@ fn alive(pid: u32) -> bool {
         .is_ok_and(|s| s.rsplit_once(") ").is_some_and(|(_, rest)| !rest.starts_with('Z')))
 }
 
+/// `ex3 --file` started on the reference solution with its pan line replaced by `pan_line`,
+/// output dropped.
+#[cfg(target_os = "linux")]
+fn ex3_in_background(root: &Path, name: &str, pan_line: &str) -> Child {
+    let solution = std::fs::read_to_string(root.join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
+    let file = root.join(format!("{name}_ex3_expert.rs"));
+    std::fs::write(&file, solution.replace(PAN_LINE, pan_line)).unwrap();
+    Command::new(env!("CARGO_BIN_EXE_course-check"))
+        .args(["ex3", "--file", file.to_str().unwrap()])
+        .env("COURSE_CHECK_ROOT", root)
+        .current_dir(root)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
 /// A checker killed with SIGKILL while the learner's expert loops for ever once left that
 /// expert spinning a core for good; it now dies with the checker.
 #[cfg(target_os = "linux")]
 #[test]
 fn ex3_a_checker_killed_midway_leaves_no_expert_running() {
     let root = project();
-    let solution =
-        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
-    let file = root.path().join("spin_ex3_expert.rs");
     let spin = format!("loop {{ std::hint::spin_loop(); }} #[allow(unreachable_code)] {PAN_LINE}");
-    std::fs::write(&file, solution.replace(PAN_LINE, &spin)).unwrap();
-    let mut checker = Command::new(env!("CARGO_BIN_EXE_course-check"))
-        .args(["ex3", "--file", file.to_str().unwrap()])
-        .env("COURSE_CHECK_ROOT", root.path())
-        .current_dir(root.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut checker = ex3_in_background(root.path(), "spin", &spin);
     // rustc first, then the harness: wait for a child that is the compiled expert.
     let started = std::time::Instant::now();
     let harness = loop {
@@ -1099,23 +1105,12 @@ fn ex3_a_checker_killed_midway_leaves_no_expert_running() {
 #[test]
 fn ex3_ctrl_c_ends_what_the_learners_code_started() {
     let root = project();
-    let solution =
-        std::fs::read_to_string(root.path().join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
-    let file = root.path().join("spawn_ex3_expert.rs");
     let pids = root.path().join("pids");
     let spawn = format!(
         "if !std::path::Path::new({p:?}).exists() {{ let c = std::process::Command::new(\"sleep\").arg(\"60\").spawn().unwrap(); std::fs::write({p:?}, c.id().to_string()).unwrap(); }} std::thread::sleep(std::time::Duration::from_millis(200)); {PAN_LINE}",
         p = pids.to_str().unwrap()
     );
-    std::fs::write(&file, solution.replace(PAN_LINE, &spawn)).unwrap();
-    let mut checker = Command::new(env!("CARGO_BIN_EXE_course-check"))
-        .args(["ex3", "--file", file.to_str().unwrap()])
-        .env("COURSE_CHECK_ROOT", root.path())
-        .current_dir(root.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut checker = ex3_in_background(root.path(), "spawn", &spawn);
     let started = std::time::Instant::now();
     let sleep: u32 = loop {
         if let Some(pid) = std::fs::read_to_string(&pids).ok().and_then(|t| t.parse().ok()) {
