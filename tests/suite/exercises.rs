@@ -1055,14 +1055,24 @@ fn ex3_in_background(root: &Path, name: &str, pan_line: &str) -> Child {
     let solution = std::fs::read_to_string(root.join(CHAPTER).join("solutions/ex3_expert.rs")).unwrap();
     let file = root.join(format!("{name}_ex3_expert.rs"));
     std::fs::write(&file, solution.replace(PAN_LINE, pan_line)).unwrap();
-    Command::new(env!("CARGO_BIN_EXE_course-check"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_course-check"));
+    command
         .args(["ex3", "--file", file.to_str().unwrap()])
         .env("COURSE_CHECK_ROOT", root)
         .current_dir(root)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+        .stderr(Stdio::null());
+    // As a terminal's shell starts it: a CI job run in the background inherits SIGINT ignored,
+    // which the checker (rightly) keeps.
+    use std::os::unix::process::CommandExt;
+    // SAFETY: signal(2) is async-signal-safe and touches only the child.
+    unsafe {
+        command.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
+    command.spawn().unwrap()
 }
 
 /// A checker killed with SIGKILL while the learner's expert loops for ever once left that
