@@ -250,10 +250,7 @@ impl Chapter {
     /// checks/ch5.8.json` from the root is the chapter's own).
     pub fn is_own_registry(&self, path: &Path) -> bool {
         let own = self.registry_path();
-        match (std::fs::canonicalize(path), std::fs::canonicalize(&own)) {
-            (Ok(a), Ok(b)) => a == b,
-            _ => path == own,
-        }
+        crate::files::same_file(path, &own) || path == own
     }
     /// Where `check <id>` writes report.json and its runs by default.
     pub fn report_dir(&self) -> PathBuf {

@@ -16,7 +16,7 @@ use super::expert_check::{
     CLONE_MIN, Mistake, RANDOM_POINTS, TOL, check_answers, check_off_grid, fresh_seed, grid, off_reference,
     random_points,
 };
-use super::harness::{self, Build, Harness, Reply};
+use super::harness::{self, Build, Harness, Printed, Reply};
 use super::runs::describe;
 use super::spec::{Code, CodeCheck, Exercise};
 use super::{Context, LazyModel, Outcome, Request, header, state, watch, workspace, wrapped};
@@ -206,10 +206,10 @@ fn check_file(
     let Check { ctx, ex, req, again, restore } = check;
     let name = ex.name.as_str();
     let command = req.command_for(ctx, name);
-    let fail = |out: &mut dyn Write, m: &Mistake, notes: &[String]| -> Result<(Outcome, String)> {
+    let fail = |out: &mut dyn Write, m: &Mistake, printed: &Printed| -> Result<(Outcome, String)> {
         writeln!(out, " {}", m.headline())?;
         writeln!(out)?;
-        for paragraph in m.explain().into_iter().chain(notes.iter().cloned()) {
+        for paragraph in m.explain().into_iter().chain(printed.note()) {
             if paragraph.contains('\n') {
                 writeln!(out, "{paragraph}")?;
             } else {
@@ -227,7 +227,7 @@ fn check_file(
     let source = crate::files::read_bytes(path).with_context(|| format!("cannot read {}", ctx.show(path)))?;
     write!(out, "{name} step 1/3: compiling your file on its own (rustc --edition 2021 -O)...")?;
     out.flush()?;
-    let nothing: Vec<String> = Vec::new();
+    let nothing = Printed::default();
     if source.iter().all(u8::is_ascii_whitespace) {
         return fail(out, &Mistake::EmptyFile { restore: restore.clone() }, &nothing);
     }
@@ -266,10 +266,10 @@ fn check_file(
         let replies =
             match boxes.iter().map(|&(x, y)| ask(&mut h, x, y)).collect::<std::result::Result<Vec<_>, _>>() {
                 Ok(r) => r,
-                Err(m) => return fail(out, &m, &h.notes()),
+                Err(m) => return fail(out, &m, &h.printed),
             };
         if let Err(m) = judge(boxes, &replies) {
-            return fail(out, &tidy_mistake(m, ctx, path), &h.notes());
+            return fail(out, &tidy_mistake(m, ctx, path), &h.printed);
         }
     }
     writeln!(out, " ok")?;
@@ -277,7 +277,7 @@ fn check_file(
         out,
         "  shoulder_pan matches -atan2(box_y, box_x) / {PAN_GAIN} within {TOL:e} rad, and the five constant joints are REACH_POSE."
     )?;
-    for note in h.notes() {
+    if let Some(note) = h.printed.note() {
         wrapped(out, "  ", &note)?;
     }
 
@@ -318,7 +318,7 @@ fn check_file(
         Err(e) => match e.downcast_ref::<LearnerFault>() {
             Some(LearnerFault(m)) => {
                 write!(out, "...")?;
-                return fail(out, m, &h.notes());
+                return fail(out, m, &h.printed);
             }
             // The tool's own error goes to stderr on a line of its own, not after " train".
             None => {

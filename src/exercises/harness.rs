@@ -547,11 +547,6 @@ fn describe_status(s: std::process::ExitStatus) -> String {
 }
 
 impl Harness {
-    /// A paragraph saying the learner's code printed, if it did.
-    pub fn notes(&self) -> Vec<String> {
-        self.printed.note().into_iter().collect()
-    }
-
     /// Kills the harness and every process the learner's code started in its group (25
     /// `sleep`s it spawned outlived the check and held the checker's output open).
     fn stop(&mut self) {
@@ -704,19 +699,15 @@ mod tests {
     #[test]
     fn what_the_learner_prints_neither_hides_nor_corrupts_a_reply() {
         let dir = tempfile::tempdir().unwrap();
-        let learner = dir.path().join("learner.rs");
-        std::fs::write(
-            &learner,
+        let (binary, _) = compiled(
+            dir.path(),
+            "learner",
             r#"pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64> {
                 if box_y != 0.0 { print!("pan for {box_x},{box_y}: "); }
                 if box_x > 1.0 { println!("far"); println!(); }
                 vec![box_x, box_y]
             }"#,
-        )
-        .unwrap();
-        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
-            panic!("the test's learner file does not compile")
-        };
+        );
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         assert_eq!(h.printed, Printed::default(), "the reply's own newline is not the learner's");
@@ -798,21 +789,17 @@ mod tests {
     fn what_the_learner_starts_ends_with_the_harness() {
         let dir = tempfile::tempdir().unwrap();
         let pids = dir.path().join("pids");
-        let learner = dir.path().join("learner.rs");
-        std::fs::write(
-            &learner,
-            format!(
+        let (binary, _) = compiled(
+            dir.path(),
+            "learner",
+            &format!(
                 r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> {{
                     let c = std::process::Command::new("sleep").arg("60").spawn().unwrap();
                     std::fs::write({pids:?}, c.id().to_string()).unwrap();
                     vec![x, y]
                 }}"#
             ),
-        )
-        .unwrap();
-        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
-            panic!("the test's learner file does not compile")
-        };
+        );
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         let pid: libc::pid_t = std::fs::read_to_string(&pids).unwrap().parse().unwrap();
@@ -865,10 +852,10 @@ mod tests {
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
         assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
         assert_eq!(
-            h.notes(),
-            [
+            h.printed.note().as_deref(),
+            Some(
                 "Your expert printed 6 lines (the first: \" ok\"). The checker keeps its answers apart from your output, so printing changed nothing; remove the print when you are done."
-            ]
+            )
         );
         let Err(Stopped::Exited(how)) = h.query(2.0, 0.0) else { panic!("20 GiB were allocated") };
         assert!(
@@ -894,20 +881,16 @@ mod tests {
     #[test]
     fn odd_or_huge_prints_neither_hang_the_check_nor_flood_the_report() {
         let dir = tempfile::tempdir().unwrap();
-        let learner = dir.path().join("learner.rs");
-        std::fs::write(
-            &learner,
+        let (binary, _) = compiled(
+            dir.path(),
+            "learner",
             r#"pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64> {
                 use std::io::Write;
                 let _ = std::io::stdout().write_all(b"caf\xe9\n");
                 print!("{}", "x".repeat(3_000_000));
                 vec![box_x, box_y]
             }"#,
-        )
-        .unwrap();
-        let Build::Built { binary, .. } = build(&learner, &dir.path().join("build")).unwrap() else {
-            panic!("the test's learner file does not compile")
-        };
+        );
         let (tx, rx) = channel();
         std::thread::spawn(move || {
             let mut h = Harness::start(&binary).unwrap();

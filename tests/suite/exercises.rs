@@ -1048,6 +1048,20 @@ fn alive(pid: u32) -> bool {
         .is_ok_and(|s| s.rsplit_once(") ").is_some_and(|(_, rest)| !rest.starts_with('Z')))
 }
 
+/// Whether `pid` is still alive 5 s on (then killed, so a failing test leaves nothing behind).
+#[cfg(target_os = "linux")]
+fn outlives(pid: u32) -> bool {
+    let t = std::time::Instant::now();
+    while alive(pid) && t.elapsed().as_secs() < 5 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let still = alive(pid);
+    if still {
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    }
+    still
+}
+
 /// `ex3 --file` started on the reference solution with its pan line replaced by `pan_line`,
 /// output dropped.
 #[cfg(target_os = "linux")]
@@ -1097,15 +1111,7 @@ fn ex3_a_checker_killed_midway_leaves_no_expert_running() {
     };
     checker.kill().unwrap();
     checker.wait().unwrap();
-    let killed = std::time::Instant::now();
-    while alive(harness) && killed.elapsed().as_secs() < 5 {
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    let still = alive(harness);
-    if still {
-        unsafe { libc::kill(harness as i32, libc::SIGKILL) };
-    }
-    assert!(!still, "the expert harness {harness} outlived its checker");
+    assert!(!outlives(harness), "the expert harness {harness} outlived its checker");
 }
 
 /// Ctrl-C (SIGINT) of a checker whose learner's code had started a process: that process lived
@@ -1134,15 +1140,7 @@ fn ex3_ctrl_c_ends_what_the_learners_code_started() {
     let status = checker.wait().unwrap();
     use std::os::unix::process::ExitStatusExt;
     assert_eq!(status.signal(), Some(libc::SIGINT), "it dies of the signal, as before");
-    let t = std::time::Instant::now();
-    while alive(sleep) && t.elapsed().as_secs() < 5 {
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    let still = alive(sleep);
-    if still {
-        unsafe { libc::kill(sleep as i32, libc::SIGKILL) };
-    }
-    assert!(!still, "the learner's sleep {sleep} outlived Ctrl-C of its checker");
+    assert!(!outlives(sleep), "the learner's sleep {sleep} outlived Ctrl-C of its checker");
 }
 
 /// A check refused because another check of the exercise runs says so in one line, before
