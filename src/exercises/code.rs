@@ -108,6 +108,16 @@ pub fn run(ctx: &Context, ex: &Exercise, code: &Code, req: &Request, out: &mut d
         // second one would run the first one's harness (a stub could pass on another's build).
         // Taken before anything is printed, so a refusal is the one line it says it is.
         let _lock = lock_exercise(ctx, name)?;
+        // Checked on every save: a link to the reference solution in their copy's place
+        // passed and was listed as done.
+        let solution = ctx.solutions.join(&code.file);
+        if crate::files::same_file(&path, &solution) {
+            bail!(
+                "{} is the chapter's reference solution {}, not a file of your own; `{command} --solution` checks that one",
+                ctx.show(&path),
+                ctx.show(&solution)
+            );
+        }
         header(out, ex)?;
         writeln!(out, "Your file: {}", ctx.show(&path))?;
         writeln!(out)?;

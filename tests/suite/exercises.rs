@@ -330,6 +330,34 @@ fn ex3_a_file_taking_in_the_solution_is_not_done() {
     assert_eq!(state["exercises"]["ex3"]["passed"], false);
 }
 
+/// The learner's copy as a link to the reference solution (symbolic or hard) passed and was
+/// listed done: rustc reads the link's name, which is the learner's.
+#[cfg(unix)]
+#[test]
+fn ex3_a_copy_linked_to_the_solution_is_refused() {
+    let root = project();
+    let learner = root.path().join(WORKSPACE).join("ex3_expert.rs");
+    assert_eq!(course_check(root.path(), &["ex3", "--reset"]).code, 0);
+    let solution = root.path().join(CHAPTER).join("solutions/ex3_expert.rs");
+    let links: [fn(&Path, &Path) -> std::io::Result<()>; 2] =
+        [|a, b| std::os::unix::fs::symlink(a, b), |a, b| std::fs::hard_link(a, b)];
+    for link in links {
+        std::fs::remove_file(&learner).unwrap();
+        link(&solution, &learner).unwrap();
+        let r = course_check(root.path(), &["ex3"]);
+        assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+        assert_eq!(r.stdout, "", "{}", r.stdout);
+        let expected = format!(
+            "error: {WORKSPACE}/ex3_expert.rs is the chapter's reference solution {CHAPTER}/solutions/ex3_expert.rs, not a file of your own; `course-check ex3 --solution` checks that one\n"
+        );
+        assert_eq!(r.stderr, expected);
+        let state = root.path().join(WORKSPACE).join("state.json");
+        assert!(!state.exists() || metrics(&state)["exercises"]["ex3"]["passed"] == false);
+    }
+    let list = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert!(!list.stdout.contains("Every exercise"), "{}", list.stdout);
+}
+
 /// `--root` after an exercise's short form: clap left it among the alias's words, and the
 /// command said "no course.toml ... pass --root DIR" with --root given.
 #[test]
