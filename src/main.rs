@@ -584,6 +584,11 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             let (id, tier) =
                 verify::shard_origin(shards.first().context("merge needs at least one shard folder")?)?;
             let chapter = course.chapter(&id)?;
+            // As in `check`: a merged green over code nobody reviewed would be one a single
+            // machine's check never gives.
+            if let Some(code) = regions_drifted(&chapter, "merge")? {
+                return Ok(code);
+            }
             course_check::source::check_checkout(course.root()?)?;
             let out = course.out_or(out, || chapter.report_dir())?;
             let registry = registry.unwrap_or_else(|| chapter.registry_path());

@@ -269,6 +269,11 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     let entries = std::fs::read_dir(dir).with_context(|| format!("listing sources in {}", dir.display()))?;
     for entry in entries {
         let entry = entry.with_context(|| format!("listing sources in {}", dir.display()))?;
+        // The build leaves editors' files out, so a region in `.shadow.rs` never ran: a page
+        // showed one as the chapter's code.
+        if crate::source::is_editors_file(&entry.file_name().to_string_lossy()) {
+            continue;
+        }
         let path = entry.path();
         // file_type() does not follow symlinks, so a link loop cannot trap the walk.
         let kind = entry.file_type()?;

@@ -557,3 +557,30 @@ fn a_report_changed_after_its_check_is_not_rendered() {
     let r = course_check(&root, &["page", "ch0.1", "--report", "out/ch0.1"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
 }
+
+/// `merge` over code that drifted from its lock exited 0, "all gating claims held", where
+/// `check` and `page` stop: a single machine's check never gives that green.
+#[test]
+fn merge_stops_on_drifted_code_as_check_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("course");
+    course_with_tiny_chapter(&root);
+    let cache = dir.path().join("cache");
+    let cache = cache.to_str().unwrap();
+    assert_eq!(course_check(&root, &["regions", "ch0.1", "--write"]).code, Some(0));
+    let r = course_check(&root, &["check", "ch0.1", "--shard", "1/1", "--out", "out/s1", "--cache", cache]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let r = course_check(&root, &["merge", "out/s1", "--out", "out/m1"]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    edit(&root.join("chapters/ch0.1_tiny_loop/code/tiny.rs"), "epochs: 60", "epochs: 61");
+    let r = course_check(&root, &["merge", "out/s1", "--out", "out/m2"]);
+    assert_eq!(r.code, Some(1), "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains(
+            "error: merge ch0.1 stopped: the code its page shows is not the code its regions.lock fingerprints"
+        ),
+        "{}",
+        r.stderr
+    );
+    assert!(!root.join("out/m2").exists());
+}

@@ -168,6 +168,23 @@ fn code_outside_regions_and_moved_regions_are_not_drift() {
     p.check(&["train"]).unwrap();
 }
 
+/// Editors' files are not sources: the build leaves them out, so a region in one never ran.
+/// Before, `src/.shadow.rs` defined a region the page showed as the chapter's code.
+#[test]
+fn regions_in_editors_files_are_not_regions() {
+    let p = Project::new(&[
+        ("src/train.rs", TRAIN),
+        ("src/.shadow.rs", EVAL),
+        ("src/train.rs~", &TRAIN.replace("train", "backup")),
+        ("src/.hidden/eval.rs", &EVAL.replace("deploy", "hidden")),
+    ]);
+    let names: Vec<String> = p.scan().unwrap().into_iter().map(|r| r.name).collect();
+    assert_eq!(names, ["train"]);
+    p.write("src/eval.rs", EVAL);
+    let names: Vec<String> = p.scan().unwrap().into_iter().map(|r| r.name).collect();
+    assert_eq!(names, ["deploy", "train"]);
+}
+
 #[test]
 fn page_reference_to_an_unknown_region_is_reported() {
     let p = Project::new(&[("src/train.rs", TRAIN)]);
