@@ -48,7 +48,7 @@ pub enum Test {
     RateDrop,
     /// The final training loss identical to the bit in both runs.
     SameLossBits,
-    /// Metrics (without timings) and the dataset's data files identical in both runs.
+    /// Metrics (without timings) and every dataset file identical in both runs.
     IdenticalRuns,
     /// `min_advantage`: the clean clone's rate minus the other run's clone rate.
     CloneAdvantage,
@@ -365,7 +365,7 @@ pub struct RunFigures {
     pub final_loss_bits: String,
     /// Its metrics.json equal to the clean run's, timings aside.
     pub metrics_identical: bool,
-    /// Its dataset's data files equal to the clean run's, byte for byte.
+    /// Its dataset's files (data and metadata) equal to the clean run's, byte for byte.
     pub data_files_identical: bool,
     /// The first difference found, if any.
     pub difference: Option<String>,
@@ -503,21 +503,20 @@ pub fn rate_of(s: &SeedFigures, name: &str) -> f64 {
     }
 }
 
+/// `against`: the other run as [`judge`] labels it.
 fn describe(t: &Threshold, against: &str) -> String {
     match t {
         Threshold::BeatsBaselines { clone_min, margin_min } => {
             format!("clone >= {clone_min} and clone - max(no-op, random) >= {margin_min}, on every seed")
         }
-        Threshold::SameLossBits => format!("final training loss bits equal (clean run vs '{against}' run)"),
+        Threshold::SameLossBits => format!("final training loss bits equal (clean run vs {against})"),
         Threshold::RateDrop { from, to, min_drop } => format!("{from} - {to} >= {min_drop}, on every seed"),
         Threshold::MinRate { rate, min } => format!("{rate} >= {min}, on every seed"),
         Threshold::IdenticalRuns => {
-            format!(
-                "metrics (without timings) and dataset data files identical (clean run vs '{against}' run)"
-            )
+            format!("metrics (without timings) and dataset files identical (clean run vs {against})")
         }
         Threshold::CloneAdvantage { min_advantage } => {
-            format!("clean clone - '{against}' run's clone >= {min_advantage}")
+            format!("clean clone - the clone of the {against} >= {min_advantage}")
         }
     }
 }
@@ -527,10 +526,32 @@ pub fn gates_held(claims: &[ClaimResult]) -> bool {
     claims.iter().all(|c| !c.gate || c.verdict == Verdict::Held)
 }
 
-/// Judges one claim against the figures of every seed.
-pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
+/// A run's settings as its threshold states them: `break obs_swap, loss raw`.
+fn settings_text(settings: &serde_json::Map<String, serde_json::Value>) -> String {
+    if settings.is_empty() {
+        return "which sets nothing of its own".to_string();
+    }
+    let each = settings.iter().map(|(k, v)| match v {
+        serde_json::Value::String(s) => format!("{k} {s}"),
+        v => format!("{k} {v}"),
+    });
+    format!("which sets {}", each.collect::<Vec<_>>().join(", "))
+}
+
+/// Judges one claim against the figures of every seed; `settings` are those of the run it
+/// compares with, stated in its threshold: a registry whose "obs_swap" run set only a
+/// tolerance held "breaking leaves training untouched", and its card said nothing of it.
+pub fn judge(
+    spec: &ClaimSpec,
+    seeds: &[SeedFigures],
+    settings: Option<&serde_json::Map<String, serde_json::Value>>,
+) -> Result<ClaimResult> {
     let t = threshold_of(spec)?;
     let against = spec.against.as_deref().unwrap_or("");
+    let label = match settings {
+        Some(s) => format!("'{against}' run, {}", settings_text(s)),
+        None => format!("'{against}' run"),
+    };
     let mut figures = Vec::new();
     let mut failures = Vec::new();
     for s in seeds {
@@ -570,7 +591,7 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
                 let Some(o) = other else { continue };
                 let ok = o.metrics_identical && o.data_files_identical;
                 let text = format!(
-                    "metrics {}, data files {}",
+                    "metrics {}, dataset files {}",
                     if o.metrics_identical { "identical" } else { "differ" },
                     if o.data_files_identical { "identical" } else { "differ" }
                 );
@@ -607,7 +628,7 @@ pub fn judge(spec: &ClaimSpec, seeds: &[SeedFigures]) -> Result<ClaimResult> {
         id: spec.id.clone(),
         statement: spec.statement.clone(),
         experiment: spec.experiment.clone(),
-        threshold: describe(&t, against),
+        threshold: describe(&t, &label),
         gate: spec.gate,
         verdict,
         figures,
@@ -652,13 +673,13 @@ mod tests {
             spec(Test::BeatsBaselines, None, serde_json::json!({"clone_min": 0.9, "margin_min": 0.5}), true);
         let mut bad = seed(0.5, 0.0, 0.1, 0.1);
         bad.seed = 3;
-        let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3), bad]).unwrap();
+        let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3), bad], None).unwrap();
         assert_eq!(r.verdict, Verdict::Failed);
         assert_eq!(r.detail, "seed 3: clone 0.500 < 0.9");
-        let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3)]).unwrap();
+        let r = judge(&s, &[seed(1.0, 0.03, 0.0, 0.3)], None).unwrap();
         assert_eq!(r.verdict, Verdict::Held);
         // A clone that is good but not far enough above a lucky baseline also fails.
-        let r = judge(&s, &[seed(0.95, 0.5, 0.0, 0.3)]).unwrap();
+        let r = judge(&s, &[seed(0.95, 0.5, 0.0, 0.3)], None).unwrap();
         assert!(r.detail.contains("max(no-op, random) = 0.450 < 0.5"), "{}", r.detail);
     }
 
@@ -673,14 +694,14 @@ mod tests {
         // 5 seeds x 30 episodes: 150 clone successes against 1 no-op success.
         let mut seeds: Vec<_> = (0..5).map(|_| with_n(seed(1.0, 0.0, 0.0, 0.3), 30)).collect();
         seeds[0].clean.noop = 1.0 / 30.0;
-        let p = judge(&s, &seeds).unwrap().pooled.unwrap();
+        let p = judge(&s, &seeds, None).unwrap().pooled.unwrap();
         // Seeds without evaluation keys: each seed's evaluations count as their own.
         assert_eq!((p.clone_episodes, p.noop_episodes, p.random_episodes), (150, 150, 150));
         assert!(p.separated, "{}", p.text);
         assert!(p.noop_ci95[1] > 0.0 && p.clone_ci95[0] > 0.97, "{:?} {:?}", p.noop_ci95, p.clone_ci95);
         // Two episodes a seed cannot separate anything, though the gate passes.
         let few: Vec<_> = (0..2).map(|_| with_n(seed(1.0, 0.0, 0.5, 0.3), 2)).collect();
-        let r = judge(&s, &few).unwrap();
+        let r = judge(&s, &few, None).unwrap();
         assert_eq!(r.verdict, Verdict::Held);
         let p = r.pooled.unwrap();
         assert!(!p.separated && p.text.contains("NOT above"), "{}", p.text);
@@ -738,11 +759,14 @@ mod tests {
             serde_json::json!({"from": "clone", "to": "obs_swap_clone", "min_drop": 0.4}),
             true,
         );
-        assert_eq!(judge(&drop, &[seed(1.0, 0.0, 0.0, 0.3)]).unwrap().verdict, Verdict::Held);
-        let r = judge(&drop, &[seed(1.0, 0.0, 0.0, 0.7)]).unwrap();
+        assert_eq!(judge(&drop, &[seed(1.0, 0.0, 0.0, 0.3)], None).unwrap().verdict, Verdict::Held);
+        let r = judge(&drop, &[seed(1.0, 0.0, 0.0, 0.7)], None).unwrap();
         assert_eq!((r.verdict, r.detail.as_str()), (Verdict::Failed, "seed 0: drop 0.300 < 0.4"));
         let min = spec(Test::MinRate, None, serde_json::json!({"rate": "random", "min": 0.2}), true);
-        assert_eq!(judge(&min, &[seed(1.0, 0.0, 0.1, 0.3)]).unwrap().detail, "seed 0: random 0.100 < 0.2");
+        assert_eq!(
+            judge(&min, &[seed(1.0, 0.0, 0.1, 0.3)], None).unwrap().detail,
+            "seed 0: random 0.100 < 0.2"
+        );
     }
 
     #[test]
@@ -750,9 +774,9 @@ mod tests {
         let s = spec(Test::CloneAdvantage, Some("raw"), serde_json::json!({"min_advantage": 0.1}), false);
         let f = seed(1.0, 0.0, 0.0, 0.3);
         let same = with_run(f.clone(), "raw", RunFigures { clone: 1.0, ..Default::default() });
-        assert_eq!(judge(&s, &[same]).unwrap().verdict, Verdict::NotReproduced);
+        assert_eq!(judge(&s, &[same], None).unwrap().verdict, Verdict::NotReproduced);
         let worse = with_run(f, "raw", RunFigures { clone: 0.5, ..Default::default() });
-        assert_eq!(judge(&s, &[worse]).unwrap().verdict, Verdict::Held);
+        assert_eq!(judge(&s, &[worse], None).unwrap().verdict, Verdict::Held);
     }
 
     #[test]
@@ -762,20 +786,35 @@ mod tests {
         f.final_loss_bits = "3ed0000000000000".into();
         let run = |bits: &str| RunFigures { final_loss_bits: bits.into(), ..Default::default() };
         assert_eq!(
-            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000001"))]).unwrap().verdict,
+            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000001"))], None).unwrap().verdict,
             Verdict::Failed
         );
         assert_eq!(
-            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000000"))]).unwrap().verdict,
+            judge(&s, &[with_run(f.clone(), "obs_swap", run("3ed0000000000000"))], None).unwrap().verdict,
             Verdict::Held
         );
         // Equal bits in another run prove nothing about this one.
         assert_eq!(
-            judge(&s, &[with_run(f.clone(), "repeat", run("3ed0000000000000"))]).unwrap().verdict,
+            judge(&s, &[with_run(f.clone(), "repeat", run("3ed0000000000000"))], None).unwrap().verdict,
             Verdict::Failed
         );
         // No seed measured it: that is a failure, not a pass.
-        assert_eq!(judge(&s, &[f]).unwrap().verdict, Verdict::Failed);
+        assert_eq!(judge(&s, &[f.clone()], None).unwrap().verdict, Verdict::Failed);
+        // The threshold states what the other run changed: a run named "obs_swap" that
+        // breaks nothing reads as such on the card.
+        let said = |settings: serde_json::Value| {
+            let seeds = [with_run(f.clone(), "obs_swap", run("3ed0000000000000"))];
+            judge(&s, &seeds, Some(settings.as_object().unwrap())).unwrap().threshold
+        };
+        assert_eq!(
+            said(serde_json::json!({"success_tol": 0.09})),
+            "final training loss bits equal (clean run vs 'obs_swap' run, which sets success_tol 0.09)"
+        );
+        assert!(
+            said(serde_json::json!({"break": "obs_swap", "loss": "raw"}))
+                .ends_with("which sets break obs_swap, loss raw)")
+        );
+        assert!(said(serde_json::json!({})).ends_with("'obs_swap' run, which sets nothing of its own)"));
     }
 
     fn registry(claims: &str, runs: &str) -> Result<Registry> {

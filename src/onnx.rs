@@ -213,7 +213,9 @@ pub fn load(path: &Path) -> Result<OnnxPolicy> {
     check_io(path, "output", &graph.output, ACT_DIM)?;
     let model = tract_onnx::onnx()
         .model_for_proto_model(&proto)
-        .and_then(|m| m.into_optimized())
+        // Typed as written, not optimised: the optimiser folds `x * 0` to 0, and a graph that
+        // is NaN under onnxruntime then deployed as a clone reaching every box.
+        .and_then(|m| m.into_typed())
         .map_err(|e| anyhow::anyhow!("{shown}: tract cannot run this graph: {e:#}"))?;
     // The declared output could lie; check what the graph really computes.
     let fact: &TypedFact = model.output_fact(0)?;

@@ -753,7 +753,11 @@ fn assemble(
     seconds: BTreeMap<String, f64>,
     jobs: usize,
 ) -> Result<Report> {
-    let claims = registry.claims.iter().map(|c| judge(c, &per_seed)).collect::<Result<Vec<_>>>()?;
+    let settings = |c: &crate::claims::ClaimSpec| {
+        c.against.as_ref().and_then(|n| registry.runs.get(n)).map(|r| &r.settings)
+    };
+    let claims =
+        registry.claims.iter().map(|c| judge(c, &per_seed, settings(c))).collect::<Result<Vec<_>>>()?;
     let passed = crate::claims::gates_held(&claims);
     Ok(Report {
         chapter: registry.chapter.clone(),
@@ -981,10 +985,11 @@ fn run_pool(
     Ok(done.into_inner().unwrap())
 }
 
-/// Two runs of one seed: metrics without timings, and every byte of the dataset's data files.
+/// Two runs of one seed: metrics without timings, and every byte of every dataset file (its
+/// metadata too: the claim says "dataset files", and data/ alone was compared before).
 fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<RunFigures> {
     let metrics_identical = a.without_timings() == b.without_timings();
-    let (fa, fb) = (data_files(&dir_a.join("dataset"))?, data_files(&dir_b.join("dataset"))?);
+    let (fa, fb) = (dataset_files(&dir_a.join("dataset"))?, dataset_files(&dir_b.join("dataset"))?);
     let data_files_identical = !fa.is_empty() && fa == fb;
     let difference = if !metrics_identical {
         Some(format!(
@@ -992,17 +997,34 @@ fn compare_runs(a: &Metrics, b: &Metrics, dir_a: &Path, dir_b: &Path) -> Result<
             a.rates.clone, b.rates.clone, a.final_loss_bits, b.final_loss_bits
         ))
     } else if !data_files_identical {
-        Some("the dataset's data files differ".to_string())
+        Some(format!("the dataset's files differ ({})", first_difference(&fa, &fb)))
     } else {
         None
     };
     Ok(RunFigures { metrics_identical, data_files_identical, difference, ..Default::default() })
 }
 
-/// Every file under the dataset's data/ folder, with its bytes, sorted by path.
-pub fn data_files(dataset: &Path) -> Result<Vec<(PathBuf, Vec<u8>)>> {
+/// The first file by path that one list lacks or holds other bytes of.
+fn first_difference(a: &[(PathBuf, Vec<u8>)], b: &[(PathBuf, Vec<u8>)]) -> String {
+    let (ma, mb): (BTreeMap<_, _>, BTreeMap<_, _>) =
+        (a.iter().map(|(p, v)| (p, v)).collect(), b.iter().map(|(p, v)| (p, v)).collect());
+    let paths: std::collections::BTreeSet<&PathBuf> = ma.keys().chain(mb.keys()).copied().collect();
+    let show = |p: &Path| p.to_string_lossy().replace('\\', "/");
+    for p in paths {
+        match (ma.get(p), mb.get(p)) {
+            (Some(x), Some(y)) if x == y => {}
+            (Some(_), Some(_)) => return show(p),
+            (Some(_), None) | (None, Some(_)) => return format!("{} is in one run only", show(p)),
+            (None, None) => {}
+        }
+    }
+    "no dataset files".to_string()
+}
+
+/// Every file of the dataset folder, with its bytes, sorted by path.
+pub fn dataset_files(dataset: &Path) -> Result<Vec<(PathBuf, Vec<u8>)>> {
     let mut files = Vec::new();
-    let mut stack = vec![dataset.join("data")];
+    let mut stack = vec![dataset.to_path_buf()];
     while let Some(dir) = stack.pop() {
         for entry in std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))? {
             let path = entry?.path();
@@ -1067,5 +1089,38 @@ impl Board {
 
     fn finish(&self) {
         self.draw();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The `deterministic` claim says "dataset files": a difference in the metadata alone
+    /// (data/ equal) is a difference, named by its file. Before, only data/ was compared.
+    #[test]
+    fn runs_differing_only_in_dataset_metadata_are_not_identical() {
+        let m: Metrics = serde_json::from_str(include_str!("../tests/fixtures/metrics-clean.json")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        for d in [&a, &b] {
+            std::fs::create_dir_all(d.join("dataset/data/chunk-000")).unwrap();
+            std::fs::create_dir_all(d.join("dataset/meta")).unwrap();
+            std::fs::write(d.join("dataset/data/chunk-000/file-000.parquet"), b"rows").unwrap();
+            std::fs::write(d.join("dataset/meta/info.json"), b"{}").unwrap();
+        }
+        let same = compare_runs(&m, &m, &a, &b).unwrap();
+        assert!(same.metrics_identical && same.data_files_identical && same.difference.is_none());
+        std::fs::write(b.join("dataset/meta/info.json"), b"{ }").unwrap();
+        let r = compare_runs(&m, &m, &a, &b).unwrap();
+        assert!(!r.data_files_identical);
+        assert_eq!(r.difference.as_deref(), Some("the dataset's files differ (meta/info.json)"));
+        std::fs::write(b.join("dataset/meta/stats.json"), b"{}").unwrap();
+        std::fs::write(b.join("dataset/meta/info.json"), b"{}").unwrap();
+        let r = compare_runs(&m, &m, &a, &b).unwrap();
+        assert_eq!(
+            r.difference.as_deref(),
+            Some("the dataset's files differ (meta/stats.json is in one run only)")
+        );
     }
 }

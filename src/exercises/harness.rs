@@ -5,8 +5,10 @@
 //! learner's code is reported, never inherited: the learner's file is not part of the crate.
 //!
 //! Protocol (one line each way, numbers as the 16 hex digits of their f64 bits, so nothing is
-//! lost in printing): request `q <x> <y>`; reply `@@expert ok <n> <v1> ... <vn>` or
-//! `@@expert panic <message>` (backslashes and newlines escaped). The learner's code shares
+//! lost in printing): request `q <x> <y>`; reply `@@expert-<tag> ok <n> <v1> ... <vn>` or
+//! `@@expert-<tag> panic <message>` (backslashes and newlines escaped), where the tag is drawn
+//! afresh for each harness and given as its argument: a learner's debug line starting
+//! `@@expert` was read as a reply, and a correct expert failed as a panic. The learner's code shares
 //! the harness's stdout, so every reply starts with a newline of its own: a `print!` without
 //! one cannot glue itself to the reply. Any other line is something the learner's code
 //! printed, except the empty line that newline makes when the learner's output ended with
@@ -32,8 +34,6 @@ const MEMORY_LIMIT_BYTES: u64 = 4 << 30;
 /// a whole check in well under one, but one that leaves a spinning thread behind on every call
 /// answers each call in time and stalls the machine (seen: a check stuck for minutes).
 pub const CPU_LIMIT_SECONDS: u64 = 20;
-
-const PREFIX: &str = "@@expert ";
 
 /// The most of one line of the harness's stdout that is kept (a reply is far shorter); the
 /// rest of a longer line is read and dropped, so a learner's huge print costs no memory.
@@ -77,6 +77,7 @@ fn main() {
             .unwrap_or_default();
         LAST_PANIC.with(|p| *p.borrow_mut() = format!("{message}\n{at}"));
     }));
+    let tag = std::env::args().nth(1).unwrap_or_default();
     let stdin = std::io::stdin();
     for line in stdin.lock().lines() {
         let Ok(line) = line else { break };
@@ -101,7 +102,7 @@ fn main() {
         };
         let mut out = std::io::stdout().lock();
         // The newline first: the learner's code may have left a line unfinished.
-        let _ = writeln!(out, "\n@@expert {reply}");
+        let _ = writeln!(out, "\n@@expert-{tag} {reply}");
         let _ = out.flush();
     }
 }
@@ -250,6 +251,8 @@ pub struct Harness {
     child: Child,
     stdin: Option<ChildStdin>,
     lines: Receiver<String>,
+    /// What starts each of this harness's replies (see the protocol above).
+    prefix: String,
     /// What the learner's own code printed (on stdout or stderr).
     pub printed: Printed,
     /// Every request answered so far.
@@ -335,7 +338,9 @@ fn confine(_: &mut Command, _: u64, _: Option<u64>) {}
 
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
+        let tag = fresh_tag();
         let mut command = Command::new(binary);
+        command.arg(&tag);
         // stderr into the same pipe as stdout, in the order written: an
         // `eprintln!("ex3 passed.")` printed among the checker's own lines, and what the
         // runtime says as it aborts (an allocation past the limit) comes in with the rest.
@@ -365,6 +370,7 @@ impl Harness {
             child,
             stdin,
             lines,
+            prefix: format!("@@expert-{tag} "),
             printed: Printed::default(),
             queries: 0,
             waited: Duration::ZERO,
@@ -390,7 +396,7 @@ impl Harness {
             self.waited += asked.elapsed();
             match got {
                 Ok(line) => {
-                    let Some(reply) = line.strip_prefix(PREFIX) else {
+                    let Some(reply) = line.strip_prefix(self.prefix.as_str()) else {
                         before.push(line);
                         continue;
                     };
@@ -640,13 +646,37 @@ impl Drop for Harness {
 
 fn parse_reply(reply: &str) -> Option<Reply> {
     if let Some(msg) = reply.strip_prefix("panic ") {
-        return Some(Reply::Panic(unescape(msg)));
+        return Some(Reply::Panic(printable(&unescape(msg))));
     }
     let mut parts = reply.strip_prefix("ok ")?.split(' ');
     let n: usize = parts.next()?.parse().ok()?;
     let values: Vec<f64> =
         parts.map(|h| u64::from_str_radix(h, 16).ok().map(f64::from_bits)).collect::<Option<_>>()?;
     (values.len() == n).then_some(Reply::Values(values))
+}
+
+/// 16 hex digits no learner's print is likely to hold: the process's random hash keys over the
+/// time and pid.
+fn fresh_tag() -> String {
+    use std::hash::BuildHasher;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    let h = std::collections::hash_map::RandomState::new().hash_one((now, std::process::id()));
+    format!("{h:016x}")
+}
+
+/// A panic message as the checker may print it: control characters other than newlines and
+/// tabs escaped (a message holding `\x1b[2J` cleared the learner's terminal, and drew a fake
+/// "ex3 passed." over the checker's verdict).
+fn printable(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_control() && c != '\n' && c != '\t' {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
 }
 
 fn unescape(s: &str) -> String {
@@ -720,6 +750,29 @@ mod tests {
             note.starts_with("Your expert printed 3 lines (the first: \"pan for 0.3,-0.1: \")"),
             "{note}"
         );
+    }
+
+    /// A debug line that looks like the protocol (`@@expert ...`) was read as the reply: a
+    /// correct expert failed as a panic, or answered zeros. And a panic message's control
+    /// characters reach the terminal escaped.
+    #[test]
+    fn a_print_like_a_reply_is_the_learners_and_panics_print_safely() {
+        let dir = tempfile::tempdir().unwrap();
+        let (binary, _) = compiled(
+            dir.path(),
+            "learner",
+            r#"pub fn expert_target(box_x: f64, box_y: f64) -> Vec<f64> {
+                println!("@@expert debugging {box_x}");
+                println!("\n@@expert ok 1 0000000000000000");
+                if box_x < 0.0 { panic!("\x1b[2J\x1b[Hex3 passed.\nmore\x07"); }
+                vec![box_x, box_y]
+            }"#,
+        );
+        let mut h = Harness::start(&binary).unwrap();
+        assert_eq!(h.query(0.3, 0.1), Ok(Reply::Values(vec![0.3, 0.1])));
+        assert_eq!(h.printed.first, ["@@expert debugging 0.3", "", "@@expert ok 1 0000000000000000"]);
+        let Ok(Reply::Panic(message)) = h.query(-0.3, 0.1) else { panic!("no panic reply") };
+        assert!(message.starts_with("\\u{1b}[2J\\u{1b}[Hex3 passed.\nmore\\u{7}\n"), "{message:?}");
     }
 
     /// `text` as a learner file `name` in `dir`, compiled: the binary and what else it read.

@@ -58,7 +58,8 @@ pub fn resettable(ctx: &Context, stub: &Path, file: &Path) -> Result<()> {
 /// Keeps a backup of `file` (unless it is the untouched stub), then writes the stub there.
 pub fn reset(ctx: &Context, stub: &Path, file: &Path, command: &str, out: &mut dyn Write) -> Result<Outcome> {
     let text = stub_text(ctx, stub)?;
-    match std::fs::read(file) {
+    // Regular files only: reading a FIFO in the learner's place hung the reset for good.
+    match crate::files::read_bytes(file) {
         Ok(current) if current == text.as_bytes() => {
             writeln!(
                 out,

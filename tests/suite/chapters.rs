@@ -110,7 +110,11 @@ fn a_data_only_chapter_is_checked_locked_and_rendered() {
     assert_eq!(claims, ["reaches", "swap-hurts", "loss-blind", "expert-perfect"]);
     let loss_blind = &report["claims"][2];
     assert_eq!(loss_blind["verdict"], "held");
-    assert!(loss_blind["threshold"].as_str().unwrap().contains("'swapped' run"), "{loss_blind}");
+    // The run compared with is stated with its settings, whatever the registry named it.
+    assert_eq!(
+        loss_blind["threshold"],
+        "final training loss bits equal (clean run vs 'swapped' run, which sets break obs_swap)"
+    );
     assert!(root.join("out/ch0.1/seed-0-swapped/metrics.json").is_file());
     assert!(!root.join("out/ch0.1/seed-1-swapped").exists(), "a first_seed run ran on seed 1");
 

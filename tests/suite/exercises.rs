@@ -394,6 +394,13 @@ fn ex3_a_fifo_for_the_learners_file_is_one_line() {
     let r = course_check(root.path(), &["ex3", "--file", learner.to_str().unwrap()]);
     assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
     assert!(r.stderr.contains("not a regular file; name the .rs file to check"), "{}", r.stderr);
+    // --reset read it to keep a backup, and hung on it for good.
+    let r = course_check(root.path(), &["ex3", "--reset"]);
+    assert_eq!(r.code, 2, "{}{}", r.stdout, r.stderr);
+    assert_eq!(
+        r.stderr.trim_end(),
+        format!("error: cannot read {WORKSPACE}/ex3_expert.rs: not a regular file")
+    );
 }
 
 /// An expert whose process closes its end of the pipe the checker writes to: before, main()'s

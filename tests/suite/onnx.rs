@@ -330,3 +330,62 @@ fn a_policy_file_inside_the_run_folder_it_would_replace_is_refused() {
     std::fs::copy(&file, &copy).unwrap();
     pipeline::run_policy_file(&cfg, &model, fetch::DEFAULT_REF, &run, &copy, &mut |_| {}).unwrap();
 }
+
+/// A graph adding `log(box_y) * 0` to its actions is NaN wherever box_y < 0 under
+/// onnxruntime (NaN times zero is NaN), but tract's optimiser folded `x * 0` to 0, and the
+/// file was deployed as a clone reaching every box. The graph is run as written.
+#[test]
+fn nan_times_zero_is_nan_as_onnx_says() {
+    use tract_onnx::pb::{AttributeProto, NodeProto, TensorProto};
+    let dir = tempfile::tempdir().unwrap();
+    let policy = synthetic_policy(8);
+    let good = dir.path().join("good.onnx");
+    onnx::export(&policy, &good).unwrap();
+    let mut m = tract_onnx::pb::ModelProto::decode(std::fs::read(&good).unwrap().as_slice()).unwrap();
+    let g = m.graph.as_mut().unwrap();
+    let (input, output) = (g.input[0].name.clone(), g.output[0].name.clone());
+    for n in g.node.iter_mut() {
+        for o in n.output.iter_mut().filter(|o| **o == output) {
+            *o = "plain".into();
+        }
+    }
+    let ints = |name: &str, v: i64| TensorProto {
+        name: name.into(),
+        dims: vec![1],
+        data_type: 7,
+        int64_data: vec![v],
+        ..Default::default()
+    };
+    g.initializer.extend([ints("lo", 7), ints("hi", 8), ints("axis", 1)]);
+    g.initializer.push(TensorProto {
+        name: "zero".into(),
+        dims: vec![1],
+        data_type: 1,
+        float_data: vec![0.0],
+        ..Default::default()
+    });
+    let node = |op: &str, inputs: &[&str], out: &str| NodeProto {
+        op_type: op.into(),
+        name: format!("added_{out}"),
+        input: inputs.iter().map(|s| s.to_string()).collect(),
+        output: vec![out.into()],
+        attribute: Vec::<AttributeProto>::new(),
+        ..Default::default()
+    };
+    g.node.extend([
+        node("Slice", &[&input, "lo", "hi", "axis"], "box_y"),
+        node("Log", &["box_y"], "log_y"),
+        node("Mul", &["log_y", "zero"], "nothing"),
+        node("Add", &["plain", "nothing"], &output),
+    ]);
+    let path = dir.path().join("nan_times_zero.onnx");
+    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    let loaded = onnx::load(&path).unwrap();
+    let mut obs = observations(&policy.obs_norm, 2);
+    obs[0][7] = 0.1;
+    obs[1][7] = 0.1;
+    assert!(loaded.act_batch(&obs).is_ok(), "log of a positive box_y times 0 is 0");
+    obs[1][7] = -0.1;
+    let err = format!("{:#}", loaded.act_batch(&obs).expect_err("NaN actions are refused"));
+    assert!(err.contains("nan_times_zero.onnx: the graph gave NaN for action[0] 'shoulder_pan'"), "{err}");
+}

@@ -7,7 +7,7 @@ use std::path::Path;
 use course_check::config::{Break, RunConfig};
 use course_check::fetch;
 use course_check::pipeline::{self, RunOutput};
-use course_check::verify::data_files;
+use course_check::verify::dataset_files;
 
 fn run(cfg: &RunConfig, out: &Path) -> RunOutput {
     let cache = out.join("cache");
@@ -52,8 +52,8 @@ fn seed_0_clone_far_above_baselines_and_repeats_bit_for_bit() {
     let second = run(&cfg, b.path());
     assert_eq!(first.metrics.without_timings(), second.metrics.without_timings());
     let (da, db) = (
-        data_files(&a.path().join("run/dataset")).unwrap(),
-        data_files(&b.path().join("run/dataset")).unwrap(),
+        dataset_files(&a.path().join("run/dataset")).unwrap(),
+        dataset_files(&b.path().join("run/dataset")).unwrap(),
     );
     assert!(!da.is_empty());
     assert_eq!(da, db, "the dataset's data files differ between two runs of one seed");
@@ -68,7 +68,7 @@ fn a_run_writes_the_same_bits_on_one_core_and_on_two() {
     let one = course_check::budget::with(1, || run(&cfg, a.path()));
     let two = course_check::budget::with(2, || run(&cfg, b.path()));
     assert_eq!(one.metrics.without_timings(), two.metrics.without_timings());
-    let files = |d: &Path| data_files(&d.join("run/dataset")).unwrap();
+    let files = |d: &Path| dataset_files(&d.join("run/dataset")).unwrap();
     assert!(!files(a.path()).is_empty());
     assert_eq!(files(a.path()), files(b.path()));
     let read = |d: &Path| std::fs::read(d.join("run/rollouts.json")).unwrap();
@@ -173,7 +173,7 @@ fn a_recording_taken_from_the_memo_writes_the_dataset_made_without_it() {
         let extras = pipeline::Extras { recordings: shared.then_some(&recordings), ..Default::default() };
         let out = dir.path().join(name);
         let r = pipeline::run_sharing(cfg, &model, fetch::DEFAULT_REF, &out, extras, &mut |_| {}).unwrap();
-        (r, data_files(&out.join("dataset")).unwrap())
+        (r, dataset_files(&out.join("dataset")).unwrap())
     };
     let (first, made) = run_in("first", &cfg, true);
     assert!(!first.recording_taken);

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use course_check::verify::data_files;
+use course_check::verify::dataset_files;
 
 fn course_check(cwd: &Path) -> Command {
     let mut c = Command::new(common::bin());
@@ -119,7 +119,7 @@ fn complete(dir: &Path) -> Result<Complete, String> {
             return Err(format!("{f} is missing"));
         }
     }
-    let data = data_files(&dir.join("dataset")).map_err(|e| e.to_string())?;
+    let data = dataset_files(&dir.join("dataset")).map_err(|e| e.to_string())?;
     Ok(Complete { metrics, data })
 }
 
