@@ -312,7 +312,7 @@ impl Status {
     fn of(ex: &spec::Exercise, s: Option<&state::ExerciseState>) -> Status {
         let Some(s) = s else { return Status::Pending };
         if !s.passed {
-            let revealed = matches!(ex.kind, Kind::Predict(_)) && s.attempts > 0;
+            let revealed = matches!(ex.kind, Kind::Predict(_)) && (s.attempts > 0 || s.shown_by.is_some());
             return match (revealed, s.predictions.is_empty()) {
                 (false, _) => Status::Pending,
                 (true, true) => Status::Seen,

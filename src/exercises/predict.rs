@@ -9,7 +9,7 @@ use std::io::Write;
 use anyhow::Result;
 
 use super::evidence::{self, Judged};
-use super::spec::{self, Exercise, Predict};
+use super::spec::{self, Exercise, Kind, Predict};
 use super::state::{self, Prediction, State};
 use super::{Context, LazyModel, Outcome, Request, header, wrapped};
 
@@ -67,6 +67,16 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     writeln!(out)?;
     // Counted before it is shown: see `count_reveal`.
     let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, letter)?;
+    let others: Vec<String> = ctx
+        .catalog()?
+        .exercises
+        .iter()
+        .filter(|o| {
+            o.name != name && matches!(&o.kind, Kind::Predict(q) if p.evidence.shows_all_of(&q.evidence))
+        })
+        .map(|o| o.name.clone())
+        .collect();
+    mark_shown(&ctx.state_file(), name, &others)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
     let earned = if let (Outcome::Pass, Some(why), false) = (outcome, &not_counted, passed_before) {
         writeln!(out)?;
@@ -115,6 +125,10 @@ fn count_reveal(state_file: &std::path::Path, name: &str, letter: char) -> Resul
         Some(format!(
             "an earlier run of {name} already showed the answer, and a prediction counts only before its first reveal"
         ))
+    } else if let Some(other) = &seen.shown_by {
+        Some(format!(
+            "the reveal of {other} already showed every run {name} reads, and a prediction counts only before its answer is seen"
+        ))
     } else {
         seen.predictions.iter().find(|p| p.letter != letter).map(|other| {
             format!(
@@ -124,6 +138,18 @@ fn count_reveal(state_file: &std::path::Path, name: &str, letter: char) -> Resul
         })
     };
     Ok((why, seen.passed))
+}
+
+/// Marks the exercises in `others` as shown by `name`'s reveal (before it is shown, as
+/// [`count_reveal`] counts): ex2 prints the clean run's clone rate and leaves its metrics
+/// beside it, and ex1 then counted a prediction made with its answer in view.
+fn mark_shown(state_file: &std::path::Path, name: &str, others: &[String]) -> Result<()> {
+    for other in others {
+        state::update(state_file, other, |s| {
+            s.shown_by.get_or_insert_with(|| name.to_string());
+        })?;
+    }
+    Ok(())
 }
 
 fn ask(out: &mut dyn Write, p: &Predict) -> Result<()> {

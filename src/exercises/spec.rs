@@ -75,6 +75,22 @@ pub enum Evidence {
     Break { run: Map<String, Value> },
 }
 
+impl Evidence {
+    /// The runs it reads, as their settings over the exercise's: the clean run is `{}`.
+    pub fn runs(&self) -> Vec<Map<String, Value>> {
+        match self {
+            Evidence::Rates => vec![Map::new()],
+            Evidence::Break { run } => vec![Map::new(), run.clone()],
+        }
+    }
+
+    /// Whether showing this evidence shows every run `other` reads, and so its answer.
+    pub fn shows_all_of(&self, other: &Evidence) -> bool {
+        let mine = self.runs();
+        other.runs().iter().all(|r| mine.contains(r))
+    }
+}
+
 /// What the measurements of an evidence kind can show, each named in exercises.json.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Finding {
@@ -382,6 +398,19 @@ mod tests {
             Kind::Predict(p) => p,
             Kind::Code(_) => panic!("{} is code", ex.name),
         }
+    }
+
+    /// ex2 reads the clean run and the broken one, so its reveal shows ex1's runs; ex1 reads
+    /// only the clean run, which answers nothing of ex2.
+    #[test]
+    fn which_reveals_show_another_exercises_runs() {
+        let catalog = Catalog::load(&chapter().join("exercises"), &show).unwrap();
+        let (ex1, ex2) = (predict(catalog.get("ex1").unwrap()), predict(catalog.get("ex2").unwrap()));
+        assert!(ex2.evidence.shows_all_of(&ex1.evidence));
+        assert!(!ex1.evidence.shows_all_of(&ex2.evidence));
+        assert!(ex1.evidence.shows_all_of(&ex1.evidence));
+        let other = Evidence::Break { run: serde_json::json!({"loss": "raw"}).as_object().unwrap().clone() };
+        assert!(!other.shows_all_of(&ex2.evidence) && other.shows_all_of(&ex1.evidence));
     }
 
     #[test]

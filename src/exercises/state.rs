@@ -29,6 +29,10 @@ pub struct ExerciseState {
     pub passed: bool,
     #[serde(default)]
     pub updated_at: u64,
+    /// Another exercise whose reveal showed every run this one's evidence reads (ex2's clean
+    /// and broken runs hold ex1's rates): its answer is seen, predicted or not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shown_by: Option<String>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

@@ -1035,6 +1035,24 @@ fn ex2_compares_a_clean_and_a_broken_run() {
     assert_eq!(r.code, 1);
     assert_eq!(r.stdout.matches("reusing the run in").count(), 2, "{}", r.stdout);
     assert!(r.stdout.contains("Not this time: you predicted B, the run shows C."), "{}", r.stdout);
+
+    // ex2's runs hold ex1's whole evidence (the clean run's rates): its answer is seen now,
+    // and a right letter for it afterwards is not counted (before, it was, from the cache).
+    let list = course_check(root.path(), &["exercises", "ch5.8"]);
+    assert!(
+        list.stdout.contains("ex1       predict-then-run  answer seen, not predicted"),
+        "{}",
+        list.stdout
+    );
+    let r = run_args(root.path(), &with(&["ex1", "--predict", "B"], &SMALL));
+    let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(
+        flat.contains("Not counted: the reveal of ex2 already showed every run ex1 reads, and a prediction counts only before its answer is seen"),
+        "{}",
+        r.stdout
+    );
+    let state = metrics(&root.path().join(WORKSPACE).join("state.json"));
+    assert_eq!(state["exercises"]["ex1"]["passed"], false);
 }
 
 trait TapSeconds {
