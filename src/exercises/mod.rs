@@ -4,7 +4,8 @@
 //! The CLI calls [`Context::new`], then [`run`] or [`list`].
 //!
 //! Exit codes everywhere: 0 the learner's answer is right, 1 it is wrong or not done yet
-//! ([`Outcome`]), 2 a usage or tool error (an `Err` from these functions).
+//! ([`Outcome`]), 2 a usage or tool error (an `Err` from these functions). Whether a right
+//! answer counted (not at practice settings, not after a reveal) is the state's, not the code's.
 //!
 //! Files: descriptions and stubs in `<chapter>/exercises/`, answers and reference solutions in
 //! `<chapter>/solutions/`. Everything the learner's work writes is under the git-ignored
