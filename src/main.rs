@@ -740,7 +740,9 @@ fn run(
         policy: sources.policy.as_deref(),
         rerun: sources.rerun.as_deref(),
     }
-    .check(&out)?;
+    .check(&out)?
+    .iter()
+    .for_each(|w| eprintln!("warning: {w}"));
     let mut shown = RunProgress::new(progress::Mode::detect(output.quiet || output.json));
     shown.begin("Fetch");
     let t = std::time::Instant::now();
@@ -1063,6 +1065,19 @@ fn dataset_check(dir: &std::path::Path) -> Result<ExitCode> {
         bail!(
             "{}: no such folder; give the dataset's root (the folder holding meta/ and data/)",
             dir.display()
+        );
+    }
+    if !dir.is_dir() {
+        bail!(
+            "{}: a file, not a folder; give the dataset's root (the folder holding meta/ and data/)",
+            dir.display()
+        );
+    }
+    if !dir.join("meta").exists() && dir.join("dataset/meta/info.json").is_file() {
+        bail!(
+            "{}: a run's folder, not a dataset; its dataset is {}",
+            dir.display(),
+            dir.join("dataset").display()
         );
     }
     let findings = check::check(dir);

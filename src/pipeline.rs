@@ -285,8 +285,10 @@ impl Inputs<'_> {
     /// Refuses, before anything is fetched or written, what the run would destroy or fail on
     /// only at its end: a dataset or policy inside `out` (deleted with the folder the run
     /// replaces), a recording written there (swapped out with it), an input that is not there,
-    /// a `--rerun` that is a folder or someone's file that is not a recording.
-    pub fn check(&self, out: &Path) -> Result<()> {
+    /// a `--rerun` that is a folder or someone's file that is not a recording. Returns what
+    /// `dataset check` warns of in the dataset, for the caller to say.
+    pub fn check(&self, out: &Path) -> Result<Vec<String>> {
+        let mut warnings = Vec::new();
         let inside = |p: &Path| crate::files::resolved(p).starts_with(crate::files::resolved(out));
         for (flag, path) in [("--dataset", self.dataset), ("--policy", self.policy), ("--rerun", self.rerun)]
         {
@@ -301,6 +303,25 @@ impl Inputs<'_> {
             }
         }
         if let Some(d) = self.dataset {
+            // What the run writes never lands in the dataset someone else recorded.
+            let within = |p: &Path| crate::files::resolved(p).starts_with(crate::files::resolved(d));
+            for (flag, path) in [("--out", Some(out)), ("--rerun", self.rerun)] {
+                if let Some(p) = path
+                    && within(p)
+                {
+                    anyhow::bail!(
+                        "{flag} {} lies inside --dataset {}, which a run only reads; write elsewhere",
+                        p.display(),
+                        d.display()
+                    );
+                }
+            }
+            if d.is_file() {
+                anyhow::bail!(
+                    "--dataset {}: a file, not a folder (give a LeRobotDataset v3.0 folder)",
+                    d.display()
+                );
+            }
             if !d.is_dir() {
                 anyhow::bail!(
                     "--dataset {}: no such folder (give a LeRobotDataset v3.0 folder)",
@@ -319,6 +340,14 @@ impl Inputs<'_> {
             let findings = crate::dataset::check::check(d);
             let errors: Vec<_> =
                 findings.iter().filter(|f| f.severity == crate::dataset::check::Severity::Error).collect();
+            // Warnings are trained on, but said: frames 1/30 s apart in a dataset saying 10
+            // fps trained without a word.
+            warnings.extend(
+                findings
+                    .iter()
+                    .filter(|f| f.severity == crate::dataset::check::Severity::Warning)
+                    .map(|w| format!("--dataset {}: {}: [{}] {}", d.display(), w.file, w.rule, w.message)),
+            );
             if let Some(first) = errors.first() {
                 let more = match errors.len() - 1 {
                     0 => String::new(),
@@ -333,6 +362,11 @@ impl Inputs<'_> {
                     d.display()
                 );
             }
+        }
+        if let Some(p) = self.policy
+            && p.is_dir()
+        {
+            anyhow::bail!("--policy {} is a folder; name its bc_policy.onnx", p.display());
         }
         if let Some(p) = self.policy
             && !p.is_file()
@@ -357,7 +391,7 @@ impl Inputs<'_> {
                 );
             }
         }
-        Ok(())
+        Ok(warnings)
     }
 }
 

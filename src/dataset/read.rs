@@ -115,6 +115,9 @@ pub fn sha256(root: &Path) -> Result<String> {
 
 /// Parses and version-checks `meta/info.json`.
 pub fn read_info(info_path: &Path) -> Result<Info> {
+    if info_path.exists() && !info_path.is_file() {
+        bail!("{}: not a regular file", info_path.display());
+    }
     if !info_path.is_file() {
         bail!("{}: missing (not a LeRobotDataset v3 root?)", info_path.display());
     }
@@ -172,7 +175,10 @@ pub(crate) fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
         for f in files {
             let f = f.map_err(|e| anyhow!("{}: cannot list: {e}", sub.path().display()))?;
             let p = f.path();
-            if p.is_file() && p.extension().is_some_and(|x| x == "parquet") {
+            // Whatever its kind: a dangling link (a Hugging Face snapshot missing its blob),
+            // a folder or a FIFO by that name was skipped, and the dataset read as shorter or
+            // whole; [`open`] names what it is.
+            if p.extension().is_some_and(|x| x == "parquet") {
                 out.push(p);
             }
         }
@@ -186,10 +192,17 @@ pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>>
     if path.exists() && !path.is_file() {
         bail!("{}: not a regular file", path.display());
     }
+    if !path.exists() && path.symlink_metadata().is_ok() {
+        bail!("{}: a link to nothing (its target {} is missing)", path.display(), link_target(path));
+    }
     let f = File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
     ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
         anyhow!("{}: not a readable parquet file (truncated or corrupt?): {}", path.display(), one_line(e))
     })
+}
+
+fn link_target(path: &Path) -> String {
+    fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into())
 }
 
 /// The schema metadata pyarrow (hence pandas) sees: that of the embedded `ARROW:schema`

@@ -878,6 +878,29 @@ fn error_no_data_files() {
     assert_names(&e, "data", "no data files");
 }
 
+/// A data or episodes file by its name that is not a file was skipped: a dangling link (a
+/// Hugging Face snapshot missing its blob) read as a shorter dataset ("total_frames is 100
+/// but the data files hold 80 rows"), or as a whole one when it came second.
+#[cfg(unix)]
+#[test]
+fn error_a_parquet_name_that_is_not_a_file_is_named() {
+    let (e, _, _t) = broken(|r| {
+        std::os::unix::fs::symlink("../../blobs/abc123", r.join("data/chunk-000/file-001.parquet")).unwrap()
+    });
+    assert_names(
+        &e,
+        "data/chunk-000/file-001.parquet",
+        "a link to nothing (its target ../../blobs/abc123 is missing)",
+    );
+    let (e, _, _t) = broken(|r| fs::create_dir(r.join("meta/episodes/chunk-000/file-001.parquet")).unwrap());
+    assert_names(&e, "meta/episodes/chunk-000/file-001.parquet", "not a regular file");
+    let (e, _, _t) = broken(|r| {
+        fs::remove_file(r.join("meta/info.json")).unwrap();
+        fs::create_dir(r.join("meta/info.json")).unwrap();
+    });
+    assert_names(&e, "meta/info.json", "not a regular file");
+}
+
 #[test]
 fn error_tasks_without_pandas_metadata() {
     // What a naive writer produces: parquet key-value only, not on the Arrow schema.

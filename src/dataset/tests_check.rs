@@ -227,6 +227,28 @@ fn frame_index_and_timestamps_follow_the_episode() {
     assert!(!has_errors(&f), "{f:?}");
 }
 
+/// `run --dataset` trains on a dataset with warnings, and says them (before: frames 1/30 s
+/// apart in a 10 fps dataset trained without a word).
+#[test]
+fn a_run_on_a_dataset_says_its_warnings() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _, _) = write_sample(tmp.path(), &[10, 10], &[REACH_TASK]);
+    let inputs = |r| crate::pipeline::Inputs { dataset: Some(r), ..Default::default() };
+    assert_eq!(inputs(root.as_path()).check(&tmp.path().join("out")).unwrap(), Vec::<String>::new());
+    rewrite(&root.join(DATA0), |b| {
+        let ts = b.column_by_name("timestamp").unwrap().as_primitive::<arrow_array::types::Float32Type>();
+        let thirtieths: Float32Array = ts.values().iter().map(|t| t / 3.0).collect();
+        let fi = Field::new("timestamp", DataType::Float32, true);
+        replace_column(b, "timestamp", Some((fi, Arc::new(thirtieths))))
+    });
+    let said = inputs(root.as_path()).check(&tmp.path().join("out")).unwrap();
+    assert_eq!(said.len(), 1, "{said:?}");
+    assert!(
+        said[0].contains(&format!("{DATA0}: [timestamp] global row 1 (frame 1) has timestamp 0.0333")),
+        "{said:?}"
+    );
+}
+
 #[test]
 fn features_are_checked() {
     let f = checked(|r| {

@@ -564,6 +564,17 @@ fn a_run_never_overwrites_its_own_inputs() {
         (&["--dataset", "nowhere", "--out", "elsewhere"], "--dataset nowhere: no such folder"),
         (&["--policy", "nowhere.onnx", "--out", "elsewhere"], "--policy nowhere.onnx: no such file"),
         (&["--rerun", "r", "--out", "elsewhere"], "--rerun r is a folder"),
+        // Nothing a run writes lands in the dataset it reads (before: both were accepted).
+        (
+            &["--dataset", "r/dataset", "--out", "r/dataset/x"],
+            "--out r/dataset/x lies inside --dataset r/dataset, which a run only reads",
+        ),
+        (
+            &["--dataset", "r/dataset", "--rerun", "r/dataset/x.rrd", "--out", "elsewhere"],
+            "--rerun r/dataset/x.rrd lies inside --dataset r/dataset, which a run only reads",
+        ),
+        (&["--dataset", "notes.txt", "--out", "elsewhere"], "--dataset notes.txt: a file, not a folder"),
+        (&["--policy", "r", "--out", "elsewhere"], "--policy r is a folder; name its bc_policy.onnx"),
     ] {
         let r = run(args);
         let err = String::from_utf8_lossy(&r.stderr);

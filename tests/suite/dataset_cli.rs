@@ -70,4 +70,27 @@ fn usage_errors_exit_2() {
         err.trim_end(),
         "error: /nonexistent/dataset: no such folder; give the dataset's root (the folder holding meta/ and data/)"
     );
+    // A file, and a run's folder (before: "[meta-files] ...: not a directory", exit 1).
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("metrics.json");
+    std::fs::write(&file, "{}").unwrap();
+    let (code, out, err) = run(&["dataset", "check", file.to_str().unwrap()]);
+    assert_eq!((code, out.as_str()), (2, ""), "{err}");
+    assert!(
+        err.trim_end().ends_with(
+            "metrics.json: a file, not a folder; give the dataset's root (the folder holding meta/ and data/)"
+        ),
+        "{err}"
+    );
+    std::fs::create_dir_all(dir.path().join("dataset/meta")).unwrap();
+    std::fs::write(dir.path().join("dataset/meta/info.json"), "{}").unwrap();
+    let (code, _, err) = run(&["dataset", "check", dir.path().to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.trim_end().ends_with(&format!(
+            "a run's folder, not a dataset; its dataset is {}/dataset",
+            dir.path().display()
+        )),
+        "{err}"
+    );
 }
