@@ -303,6 +303,12 @@ fn valid_id(id: &str) -> bool {
 /// chapter; a broken chapter.toml is an error.
 pub fn all(root: &Path) -> Result<Vec<Chapter>> {
     let dir = root.join("chapters");
+    if !dir.is_dir() {
+        bail!(
+            "the course at {} (its course.toml) has no chapters/ folder: each chapter is a folder chapters/<id>_<slug>/ holding chapter.toml",
+            root.display()
+        );
+    }
     let entries = std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))?;
     let mut folders: Vec<PathBuf> =
         entries.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.join(FILE).is_file()).collect();

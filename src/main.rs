@@ -31,6 +31,8 @@ struct Cli {
 /// `--out` works anywhere.
 struct Course {
     flag: Option<PathBuf>,
+    /// Whether `flag` came from COURSE_CHECK_ROOT rather than --root.
+    from_env: bool,
     found: std::cell::OnceCell<PathBuf>,
 }
 
@@ -40,6 +42,19 @@ impl Course {
             return Ok(r);
         }
         let r = course_check::root::find(self.flag.as_deref())?;
+        // A COURSE_CHECK_ROOT left set from another checkout checked that one, silently, from
+        // inside this one.
+        if self.from_env
+            && let Some(here) =
+                std::env::current_dir().ok().and_then(|d| course_check::root::find_from(&d).ok())
+            && !course_check::files::same_file(&here, &r)
+        {
+            eprintln!(
+                "note: working on the course at {} (COURSE_CHECK_ROOT), not the one at {} around the working directory",
+                r.display(),
+                here.display()
+            );
+        }
         Ok(self.found.get_or_init(|| r))
     }
 
@@ -503,8 +518,16 @@ fn main() -> ExitCode {
         // SAFETY: no other thread is running yet to read the environment.
         unsafe { std::env::set_var("CUBLAS_WORKSPACE_CONFIG", ":4096:8") };
     }
+    // An empty COURSE_CHECK_ROOT is unset, as an empty COURSE_CHECK_MIRROR is (clap called it
+    // a missing value, in four lines).
+    if std::env::var_os("COURSE_CHECK_ROOT").is_some_and(|v| v.is_empty()) {
+        // SAFETY: no other thread is running yet to read the environment.
+        unsafe { std::env::remove_var("COURSE_CHECK_ROOT") };
+    }
+    let from_env = std::env::var_os("COURSE_CHECK_ROOT").is_some()
+        && !std::env::args_os().any(|a| a == "--root" || a.to_string_lossy().starts_with("--root="));
     let cli = Cli::parse();
-    let course = Course { flag: cli.root, found: std::cell::OnceCell::new() };
+    let course = Course { flag: cli.root, from_env, found: std::cell::OnceCell::new() };
     // A bad COURSE_CHECK_CORES is said once, up front, not ignored deep inside a run.
     match course_check::budget::process().and_then(|_| dispatch(&course, cli.command)) {
         Ok(code) => code,
@@ -653,8 +676,8 @@ fn alias(course: &Course, words: Vec<OsString>) -> Result<ExitCode> {
     // an alias's words unparsed, the global flag among them.
     let (words, root) = take_root(words)?;
     let course = &match root {
-        Some(flag) => Course { flag: Some(flag), found: std::cell::OnceCell::new() },
-        None => Course { flag: course.flag.clone(), found: course.found.clone() },
+        Some(flag) => Course { flag: Some(flag), from_env: false, found: std::cell::OnceCell::new() },
+        None => Course { flag: course.flag.clone(), from_env: course.from_env, found: course.found.clone() },
     };
     let name = words.first().map(|w| w.to_string_lossy().into_owned()).unwrap_or_default();
     let chapters = chapter::all(course.root()?)?;

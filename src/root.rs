@@ -13,6 +13,9 @@ pub const MARKER: &str = "course.toml";
 /// [`MARKER`]; otherwise the nearest folder at or above the working directory that holds it.
 pub fn find(explicit: Option<&Path>) -> Result<PathBuf> {
     if let Some(dir) = explicit {
+        if !dir.is_dir() {
+            bail!("{}: no such folder (from --root or COURSE_CHECK_ROOT)", dir.display());
+        }
         if dir.join(MARKER).is_file() {
             return std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()));
         }

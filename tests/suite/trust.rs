@@ -83,6 +83,47 @@ fn the_binary_checks_the_checkout_it_runs_in_not_the_one_it_was_built_in() {
     assert!(err.contains("no course.toml in ") && err.contains("--root DIR"), "{err}");
     let wrong_root = course_check(dir.path()).arg("--root").arg(dir.path()).arg("regions").output().unwrap();
     assert!(String::from_utf8_lossy(&wrong_root.stderr).contains("has no course.toml"));
+    let missing =
+        course_check(dir.path()).arg("--root").arg(dir.path().join("nope")).arg("regions").output().unwrap();
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(err.trim_end().ends_with("nope: no such folder (from --root or COURSE_CHECK_ROOT)"), "{err}");
+    // An empty variable is no variable (before: clap's four lines on a missing value).
+    let empty = course_check(dir.path()).env("COURSE_CHECK_ROOT", "").arg("regions").output().unwrap();
+    let err = String::from_utf8_lossy(&empty.stderr);
+    assert!(err.contains("no course.toml in ") && err.lines().count() == 1, "{err}");
+
+    // A variable left set from another checkout is followed, and said, from inside this one.
+    let course = dir.path().join("clean-checkout");
+    copy_checkout(&course);
+    let from_clean =
+        course_check(&course.join("src")).env("COURSE_CHECK_ROOT", &copy).arg("regions").output().unwrap();
+    let err = String::from_utf8_lossy(&from_clean.stderr);
+    assert_eq!(from_clean.status.code(), Some(1), "{err}");
+    assert!(
+        err.starts_with(&format!(
+            "note: working on the course at {} (COURSE_CHECK_ROOT), not the one at {} around the working directory\n",
+            copy.display(),
+            course.display()
+        )),
+        "{err}"
+    );
+    // Not said when the variable names the course around the working directory.
+    let same =
+        course_check(&copy.join("src")).env("COURSE_CHECK_ROOT", &copy).arg("regions").output().unwrap();
+    assert!(!String::from_utf8_lossy(&same.stderr).contains("note: working on"));
+
+    // A course.toml with no chapters beside it.
+    let bare = dir.path().join("bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    std::fs::write(bare.join("course.toml"), "").unwrap();
+    let r = course_check(&bare).arg("regions").output().unwrap();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains(
+            "has no chapters/ folder: each chapter is a folder chapters/<id>_<slug>/ holding chapter.toml"
+        ),
+        "{err}"
+    );
 }
 
 #[test]
