@@ -152,7 +152,7 @@ impl Mistake {
             Mistake::Panics { .. } => "panics".into(),
             Mistake::Stopped { how: Stopped::TimedOut, .. } => "does not answer (an endless loop?)".into(),
             Mistake::Stopped { how: Stopped::TooSlowInAll, .. } => "too slow".into(),
-            Mistake::Stopped { .. } => "stopped the checker".into(),
+            Mistake::Stopped { .. } => "stopped answering".into(),
             Mistake::WrongLength { len, .. } => format!("wrong length ({len} values, not 6)"),
             Mistake::NotFinite { value, .. } => format!("NaN or infinite ({value})"),
             Mistake::WrongConstantJoint { joints } => {
@@ -239,7 +239,7 @@ impl Mistake {
                     harness::ANSWERS_TIMEOUT.as_secs()
                 ),
                 Stopped::Exited(status) => format!(
-                    "The checker's process {status} while your expert computed {}. Look for std::process::exit, an abort or unbounded recursion.",
+                    "The process running your expert (the checker's harness around your file) {status} while your expert computed {}. Look for std::process::exit, an abort or unbounded recursion.",
                     at(*x, *y)
                 ),
             }],

@@ -223,7 +223,7 @@ fn ex3_planted_mistakes_each_fail_with_their_own_message() {
         (
             "process exit",
             "if box_y > 0.1 { std::process::exit(3) } let pan = -box_y.atan2(box_x) / PAN_GAIN;",
-            &["stopped the checker", "exited with code 3"],
+            &["stopped answering", "exited with code 3"],
         ),
     ];
     let renamed = solution.replace("pub fn expert_target", "pub fn expert");
@@ -413,7 +413,7 @@ fn ex3_an_expert_closing_its_input_stops_the_check_not_the_checker() {
     );
     assert_eq!(r.code, 1, "{}{}", r.stdout, r.stderr);
     let flat = r.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
-    assert!(flat.contains("stopped the checker"), "{}", r.stdout);
+    assert!(flat.contains("stopped answering"), "{}", r.stdout);
 }
 
 #[test]
