@@ -442,12 +442,23 @@ fn check_stats(root: &Path, ds: &LoadedDataset, out: &mut Out) {
         let mut diff = Diff::default();
         for key in STAT_KEYS {
             let ours = ours.get(key).unwrap_or_default();
-            match theirs.get(key).and_then(json_numbers) {
-                None => {
+            match theirs.get(key).map(|v| (v, json_numbers(v))) {
+                None | Some((_, None)) => {
                     let sev = if key.starts_with('q') { Severity::Warning } else { severity };
                     out.push(sev, F, "stats-global", format!("'{feat}' has no numeric '{key}'"));
                 }
-                Some(t) => diff.compare(key, &ours, &t),
+                // The features read here are vectors: nested lists or a bare number are not
+                // what lerobot writes for them, and its normalisers would broadcast them wrong.
+                Some((v, Some(_))) if !is_flat_list(v) => out.push(
+                    severity,
+                    F,
+                    "stats-global",
+                    format!(
+                        "'{feat}' '{key}' is {}, not a flat list of numbers (one per component, as lerobot writes a vector feature's stats)",
+                        if v.is_array() { "a nested list" } else { "a bare number" }
+                    ),
+                ),
+                Some((_, Some(t))) => diff.compare(key, &ours, &t),
             }
         }
         if let Some(text) = diff.describe(feat, feat, "the episodes aggregate to") {
@@ -492,6 +503,10 @@ fn stale_hint(feat: &str) -> &'static str {
     } else {
         ""
     }
+}
+
+fn is_flat_list(v: &serde_json::Value) -> bool {
+    v.as_array().is_some_and(|items| items.iter().all(serde_json::Value::is_number))
 }
 
 /// A JSON array of numbers (nested arrays flattened), or None.

@@ -148,6 +148,28 @@ fn global_stats_are_recomputed() {
         "meta/stats.json",
         "no stats for feature 'action'",
     );
+
+    // The right numbers in the wrong shape (before: flattened, and passed).
+    let f = checked(|r| {
+        edit_stats(r, |v| {
+            let nested: Vec<serde_json::Value> =
+                v[ACTION_KEY]["min"].as_array().unwrap().iter().map(|x| serde_json::json!([x])).collect();
+            v[ACTION_KEY]["min"] = nested.into();
+        })
+    });
+    assert_finding(
+        only(&f, "stats-global"),
+        Severity::Error,
+        "meta/stats.json",
+        "'action' 'min' is a nested list, not a flat list of numbers",
+    );
+    let f = checked(|r| edit_stats(r, |v| v["timestamp"]["min"] = v["timestamp"]["min"][0].clone()));
+    assert_finding(
+        only(&f, "stats-global"),
+        Severity::Warning,
+        "meta/stats.json",
+        "'timestamp' 'min' is a bare number",
+    );
 }
 
 /// Rewrites one `stats/...` list<double> column of the episodes file, changing episode `e`.
