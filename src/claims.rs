@@ -503,21 +503,30 @@ pub fn rate_of(s: &SeedFigures, name: &str) -> f64 {
     }
 }
 
-/// `against`: the other run as [`judge`] labels it.
-fn describe(t: &Threshold, against: &str) -> String {
+/// `against`: the other run's name; `sets`: what it sets, as [`settings_text`] says it.
+fn describe(t: &Threshold, against: &str, sets: Option<&str>) -> String {
+    let run = match sets {
+        Some(sets) => format!("'{against}' run, {sets}"),
+        None => format!("'{against}' run"),
+    };
     match t {
         Threshold::BeatsBaselines { clone_min, margin_min } => {
             format!("clone >= {clone_min} and clone - max(no-op, random) >= {margin_min}, on every seed")
         }
-        Threshold::SameLossBits => format!("final training loss bits equal (clean run vs {against})"),
+        Threshold::SameLossBits => format!("final training loss bits equal (clean run vs {run})"),
         Threshold::RateDrop { from, to, min_drop } => format!("{from} - {to} >= {min_drop}, on every seed"),
         Threshold::MinRate { rate, min } => format!("{rate} >= {min}, on every seed"),
         Threshold::IdenticalRuns => {
-            format!("metrics (without timings) and dataset files identical (clean run vs {against})")
+            format!("metrics (without timings) and dataset files identical (clean run vs {run})")
         }
-        Threshold::CloneAdvantage { min_advantage } => {
-            format!("clean clone - the clone of the {against} >= {min_advantage}")
-        }
+        // The settings after the inequality, so they never read as its left side.
+        Threshold::CloneAdvantage { min_advantage } => match sets {
+            Some(sets) => format!(
+                "clean clone - '{against}' run's clone >= {min_advantage} (that run {})",
+                sets.trim_start_matches("which ")
+            ),
+            None => format!("clean clone - '{against}' run's clone >= {min_advantage}"),
+        },
     }
 }
 
@@ -548,10 +557,7 @@ pub fn judge(
 ) -> Result<ClaimResult> {
     let t = threshold_of(spec)?;
     let against = spec.against.as_deref().unwrap_or("");
-    let label = match settings {
-        Some(s) => format!("'{against}' run, {}", settings_text(s)),
-        None => format!("'{against}' run"),
-    };
+    let sets = settings.map(settings_text);
     let mut figures = Vec::new();
     let mut failures = Vec::new();
     for s in seeds {
@@ -628,7 +634,7 @@ pub fn judge(
         id: spec.id.clone(),
         statement: spec.statement.clone(),
         experiment: spec.experiment.clone(),
-        threshold: describe(&t, &label),
+        threshold: describe(&t, against, sets.as_deref()),
         gate: spec.gate,
         verdict,
         figures,
@@ -815,6 +821,14 @@ mod tests {
                 .ends_with("which sets break obs_swap, loss raw)")
         );
         assert!(said(serde_json::json!({})).ends_with("'obs_swap' run, which sets nothing of its own)"));
+        // An advantage's settings come after its inequality: "... - 'raw' run's clone, which
+        // sets loss raw >= 0.05" read as a bound on the setting.
+        let adv = spec(Test::CloneAdvantage, Some("raw"), serde_json::json!({"min_advantage": 0.05}), true);
+        let raw = serde_json::json!({"loss": "raw"});
+        assert_eq!(
+            judge(&adv, &[], Some(raw.as_object().unwrap())).unwrap().threshold,
+            "clean clone - 'raw' run's clone >= 0.05 (that run sets loss raw)"
+        );
     }
 
     fn registry(claims: &str, runs: &str) -> Result<Registry> {

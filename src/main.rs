@@ -1083,25 +1083,9 @@ fn exercises_list(chapter: &Chapter) -> Result<ExitCode> {
 /// `dataset check DIR`: findings on stdout, a summary line; exit 1 if any is an error.
 fn dataset_check(dir: &std::path::Path) -> Result<ExitCode> {
     use course_check::dataset::check::{self, Severity};
-    // A path that is not there is a mistake in the command, not a finding about a dataset.
-    if !dir.exists() {
-        bail!(
-            "{}: no such folder; give the dataset's root (the folder holding meta/ and data/)",
-            dir.display()
-        );
-    }
-    if !dir.is_dir() {
-        bail!(
-            "{}: a file, not a folder; give the dataset's root (the folder holding meta/ and data/)",
-            dir.display()
-        );
-    }
-    if !dir.join("meta").exists() && dir.join("dataset/meta/info.json").is_file() {
-        bail!(
-            "{}: a run's folder, not a dataset; its dataset is {}",
-            dir.display(),
-            dir.join("dataset").display()
-        );
+    // A path that is not a dataset's folder is a mistake in the command, not a finding.
+    if let Some(why) = course_check::dataset::not_a_root(dir) {
+        bail!("{}: {why}", dir.display());
     }
     let findings = check::check(dir);
     for f in &findings {

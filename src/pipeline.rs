@@ -316,24 +316,8 @@ impl Inputs<'_> {
                     );
                 }
             }
-            if d.is_file() {
-                anyhow::bail!(
-                    "--dataset {}: a file, not a folder (give a LeRobotDataset v3.0 folder)",
-                    d.display()
-                );
-            }
-            if !d.is_dir() {
-                anyhow::bail!(
-                    "--dataset {}: no such folder (give a LeRobotDataset v3.0 folder)",
-                    d.display()
-                );
-            }
-            if !d.join("meta").exists() && d.join("dataset/meta/info.json").is_file() {
-                anyhow::bail!(
-                    "--dataset {}: a run's folder, not a dataset; its dataset is {}",
-                    d.display(),
-                    d.join("dataset").display()
-                );
+            if let Some(why) = crate::dataset::not_a_root(d) {
+                anyhow::bail!("--dataset {}: {why}", d.display());
             }
             // What `dataset check` calls an error is not trained on: a video feature with no
             // video path, a frame_index out of step, stats that are not the data's.

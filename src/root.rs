@@ -14,7 +14,8 @@ pub const MARKER: &str = "course.toml";
 pub fn find(explicit: Option<&Path>) -> Result<PathBuf> {
     if let Some(dir) = explicit {
         if !dir.is_dir() {
-            bail!("{}: no such folder (from --root or COURSE_CHECK_ROOT)", dir.display());
+            let what = if dir.exists() { "not a folder" } else { "no such folder" };
+            bail!("{}: {what} (from --root or COURSE_CHECK_ROOT)", dir.display());
         }
         if dir.join(MARKER).is_file() {
             return std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()));

@@ -101,13 +101,17 @@ fn check_into(root: &Path, out: &mut Out) {
     for (rel, what) in
         [("meta/info.json", "the dataset description"), ("meta/tasks.parquet", "the task strings")]
     {
-        if !root.join(rel).is_file() {
+        if let Some(wrong) = super::read::not_a_file(&root.join(rel)) {
+            out.push(Severity::Error, rel, "meta-files", format!("{wrong} ({what})"));
+        } else if !root.join(rel).is_file() {
             out.push(Severity::Error, rel, "meta-files", format!("missing ({what})"));
         }
     }
     // lerobot loads a dataset without it (meta.stats is None) and course-check trains from the
     // data's own range, so only lerobot's own policies miss it.
-    if !root.join("meta/stats.json").is_file() {
+    if let Some(wrong) = super::read::not_a_file(&root.join("meta/stats.json")) {
+        out.push(Severity::Error, "meta/stats.json", "meta-files", wrong);
+    } else if !root.join("meta/stats.json").is_file() {
         out.push(
             Severity::Warning,
             "meta/stats.json",
@@ -450,7 +454,7 @@ fn check_stats(root: &Path, ds: &LoadedDataset, out: &mut Out) {
                 // The features read here are vectors: nested lists or a bare number are not
                 // what lerobot writes for them, and its normalisers would broadcast them wrong.
                 Some((v, Some(_))) if !is_flat_list(v) => out.push(
-                    severity,
+                    if key.starts_with('q') { Severity::Warning } else { severity },
                     F,
                     "stats-global",
                     format!(

@@ -52,6 +52,25 @@ pub use fit::fits_env;
 pub use read::{files_read, read_dataset, read_info, sha256};
 pub use write::write_dataset;
 
+/// Why `dir` cannot be a dataset's root, said for a command line (`dataset check`, `run
+/// --dataset`): not there, a file, or a run's folder (whose dataset is inside it).
+pub fn not_a_root(dir: &std::path::Path) -> Option<String> {
+    const ROOT: &str = "give the dataset's root (the folder holding meta/ and data/)";
+    if !dir.exists() {
+        return Some(format!("no such folder; {ROOT}"));
+    }
+    if !dir.is_dir() {
+        return Some(format!("a file, not a folder; {ROOT}"));
+    }
+    if !dir.join("meta").exists() && dir.join("dataset/meta/info.json").is_file() {
+        return Some(format!(
+            "a run's folder, not a dataset; its dataset is {}",
+            dir.join("dataset").display()
+        ));
+    }
+    None
+}
+
 /// The version this writer declares; the reader accepts any major version 3.
 pub const CODEBASE_VERSION: &str = "v3.0";
 /// Feature key of the robot/environment observation vector.

@@ -95,7 +95,8 @@ pub fn read_dataset(root: &Path) -> Result<LoadedDataset> {
 }
 
 /// The files [`read_dataset`] reads under `root`, so a run's record of its dataset covers
-/// exactly them (not videos it never opens, nor a FIFO or a link to /dev/zero beside them).
+/// exactly them (not videos it never opens, nor a FIFO or a link to /dev/zero beside them
+/// under another name; one named as a data file is refused by [`read_dataset`] first).
 pub fn files_read(root: &Path) -> Result<Vec<PathBuf>> {
     let meta = root.join("meta");
     let mut files = vec![meta.join("info.json"), meta.join("tasks.parquet")];
@@ -115,8 +116,8 @@ pub fn sha256(root: &Path) -> Result<String> {
 
 /// Parses and version-checks `meta/info.json`.
 pub fn read_info(info_path: &Path) -> Result<Info> {
-    if info_path.exists() && !info_path.is_file() {
-        bail!("{}: not a regular file", info_path.display());
+    if let Some(what) = not_a_file(info_path) {
+        bail!("{}: {what}", info_path.display());
     }
     if !info_path.is_file() {
         bail!("{}: missing (not a LeRobotDataset v3 root?)", info_path.display());
@@ -189,11 +190,8 @@ pub(crate) fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
 
 pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     // A FIFO would block the open for good, and a device has no end.
-    if path.exists() && !path.is_file() {
-        bail!("{}: not a regular file", path.display());
-    }
-    if !path.exists() && path.symlink_metadata().is_ok() {
-        bail!("{}: a link to nothing (its target {} is missing)", path.display(), link_target(path));
+    if let Some(what) = not_a_file(path) {
+        bail!("{}: {what}", path.display());
     }
     let f = File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
     ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
@@ -201,8 +199,17 @@ pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>>
     })
 }
 
-fn link_target(path: &Path) -> String {
-    fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into())
+/// What is wrong with `path` as a file to read, when it is there but not one: a folder, a
+/// FIFO or a device, or a link to nothing. None for a regular file or for nothing there.
+pub(crate) fn not_a_file(path: &Path) -> Option<String> {
+    if path.exists() && !path.is_file() {
+        return Some("not a regular file".to_string());
+    }
+    if !path.exists() && path.symlink_metadata().is_ok() {
+        let target = fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
+        return Some(format!("a link to nothing (its target {target} is missing)"));
+    }
+    None
 }
 
 /// The schema metadata pyarrow (hence pandas) sees: that of the embedded `ARROW:schema`

@@ -103,6 +103,33 @@ fn missing_meta_files_are_errors() {
     assert_finding(&f[0], Severity::Error, ".", "/nonexistent/dataset: not a directory");
 }
 
+/// meta/ files that are there but not files are named as such, not as missing.
+#[cfg(unix)]
+#[test]
+fn meta_files_that_are_not_files_are_named() {
+    let f = checked(|r| {
+        fs::remove_file(r.join("meta/info.json")).unwrap();
+        fs::create_dir(r.join("meta/info.json")).unwrap();
+        fs::remove_file(r.join("meta/stats.json")).unwrap();
+        std::os::unix::fs::symlink("../../blobs/gone", r.join("meta/stats.json")).unwrap();
+    });
+    let of = |file: &str| -> Vec<&Finding> { f.iter().filter(|x| x.file == file).collect() };
+    let (info, stats) = (of("meta/info.json"), of("meta/stats.json"));
+    assert_eq!((info.len(), stats.len()), (1, 1), "{f:?}");
+    assert_finding(
+        info[0],
+        Severity::Error,
+        "meta/info.json",
+        "not a regular file (the dataset description)",
+    );
+    assert_finding(
+        stats[0],
+        Severity::Error,
+        "meta/stats.json",
+        "a link to nothing (its target ../../blobs/gone is missing)",
+    );
+}
+
 #[test]
 fn global_stats_are_recomputed() {
     let f = checked(|r| {

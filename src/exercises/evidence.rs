@@ -136,7 +136,16 @@ pub fn flags(run: &Map<String, Value>) -> String {
     run.iter().map(one).collect::<Vec<_>>().join(" ")
 }
 
-/// Runs (or reuses) what `evidence` needs at `cfg`, prints it, and judges it.
+/// The runs an evidence kind read, made or reused, not yet shown. One lives at a time, so
+/// the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+pub enum Gathered {
+    Rates(CachedRun),
+    Break { label: String, clean: CachedRun, broken: CachedRun },
+}
+
+/// Runs (or reuses) what `evidence` needs at `cfg`, saying only how far it is: the numbers
+/// are [`show`]n once the reveal is counted.
 pub fn gather(
     ctx: &Context,
     name: &str,
@@ -144,14 +153,10 @@ pub fn gather(
     cfg: &RunConfig,
     model: &mut LazyModel,
     out: &mut dyn Write,
-) -> Result<Judged> {
-    match evidence {
+) -> Result<Gathered> {
+    Ok(match evidence {
         Evidence::Rates => {
-            let run = cached_or_run(&ctx.runs, cfg, model, out, &format!("{name} step 1/2"))?;
-            writeln!(out, "{name} step 2/2: reading the evidence... ok")?;
-            writeln!(out)?;
-            print_rates(ctx, &run, out)?;
-            Ok(judge_rates(&run.metrics.rates))
+            Gathered::Rates(cached_or_run(&ctx.runs, cfg, model, out, &format!("{name} step 1/2"))?)
         }
         Evidence::Break { run } => {
             let label = flags(run);
@@ -159,9 +164,24 @@ pub fn gather(
             let clean = cached_or_run(&ctx.runs, cfg, model, out, &format!("{name} step 1/3 (clean)"))?;
             let broken =
                 cached_or_run(&ctx.runs, &broken_cfg, model, out, &format!("{name} step 2/3 ({label})"))?;
+            Gathered::Break { label, clean, broken }
+        }
+    })
+}
+
+/// Prints what [`gather`] ran, and judges it.
+pub fn show(ctx: &Context, name: &str, gathered: &Gathered, out: &mut dyn Write) -> Result<Judged> {
+    match gathered {
+        Gathered::Rates(run) => {
+            writeln!(out, "{name} step 2/2: reading the evidence... ok")?;
+            writeln!(out)?;
+            print_rates(ctx, run, out)?;
+            Ok(judge_rates(&run.metrics.rates))
+        }
+        Gathered::Break { label, clean, broken } => {
             writeln!(out, "{name} step 3/3: reading the evidence... ok")?;
             writeln!(out)?;
-            let numbers = print_break(ctx, &label, &clean, &broken, out)?;
+            let numbers = print_break(ctx, label, clean, broken, out)?;
             Ok(judge_break(&numbers))
         }
     }

@@ -255,6 +255,8 @@ pub struct Harness {
     prefix: String,
     /// Its tag, also in the environment of everything the learner's code starts ([`TAG_VAR`]).
     tag: String,
+    /// Whether [`Harness::stop`] has run.
+    stopped: bool,
     /// What the learner's own code printed (on stdout or stderr).
     pub printed: Printed,
     /// Every request answered so far.
@@ -374,6 +376,7 @@ impl Harness {
             lines,
             prefix: format!("@@expert-{tag} "),
             tag,
+            stopped: false,
             printed: Printed::default(),
             queries: 0,
             waited: Duration::ZERO,
@@ -559,6 +562,10 @@ impl Harness {
     /// Kills the harness and every process the learner's code started in its group (25
     /// `sleep`s it spawned outlived the check and held the checker's output open).
     fn stop(&mut self) {
+        // Once: a second kill(-pid) after the reap could reach a group that reused the id.
+        if std::mem::replace(&mut self.stopped, true) {
+            return;
+        }
         kill_group(&mut self.child);
         kill_tagged(&self.tag);
     }

@@ -62,10 +62,8 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     writeln!(out)?;
 
     let mut model = LazyModel::new(&req.model);
-    let judged = evidence::gather(ctx, name, &p.evidence, &req.config, &mut model, out)?;
-    let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
-    writeln!(out)?;
-    // Counted before it is shown: see `count_reveal`.
+    let gathered = evidence::gather(ctx, name, &p.evidence, &req.config, &mut model, out)?;
+    // Counted before a number is shown: see `count_reveal`.
     let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, letter)?;
     let others: Vec<String> = ctx
         .catalog()?
@@ -77,6 +75,9 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
         .map(|o| o.name.clone())
         .collect();
     mark_shown(&ctx.state_file(), name, &others)?;
+    let judged = evidence::show(ctx, name, &gathered, out)?;
+    let supported = judged.finding.and_then(|f| p.letters.get(&f).copied());
+    writeln!(out)?;
     let outcome = reveal(out, p, &answer, letter, supported, &judged)?;
     let earned = if let (Outcome::Pass, Some(why), false) = (outcome, &not_counted, passed_before) {
         writeln!(out)?;
@@ -143,10 +144,14 @@ fn count_reveal(state_file: &std::path::Path, name: &str, letter: char) -> Resul
 /// Marks the exercises in `others` as shown by `name`'s reveal (before it is shown, as
 /// [`count_reveal`] counts): ex2 prints the clean run's clone rate and leaves its metrics
 /// beside it, and ex1 then counted a prediction made with its answer in view.
+/// One already committed to a letter keeps it: that prediction came before this reveal (a
+/// run of it stopped before its own, or two terminals at once).
 fn mark_shown(state_file: &std::path::Path, name: &str, others: &[String]) -> Result<()> {
     for other in others {
         state::update(state_file, other, |s| {
-            s.shown_by.get_or_insert_with(|| name.to_string());
+            if s.predictions.is_empty() {
+                s.shown_by.get_or_insert_with(|| name.to_string());
+            }
         })?;
     }
     Ok(())
@@ -273,6 +278,25 @@ mod tests {
         );
         let (why, _) = count_reveal(&file, "ex2", 'A').unwrap();
         assert!(why.unwrap().starts_with("an earlier run of ex2 already showed"));
+    }
+
+    /// Another exercise's reveal that showed this one's runs: its answer is seen, unless a
+    /// letter was committed before (a run of it stopped before its reveal).
+    #[test]
+    fn a_reveal_marks_the_others_it_answers_unless_they_hold_a_prediction() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("state.json");
+        commit(&file, "ex9", 'B').unwrap();
+        mark_shown(&file, "ex2", &["ex1".to_string(), "ex9".to_string()]).unwrap();
+        let state = State::load(&file);
+        assert_eq!(state.exercises["ex1"].shown_by.as_deref(), Some("ex2"));
+        assert_eq!(state.exercises["ex9"].shown_by, None);
+        let (why, _) = count_reveal(&file, "ex1", 'B').unwrap();
+        assert_eq!(
+            why.unwrap(),
+            "the reveal of ex2 already showed every run ex1 reads, and a prediction counts only before its answer is seen"
+        );
+        assert_eq!(count_reveal(&file, "ex9", 'B').unwrap(), (None, false));
     }
 
     #[test]

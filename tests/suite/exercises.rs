@@ -60,9 +60,12 @@ struct Run {
 }
 
 fn course_check(root: &Path, args: &[&str]) -> Run {
+    // From inside the course the variable names, as a learner works (from elsewhere in
+    // another course, the checker adds a note saying which course it works on).
     let Output { status, stdout, stderr } = Command::new(env!("CARGO_BIN_EXE_course-check"))
         .args(args)
         .env("COURSE_CHECK_ROOT", root)
+        .current_dir(root)
         .env("COURSE_CHECK_MIRROR", mirror())
         .output()
         .unwrap();
@@ -475,6 +478,7 @@ impl Watch {
         let mut child = Command::new(env!("CARGO_BIN_EXE_course-check"))
             .args(["ex3", "--watch"])
             .env("COURSE_CHECK_ROOT", root)
+            .current_dir(root)
             .env("COURSE_CHECK_MIRROR", mirror())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
