@@ -214,7 +214,7 @@ impl Registry {
             let run = base.with_overrides(&self.runs[name].settings)?;
             if run == *base {
                 bail!(
-                    "{origin}: claim '{}' ({}) compares the clean run with run '{name}', whose settings are the chapter's own: it would compare a run with itself",
+                    "{origin}: claim '{}' ({}) compares the clean run with run '{name}', whose settings are the clean run's here (the chapter's, with any settings flags given): it would compare a run with itself",
                     c.id,
                     test_name(c.test)
                 );
@@ -937,7 +937,7 @@ mod tests {
             .unwrap();
         let base = crate::config::RunConfig::DEFAULT;
         let e = format!("{:#}", reg.refuse_unchanged_runs(&base, "checks/x.json").unwrap_err());
-        assert!(e.ends_with("compares the clean run with run 'b', whose settings are the chapter's own: it would compare a run with itself"), "{e}");
+        assert!(e.ends_with("compares the clean run with run 'b', whose settings are the clean run's here (the chapter's, with any settings flags given): it would compare a run with itself"), "{e}");
         let forty = base.with_overrides(&serde_json::from_str(r#"{"epochs": 40}"#).unwrap()).unwrap();
         assert!(reg.refuse_unchanged_runs(&forty, "checks/x.json").is_ok());
         let broken =

@@ -604,9 +604,11 @@ fn dispatch(course: &Course, command: Command) -> Result<ExitCode> {
             regions(&chapters, write)
         }
         Command::Merge { shards, out, config, seeds, registry } => {
-            let (id, tier) =
-                verify::shard_origin(shards.first().context("merge needs at least one shard folder")?)?;
-            let chapter = course.chapter(&id)?;
+            let first = shards.first().context("merge needs at least one shard folder")?;
+            let (id, tier) = verify::shard_origin(first)?;
+            let chapter = course
+                .chapter(&id)
+                .with_context(|| format!("{} names chapter '{id}'", first.join("shard.json").display()))?;
             // As in `check`: a merged green over code nobody reviewed would be one a single
             // machine's check never gives.
             if let Some(code) = regions_drifted(&chapter, "merge")? {

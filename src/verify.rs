@@ -246,7 +246,9 @@ pub fn check_seeds(base: &RunConfig, seeds: &[u64]) -> Result<()> {
     let mut seen = std::collections::BTreeSet::new();
     for s in seeds {
         anyhow::ensure!(seen.insert(s), "--seeds lists seed {s} twice");
-        RunConfig { seed: *s, ..base.clone() }.validate().with_context(|| format!("seed {s}"))?;
+        RunConfig { seed: *s, ..base.clone() }
+            .validate()
+            .with_context(|| format!("--seeds lists {s}, a run it refuses"))?;
     }
     Ok(())
 }

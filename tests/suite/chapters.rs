@@ -576,6 +576,12 @@ fn merge_stops_on_drifted_code_as_check_does() {
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     let r = course_check(&root, &["merge", "out/s1", "--out", "out/m1"]);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    // A shard naming a chapter the course lacks names the shard.json that says so.
+    crate::common::copy_dir(&root.join("out/s1"), &root.join("out/s9"));
+    edit(&root.join("out/s9/shard.json"), "\"chapter\": \"ch0.1\"", "\"chapter\": \"ch9.9\"");
+    let r = course_check(&root, &["merge", "out/s9", "--out", "out/m9"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.starts_with("error: out/s9/shard.json names chapter 'ch9.9': "), "{}", r.stderr);
     edit(&root.join("chapters/ch0.1_tiny_loop/code/tiny.rs"), "epochs: 60", "epochs: 61");
     let r = course_check(&root, &["merge", "out/s1", "--out", "out/m2"]);
     assert_eq!(r.code, Some(1), "{}\n{}", r.stdout, r.stderr);
