@@ -253,8 +253,6 @@ pub struct Harness {
     lines: Receiver<String>,
     /// What starts each of this harness's replies (see the protocol above).
     prefix: String,
-    /// Its tag, also in the environment of everything the learner's code starts ([`TAG_VAR`]).
-    tag: String,
     /// Whether [`Harness::stop`] has run.
     stopped: bool,
     /// What the learner's own code printed (on stdout or stderr).
@@ -344,7 +342,7 @@ impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
         let tag = fresh_tag();
         let mut command = Command::new(binary);
-        command.arg(&tag).env(TAG_VAR, &tag);
+        command.arg(&tag);
         // stderr into the same pipe as stdout, in the order written: an
         // `eprintln!("ex3 passed.")` printed among the checker's own lines, and what the
         // runtime says as it aborts (an allocation past the limit) comes in with the rest.
@@ -375,7 +373,6 @@ impl Harness {
             stdin,
             lines,
             prefix: format!("@@expert-{tag} "),
-            tag,
             stopped: false,
             printed: Printed::default(),
             queries: 0,
@@ -567,7 +564,6 @@ impl Harness {
             return;
         }
         kill_group(&mut self.child);
-        kill_tagged(&self.tag);
     }
 }
 
@@ -665,45 +661,6 @@ fn parse_reply(reply: &str) -> Option<Reply> {
         parts.map(|h| u64::from_str_radix(h, 16).ok().map(f64::from_bits)).collect::<Option<_>>()?;
     (values.len() == n).then_some(Reply::Values(values))
 }
-
-/// The variable that carries a harness's tag to every process the learner's code starts, so
-/// that those which left its process group (`setsid`, a group of their own) are found too.
-const TAG_VAR: &str = "COURSE_CHECK_HARNESS";
-
-/// Kills every process of ours whose environment holds `tag` ([`TAG_VAR`]): a `setsid sleep`
-/// the learner's code started outlived the check, the harness's group killed without it.
-/// Several passes, as one may fork while it is looked for.
-#[cfg(target_os = "linux")]
-fn kill_tagged(tag: &str) {
-    let needle = format!("\0{TAG_VAR}={tag}\0").into_bytes();
-    let me = std::process::id();
-    for _ in 0..3 {
-        let Ok(procs) = std::fs::read_dir("/proc") else { return };
-        let mut found = false;
-        for p in procs.flatten() {
-            let Some(pid) = p.file_name().to_str().and_then(|s| s.parse::<libc::pid_t>().ok()) else {
-                continue;
-            };
-            if pid as u32 == me {
-                continue;
-            }
-            // Another user's processes (and ours gone meanwhile) cannot be read: not the learner's.
-            let Ok(env) = std::fs::read(p.path().join("environ")) else { continue };
-            let env = [b"\0".as_slice(), &env].concat();
-            if env.windows(needle.len()).any(|w| w == needle.as_slice()) {
-                // SAFETY: kill(2) on a process whose environment carries this harness's tag.
-                unsafe { libc::kill(pid, libc::SIGKILL) };
-                found = true;
-            }
-        }
-        if !found {
-            return;
-        }
-    }
-}
-
-#[cfg(not(target_os = "linux"))]
-fn kill_tagged(_: &str) {}
 
 /// 16 hex digits no learner's print is likely to hold: the process's random hash keys over the
 /// time and pid.
@@ -897,31 +854,24 @@ mod tests {
             "learner",
             &format!(
                 r#"pub fn expert_target(x: f64, y: f64) -> Vec<f64> {{
-                    use std::os::unix::process::CommandExt;
                     let c = std::process::Command::new("sleep").arg("60").spawn().unwrap();
-                    // A group of its own, as `setsid` makes: killing the harness's misses it.
-                    let d = std::process::Command::new("sleep").arg("61").process_group(0).spawn().unwrap();
-                    std::fs::write({pids:?}, format!("{{}} {{}}", c.id(), d.id())).unwrap();
+                    std::fs::write({pids:?}, c.id().to_string()).unwrap();
                     vec![x, y]
                 }}"#
             ),
         );
         let mut h = Harness::start(&binary).unwrap();
         assert_eq!(h.query(0.3, 0.0), Ok(Reply::Values(vec![0.3, 0.0])));
-        let pids: Vec<libc::pid_t> =
-            std::fs::read_to_string(&pids).unwrap().split(' ').map(|p| p.parse().unwrap()).collect();
-        let alive = |pid: libc::pid_t| {
-            std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
-        };
-        assert!(pids.iter().all(|&p| alive(p)));
+        let pid: libc::pid_t = std::fs::read_to_string(&pids).unwrap().parse().unwrap();
+        let alive =
+            || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "));
+        assert!(alive());
         drop(h);
         let t = std::time::Instant::now();
-        while pids.iter().any(|&p| alive(p)) && t.elapsed() < Duration::from_secs(5) {
+        while alive() && t.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(20));
         }
-        for p in pids {
-            assert!(!alive(p), "the learner's sleep {p} outlived the harness");
-        }
+        assert!(!alive(), "the learner's sleep outlived the harness");
     }
 
     /// Every call in time but all of them too slow together is named as such.
