@@ -49,6 +49,24 @@ pub fn read_bytes(path: &Path) -> std::io::Result<Vec<u8>> {
     fs::read(path)
 }
 
+/// What is wrong with `path` as a file to read, when it is there but not one: a folder, a
+/// FIFO or a device, or a link to nothing. None for a regular file or for nothing there.
+pub fn not_a_file(path: &Path) -> Option<String> {
+    if path.exists() && !path.is_file() {
+        return Some("not a regular file".to_string());
+    }
+    if !path.exists() && path.symlink_metadata().is_ok() {
+        let target = fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
+        return Some(format!("a link to nothing (its target {target} is missing)"));
+    }
+    None
+}
+
+/// Whether `p` is `dir` or lies inside it, both resolved as [`resolved`] does.
+pub fn lies_within(p: &Path, dir: &Path) -> bool {
+    resolved(p).starts_with(resolved(dir))
+}
+
 /// Whether two paths name one existing file, however they are spelt.
 pub fn same_file(a: &Path, b: &Path) -> bool {
     // The inode, not the resolved path: a hard link is the same file under another name.

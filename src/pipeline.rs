@@ -289,11 +289,10 @@ impl Inputs<'_> {
     /// `dataset check` warns of in the dataset, for the caller to say.
     pub fn check(&self, out: &Path) -> Result<Vec<String>> {
         let mut warnings = Vec::new();
-        let inside = |p: &Path| crate::files::resolved(p).starts_with(crate::files::resolved(out));
         for (flag, path) in [("--dataset", self.dataset), ("--policy", self.policy), ("--rerun", self.rerun)]
         {
             if let Some(p) = path
-                && inside(p)
+                && crate::files::lies_within(p, out)
             {
                 anyhow::bail!(
                     "{flag} {} lies inside --out {}, which the run replaces; choose another --out",
@@ -304,10 +303,9 @@ impl Inputs<'_> {
         }
         if let Some(d) = self.dataset {
             // What the run writes never lands in the dataset someone else recorded.
-            let within = |p: &Path| crate::files::resolved(p).starts_with(crate::files::resolved(d));
             for (flag, path) in [("--out", Some(out)), ("--rerun", self.rerun)] {
                 if let Some(p) = path
-                    && within(p)
+                    && crate::files::lies_within(p, d)
                 {
                     anyhow::bail!(
                         "{flag} {} lies inside --dataset {}, which a run only reads; write elsewhere",

@@ -101,7 +101,7 @@ fn check_into(root: &Path, out: &mut Out) {
     for (rel, what) in
         [("meta/info.json", "the dataset description"), ("meta/tasks.parquet", "the task strings")]
     {
-        if let Some(wrong) = super::read::not_a_file(&root.join(rel)) {
+        if let Some(wrong) = crate::files::not_a_file(&root.join(rel)) {
             out.push(Severity::Error, rel, "meta-files", format!("{wrong} ({what})"));
         } else if !root.join(rel).is_file() {
             out.push(Severity::Error, rel, "meta-files", format!("missing ({what})"));
@@ -109,7 +109,7 @@ fn check_into(root: &Path, out: &mut Out) {
     }
     // lerobot loads a dataset without it (meta.stats is None) and course-check trains from the
     // data's own range, so only lerobot's own policies miss it.
-    if let Some(wrong) = super::read::not_a_file(&root.join("meta/stats.json")) {
+    if let Some(wrong) = crate::files::not_a_file(&root.join("meta/stats.json")) {
         out.push(Severity::Error, "meta/stats.json", "meta-files", wrong);
     } else if !root.join("meta/stats.json").is_file() {
         out.push(

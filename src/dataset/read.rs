@@ -116,7 +116,7 @@ pub fn sha256(root: &Path) -> Result<String> {
 
 /// Parses and version-checks `meta/info.json`.
 pub fn read_info(info_path: &Path) -> Result<Info> {
-    if let Some(what) = not_a_file(info_path) {
+    if let Some(what) = crate::files::not_a_file(info_path) {
         bail!("{}: {what}", info_path.display());
     }
     if !info_path.is_file() {
@@ -190,26 +190,13 @@ pub(crate) fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
 
 pub(crate) fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     // A FIFO would block the open for good, and a device has no end.
-    if let Some(what) = not_a_file(path) {
+    if let Some(what) = crate::files::not_a_file(path) {
         bail!("{}: {what}", path.display());
     }
     let f = File::open(path).map_err(|e| anyhow!("{}: cannot open: {e}", path.display()))?;
     ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
         anyhow!("{}: not a readable parquet file (truncated or corrupt?): {}", path.display(), one_line(e))
     })
-}
-
-/// What is wrong with `path` as a file to read, when it is there but not one: a folder, a
-/// FIFO or a device, or a link to nothing. None for a regular file or for nothing there.
-pub(crate) fn not_a_file(path: &Path) -> Option<String> {
-    if path.exists() && !path.is_file() {
-        return Some("not a regular file".to_string());
-    }
-    if !path.exists() && path.symlink_metadata().is_ok() {
-        let target = fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
-        return Some(format!("a link to nothing (its target {target} is missing)"));
-    }
-    None
 }
 
 /// The schema metadata pyarrow (hence pandas) sees: that of the embedded `ARROW:schema`

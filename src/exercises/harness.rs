@@ -340,7 +340,8 @@ fn confine(_: &mut Command, _: u64, _: Option<u64>) {}
 
 impl Harness {
     pub fn start(binary: &Path) -> Result<Harness> {
-        let tag = fresh_tag();
+        // 16 hex digits no learner's print is likely to hold.
+        let tag = format!("{:016x}", super::expert_check::fresh_seed());
         let mut command = Command::new(binary);
         command.arg(&tag);
         // stderr into the same pipe as stdout, in the order written: an
@@ -660,15 +661,6 @@ fn parse_reply(reply: &str) -> Option<Reply> {
     let values: Vec<f64> =
         parts.map(|h| u64::from_str_radix(h, 16).ok().map(f64::from_bits)).collect::<Option<_>>()?;
     (values.len() == n).then_some(Reply::Values(values))
-}
-
-/// 16 hex digits no learner's print is likely to hold: the process's random hash keys over the
-/// time and pid.
-fn fresh_tag() -> String {
-    use std::hash::BuildHasher;
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    let h = std::collections::hash_map::RandomState::new().hash_one((now, std::process::id()));
-    format!("{h:016x}")
 }
 
 /// A panic message as the checker may print it: control characters other than newlines and

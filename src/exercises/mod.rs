@@ -218,7 +218,7 @@ pub fn run(ctx: &Context, name: &str, req: &Request, out: &mut dyn Write) -> Res
             if req.hint && req.predict.is_some() {
                 bail!("{name}: --hint shows the question with a hint; drop it to commit to --predict");
             }
-            predict::run(ctx, ex, p, req, out)
+            predict::run(ctx, &catalog, ex, p, req, out)
         }
         Kind::Code(c) => {
             if req.predict.is_some() {

@@ -9,11 +9,19 @@ use std::io::Write;
 use anyhow::Result;
 
 use super::evidence::{self, Judged};
-use super::spec::{self, Exercise, Kind, Predict};
+use super::spec::{self, Catalog, Exercise, Kind, Predict};
 use super::state::{self, Prediction, State};
 use super::{Context, LazyModel, Outcome, Request, header, wrapped};
 
-pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut dyn Write) -> Result<Outcome> {
+/// `catalog`: the chapter's exercises, `ex` among them (a reveal may answer another's).
+pub fn run(
+    ctx: &Context,
+    catalog: &Catalog,
+    ex: &Exercise,
+    p: &Predict,
+    req: &Request,
+    out: &mut dyn Write,
+) -> Result<Outcome> {
     let name = ex.name.as_str();
     // Usage errors first, before a single line is printed.
     let letter = req.predict.as_deref().map(|t| p.parse_letter(t)).transpose()?;
@@ -65,8 +73,7 @@ pub fn run(ctx: &Context, ex: &Exercise, p: &Predict, req: &Request, out: &mut d
     let gathered = evidence::gather(ctx, name, &p.evidence, &req.config, &mut model, out)?;
     // Counted before a number is shown: see `count_reveal`.
     let (not_counted, passed_before) = count_reveal(&ctx.state_file(), name, letter)?;
-    let others: Vec<String> = ctx
-        .catalog()?
+    let others: Vec<String> = catalog
         .exercises
         .iter()
         .filter(|o| {
